@@ -1,0 +1,98 @@
+"""Linear extended state observer (17)-(20), one per follower and axis.
+
+Per axis the ESO (17) is the linear system
+
+    d/dt [x_hat, v_hat, D_hat] = F [x_hat, v_hat, D_hat] + G_x x + G_w w,
+    F = [[-3w, 1, 0], [-3w^2, 0, 1], [-w^3, 0, 0]], G_x = [3w, 3w^2, w^3], G_w = [0, 1, 0],
+
+driven by the measured position x and the known part of the acceleration
+w = u + g_bar + rho v. The controller samples at dt with a zero-order hold, so we use the
+exact discretization of this system for inputs held over a period: unconditionally
+stable and exact for piecewise-constant inputs, no dt restriction from the observer.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from scipy.linalg import expm
+
+
+def eso_matrices(omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time matrices of the ESO (17) for one axis with bandwidth ``omega`` (rad/s).
+
+    Returns
+    -------
+    F : (3, 3)
+    G : (3, 2), columns for the measured position x and the known acceleration w
+    """
+    w = float(omega)
+    F = np.array([[-3.0 * w, 1.0, 0.0], [-3.0 * w**2, 0.0, 1.0], [-(w**3), 0.0, 0.0]])
+    G = np.array([[3.0 * w, 0.0], [3.0 * w**2, 1.0], [w**3, 0.0]])
+    return F, G
+
+
+def eso_discretization(omega: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization of (17) for every follower and axis.
+
+    Parameters
+    ----------
+    omega : (N, 3) bandwidths, rad/s
+    dt : float, control period, s
+
+    Returns
+    -------
+    phi : (N, 3, 3, 3) state transition per follower and axis
+    gamma : (N, 3, 3, 2) input matrices (columns x, w)
+    """
+    n = omega.shape[0]
+    phi = np.zeros((n, 3, 3, 3))
+    gamma = np.zeros((n, 3, 3, 2))
+    for i in range(n):
+        for k in range(3):
+            F, G = eso_matrices(omega[i, k])
+            block = np.zeros((5, 5))
+            block[:3, :3] = F
+            block[:3, 3:] = G
+            e = expm(block * dt)
+            phi[i, k] = e[:3, :3]
+            gamma[i, k] = e[:3, 3:]
+    return phi, gamma
+
+
+def eso_error_bound(rate_bound: float, omega_min: float) -> float:
+    """zeta_1 of (20): ultimate bound of |Delta - Delta_hat|, m/s^2 (DESIGN erratum 6).
+
+    The transfer from dDelta/dt to the estimation error is
+    (s^2 + 3ws + 3w^2) / (s + w)^3, whose impulse response is positive, so its L1 norm
+    is its DC gain 3/w and ``zeta_1 = 3 Delta_dot_bar / w``.
+    """
+    return 3.0 * rate_bound / omega_min
+
+
+def eso_settling_time(omega_min: float) -> float:
+    """T_1 of (20): after about 10/w the triple pole at -w has decayed by e^-10 (s)."""
+    return 10.0 / omega_min
+
+
+@nb.njit(cache=True)
+def eso_update(state, phi, gamma, x_meas, w_known):
+    """Advance one follower's ESO by one control period, in place.
+
+    Parameters
+    ----------
+    state : (3, 3) per axis [x_hat, v_hat, Delta_hat]
+    phi : (3, 3, 3), gamma : (3, 3, 2) from :func:`eso_discretization` for this follower
+    x_meas : (3,) position measured at the start of the period, m
+    w_known : (3,) u + g_bar + rho v held over the period, m/s^2
+    """
+    for k in range(3):
+        s0, s1, s2 = state[k, 0], state[k, 1], state[k, 2]
+        for r in range(3):
+            state[k, r] = (
+                phi[k, r, 0] * s0
+                + phi[k, r, 1] * s1
+                + phi[k, r, 2] * s2
+                + gamma[k, r, 0] * x_meas[k]
+                + gamma[k, r, 1] * w_known[k]
+            )

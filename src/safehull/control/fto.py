@@ -1,0 +1,76 @@
+"""Distributed fixed-time observer of the desired velocity (23)-(24).
+
+Follower i estimates v_id = d/dt x_id from its neighbours' estimates only (Remark 3.1:
+a leader's estimate is its velocity q_j). The paper's sgn term chatters in discrete
+time (DESIGN erratum 9); two chattering-free discretizations are offered.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+SGN = 0
+BOUNDARY_LAYER = 1
+IMPLICIT = 2
+FTO_MODES = {"sgn": SGN, "boundary_layer": BOUNDARY_LAYER, "implicit": IMPLICIT}
+
+
+@nb.njit(cache=True)
+def sig(value, exponent):
+    """sig^a(c) = |c|^a sgn(c) (Sec. 2.1)."""
+    return np.abs(value) ** exponent * np.sign(value)
+
+
+@nb.njit(cache=True)
+def synchronization_error(i, vhat_bus, adjacency_ff, adjacency_fl, leader_q, out):
+    """e_i of (23): sum_j a_ij (v_hat_id - v_hat_jd), with v_hat_jd = q_j for leaders.
+
+    Parameters
+    ----------
+    i : int, follower (0-based)
+    vhat_bus : (N, 3) the followers' broadcast estimates, m/s
+    adjacency_ff : (N, N), adjacency_fl : (N, M) graph weights
+    leader_q : (M, 3) leader velocities, m/s
+    out : (3,) receives e_i
+    """
+    for k in range(3):
+        acc = 0.0
+        for j in range(adjacency_ff.shape[1]):
+            a = adjacency_ff[i, j]
+            if a != 0.0:
+                acc += a * (vhat_bus[i, k] - vhat_bus[j, k])
+        for j in range(adjacency_fl.shape[1]):
+            a = adjacency_fl[i, j]
+            if a != 0.0:
+                acc += a * (vhat_bus[i, k] - leader_q[j, k])
+        out[k] = acc
+
+
+@nb.njit(cache=True)
+def fto_rate(e, degree, k1, k2, exponent, mode, boundary, dt, out):
+    """d v_hat_id / dt of (24) for one sample, per axis.
+
+    Parameters
+    ----------
+    e : (3,) synchronization error e_i of (23)
+    degree : float, in-degree d_i = sum_j a_ij
+    k1, k2, exponent : gains of (24) (k2 > r_bar, exponent a > 1)
+    mode : SGN (the paper), BOUNDARY_LAYER (sgn -> sat(e/boundary)) or IMPLICIT
+        IMPLICIT evaluates the set-valued sgn at the end of the step with the neighbours
+        held (Acary-Brogliato): with c = e - d_i dt k1 sig^a(e), the sign becomes
+        sat(c / (d_i k2 dt)); it reaches e = 0 exactly instead of chattering around it.
+    boundary : float, layer width phi for BOUNDARY_LAYER, m/s
+    dt : float, control period, s
+    out : (3,) receives the rate, m/s^2
+    """
+    for k in range(3):
+        smooth = -k1 * sig(e[k], exponent)
+        if mode == SGN:
+            switch = np.sign(e[k])
+        elif mode == BOUNDARY_LAYER:
+            switch = min(1.0, max(-1.0, e[k] / boundary))
+        else:
+            predicted = e[k] + degree * dt * smooth
+            switch = min(1.0, max(-1.0, predicted / (degree * k2 * dt)))
+        out[k] = smooth - k2 * switch

@@ -1,0 +1,52 @@
+"""Backstepping nominal controller (35)-(41) with DESIGN errata 1-2."""
+
+from __future__ import annotations
+
+import numba as nb
+
+
+@nb.njit(cache=True)
+def nominal_command(
+    i, x_bus, v_bus, adjacency_ff, adjacency_fl, leader_p, leader_q,
+    vhat_d, vhat_d_rate, delta_hat, drag, gravity, k3, k4, out,
+):
+    """Nominal input u_bar_i of (41).
+
+    z2_i = sum_j a_ij (x_i - x_j)                          (35), x_j = p_j for leaders
+    v*_i = -k3 z2_i + v_hat_id                             (39), erratum 1
+    z3_i = v_i - v*_i                                      (40)
+    dv*_i/dt = -k3 sum_j a_ij (v_i - v_j) + dv_hat_id/dt   erratum 2: no acceleration used
+    u_bar_i = -g_bar - rho_i v_i - Delta_hat_i - z2_i - k4 z3_i + dv*_i/dt     (41)
+
+    Parameters
+    ----------
+    i : int, follower (0-based)
+    x_bus, v_bus : (N, 3) broadcast positions (m) and velocities (m/s); row i is
+        follower i's own measurement
+    adjacency_ff : (N, N), adjacency_fl : (N, M)
+    leader_p, leader_q : (M, 3) leader positions and velocities
+    vhat_d : (3,) own FTO estimate, m/s; vhat_d_rate : (3,) its rate (24) this sample
+    delta_hat : (3,) own ESO disturbance estimate, m/s^2
+    drag : (3,) rho_i; gravity : (3,) g_bar
+    k3, k4 : gains of (39), (41)
+    out : (3,) receives u_bar_i, m/s^2
+    """
+    for k in range(3):
+        z2 = 0.0
+        z2_rate = 0.0
+        for j in range(adjacency_ff.shape[1]):
+            a = adjacency_ff[i, j]
+            if a != 0.0:
+                z2 += a * (x_bus[i, k] - x_bus[j, k])
+                z2_rate += a * (v_bus[i, k] - v_bus[j, k])
+        for j in range(adjacency_fl.shape[1]):
+            a = adjacency_fl[i, j]
+            if a != 0.0:
+                z2 += a * (x_bus[i, k] - leader_p[j, k])
+                z2_rate += a * (v_bus[i, k] - leader_q[j, k])
+        v_star = -k3 * z2 + vhat_d[k]
+        z3 = v_bus[i, k] - v_star
+        v_star_rate = -k3 * z2_rate + vhat_d_rate[k]
+        out[k] = (
+            -gravity[k] - drag[k] * v_bus[i, k] - delta_hat[k] - z2 - k4 * z3 + v_star_rate
+        )

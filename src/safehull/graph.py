@@ -1,0 +1,248 @@
+"""Communication graph of the team (paper Sec. 2.5).
+
+Nodes are numbered as in the paper: followers 1..N, leaders N+1..N+M. Internally
+follower ``i`` is row ``i - 1``. An edge ``j -> i`` means node ``i`` receives from
+node ``j`` (``a_ij > 0``). Leaders only send; the follower part is undirected.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class GraphError(ValueError):
+    """The edge list does not describe a containment graph the paper's theory covers."""
+
+
+@dataclass(frozen=True)
+class ContainmentGraph:
+    """Laplacian blocks and derived quantities of a containment graph.
+
+    Attributes
+    ----------
+    adjacency : (N+M, N+M) ndarray
+        ``adjacency[i, j] = a_ij``, the weight with which node i hears node j.
+    n_followers, n_leaders : int
+    t1 : (N, N) ndarray
+        Follower block T1 of the Laplacian (symmetric positive definite).
+    t2 : (N, M) ndarray
+        Follower-to-leader block T2.
+    weights : (N, M) ndarray
+        Containment weights ``-T1^-1 T2`` (9), (22): row i gives follower i's
+        desired position as a convex combination of the leaders.
+    lambda_min, lambda_max : float
+        Extreme eigenvalues of T1.
+    """
+
+    adjacency: np.ndarray
+    n_followers: int
+    n_leaders: int
+    t1: np.ndarray
+    t2: np.ndarray
+    weights: np.ndarray
+    lambda_min: float
+    lambda_max: float
+
+    @property
+    def follower_adjacency(self) -> np.ndarray:
+        """(N, N) weights among followers."""
+        n = self.n_followers
+        return self.adjacency[:n, :n]
+
+    @property
+    def leader_adjacency(self) -> np.ndarray:
+        """(N, M) weights from leaders to followers."""
+        n = self.n_followers
+        return self.adjacency[:n, n:]
+
+
+def adjacency_matrix(
+    n_followers: int,
+    n_leaders: int,
+    edges: Sequence[Sequence[float]],
+    mirror_follower_edges: bool = True,
+) -> np.ndarray:
+    """Adjacency matrix from an edge list in the paper's 1-based numbering.
+
+    Parameters
+    ----------
+    n_followers, n_leaders : int
+    edges : sequence of ``(from, to)`` or ``(from, to, weight)``
+        ``to`` receives from ``from``. Weights default to 1 and must be > 0.
+    mirror_follower_edges : bool
+        If True a follower-follower edge ``j -> i`` also adds ``i -> j`` (the
+        follower graph is undirected); a reverse entry with another weight is an error.
+
+    Returns
+    -------
+    (N+M, N+M) ndarray with ``A[i, j] = a_ij``.
+
+    Raises
+    ------
+    GraphError
+        With the offending entry's index and the reason.
+    """
+    n, m = n_followers, n_leaders
+    size = n + m
+    adjacency = np.zeros((size, size))
+    for k, edge in enumerate(edges):
+        if len(edge) not in (2, 3):
+            raise GraphError(f"edges[{k}]: expected [from, to] or [from, to, weight], got {edge}")
+        src, dst = edge[0], edge[1]
+        weight = float(edge[2]) if len(edge) == 3 else 1.0
+        for name, node in (("from", src), ("to", dst)):
+            if int(node) != node or not 1 <= node <= size:
+                raise GraphError(f"edges[{k}]: node '{name}' = {node} is not in 1..{size}")
+        src, dst = int(src), int(dst)
+        if not (np.isfinite(weight) and weight > 0):
+            raise GraphError(f"edges[{k}]: weight must be finite and > 0, got {weight}")
+        if src == dst:
+            raise GraphError(f"edges[{k}]: self-loop on node {src}")
+        if dst > n:
+            raise GraphError(
+                f"edges[{k}]: node {dst} is a leader; leaders only send (Sec. 2.5)"
+            )
+        i, j = dst - 1, src - 1
+        if adjacency[i, j] != 0.0 and adjacency[i, j] != weight:
+            raise GraphError(f"edges[{k}]: edge {src}->{dst} given twice with different weights")
+        adjacency[i, j] = weight
+        if mirror_follower_edges and src <= n:
+            if adjacency[j, i] not in (0.0, weight):
+                raise GraphError(
+                    f"edges[{k}]: directed follower edge: {src}->{dst} has weight {weight} but "
+                    f"{dst}->{src} has {adjacency[j, i]}; the follower graph is undirected"
+                )
+            adjacency[j, i] = weight
+    return adjacency
+
+
+def laplacian_blocks(adjacency: np.ndarray, n_followers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Follower rows of the Laplacian L = D - A, split as [T1 T2] (Sec. 2.5).
+
+    Returns
+    -------
+    t1 : (N, N) ndarray
+    t2 : (N, M) ndarray
+    """
+    laplacian = np.diag(adjacency.sum(axis=1)) - adjacency
+    return laplacian[:n_followers, :n_followers].copy(), laplacian[:n_followers, n_followers:].copy()
+
+
+def unreachable_followers(adjacency: np.ndarray, n_followers: int) -> list[int]:
+    """Followers (1-based) with no directed path from any leader."""
+    size = adjacency.shape[0]
+    reached = np.zeros(size, dtype=bool)
+    queue = deque(range(n_followers, size))
+    reached[n_followers:] = True
+    while queue:
+        j = queue.popleft()
+        for i in np.nonzero(adjacency[:, j] > 0)[0]:
+            if not reached[i]:
+                reached[i] = True
+                queue.append(int(i))
+    return [i + 1 for i in range(n_followers) if not reached[i]]
+
+
+def containment_weights(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Containment weights ``-T1^{-1} T2`` of (9) and (22), shape (N, M).
+
+    Row i holds k_ij of (6): non-negative, summing to one.
+    """
+    return -np.linalg.solve(t1, t2)
+
+
+def fixed_time_bound(
+    t1: np.ndarray, k1: float, k2: float, exponent: float, r_bar: float, n: int | None = None
+) -> float:
+    """Settling-time bound T2 of the fixed-time observer, (31)-(34) corrected (DESIGN erratum 4).
+
+    ``mu1 = k1 n^((1-a)/2) (lambda_min sqrt(2/lambda_max))^(a+1)``,
+    ``mu2 = (k2 - r_bar) lambda_min sqrt(2/lambda_max)``,
+    ``T2 = 2/(mu1 (a-1)) + 2/mu2``.
+
+    Parameters
+    ----------
+    t1 : (N, N) ndarray
+    k1, k2, exponent : float
+        FTO gains k1, k2 and exponent a of (24); requires k2 > r_bar, a > 1.
+    r_bar : float
+        Bound on the leaders' accelerations, m/s^2.
+    n : int, optional
+        Length of the error vector the Lemma 2.6 step is applied to. The per-axis
+        analysis (default, n = N) is the tight one: the observer is decoupled per axis.
+
+    Returns
+    -------
+    float
+        Bound in seconds.
+    """
+    eig = np.linalg.eigvalsh(t1)
+    lmin, lmax = float(eig[0]), float(eig[-1])
+    n = t1.shape[0] if n is None else n
+    root = lmin * np.sqrt(2.0 / lmax)
+    mu1 = k1 * n ** ((1.0 - exponent) / 2.0) * root ** (exponent + 1.0)
+    mu2 = (k2 - r_bar) * root
+    return float(2.0 / (mu1 * (exponent - 1.0)) + 2.0 / mu2)
+
+
+def containment_graph(
+    n_followers: int,
+    n_leaders: int,
+    edges: Sequence[Sequence[float]],
+    mirror_follower_edges: bool = True,
+) -> ContainmentGraph:
+    """Build and check the containment graph of a team.
+
+    Checks that each follower is reached from some leader, that the follower part is
+    undirected and that T1 is symmetric positive definite.
+
+    Raises
+    ------
+    GraphError
+    """
+    adjacency = adjacency_matrix(n_followers, n_leaders, edges, mirror_follower_edges)
+    return graph_from_adjacency(adjacency, n_followers)
+
+
+def graph_from_adjacency(adjacency: np.ndarray, n_followers: int) -> ContainmentGraph:
+    """Check an adjacency matrix and derive the blocks (see :func:`containment_graph`)."""
+    adjacency = np.asarray(adjacency, dtype=float)
+    n = n_followers
+    m = adjacency.shape[0] - n
+    if m < 1:
+        raise GraphError("the team needs at least one leader")
+    if np.any(adjacency < 0) or np.any(np.diag(adjacency) != 0):
+        raise GraphError("adjacency weights must be >= 0 with an empty diagonal")
+    if np.any(adjacency[n:] != 0):
+        raise GraphError("leaders only send: the leader rows of the adjacency must be zero")
+    ff = adjacency[:n, :n]
+    asym = np.argwhere(ff != ff.T)
+    if asym.size:
+        i, j = asym[0]
+        raise GraphError(
+            f"directed follower edge {j + 1}->{i + 1} (weight {ff[i, j]}) without a matching "
+            f"{i + 1}->{j + 1}; the follower graph must be undirected (Sec. 2.5)"
+        )
+    lost = unreachable_followers(adjacency, n)
+    if lost:
+        raise GraphError(f"follower(s) {lost} are not reached from any leader")
+    t1, t2 = laplacian_blocks(adjacency, n)
+    eig = np.linalg.eigvalsh(t1)
+    if eig[0] <= 1e-12 * max(1.0, eig[-1]):
+        raise GraphError(f"T1 is not positive definite (lambda_min = {eig[0]:.3g})")
+    weights = containment_weights(t1, t2)
+    weights[np.abs(weights) < 1e-15] = 0.0
+    return ContainmentGraph(
+        adjacency=adjacency,
+        n_followers=n,
+        n_leaders=m,
+        t1=t1,
+        t2=t2,
+        weights=weights,
+        lambda_min=float(eig[0]),
+        lambda_max=float(eig[-1]),
+    )

@@ -1,0 +1,1 @@
+"""Plants: the translational model (2) and its disturbance models."""

@@ -1,0 +1,128 @@
+"""Lumped disturbance Delta_i(t) of the translational model (2).
+
+Every model here is a constant plus a finite sum of sinusoids per follower and axis,
+
+    Delta_i,k(t) = c_i,k + sum_l A_i,l,k sin(W_i,l,k t + phi_i,l,k),
+
+which is exact at any t (the RK4 stages need mid-step values), smooth, and has the
+bounds (16) in closed form: ||Delta_i|| <= || |c_i| + sum_l A_i,l || and
+||dDelta_i/dt|| <= || sum_l A_i,l W_i,l ||. A seeded band-limited random process is
+the spectral representation with random frequencies and phases.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SinusoidSum:
+    """Arrays of a sum-of-sinusoids disturbance.
+
+    Attributes
+    ----------
+    constant : (N, 3) m/s^2
+    amplitude : (N, L, 3) m/s^2
+    frequency : (N, L, 3) rad/s
+    phase : (N, L, 3) rad
+    """
+
+    constant: np.ndarray
+    amplitude: np.ndarray
+    frequency: np.ndarray
+    phase: np.ndarray
+
+    @property
+    def n_followers(self) -> int:
+        return self.constant.shape[0]
+
+    def bound(self) -> float:
+        """Delta_bar of (16): max over followers of || |c_i| + sum_l |A_i,l| ||, m/s^2."""
+        per_axis = np.abs(self.constant) + np.abs(self.amplitude).sum(axis=1)
+        return float(np.linalg.norm(per_axis, axis=1).max(initial=0.0))
+
+    def rate_bound(self) -> float:
+        """Delta-dot-bar of (16): max over followers of || sum_l |A_i,l W_i,l| ||, m/s^3."""
+        per_axis = np.abs(self.amplitude * self.frequency).sum(axis=1)
+        return float(np.linalg.norm(per_axis, axis=1).max(initial=0.0))
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """Delta at times ``t`` (T,), returned as (T, N, 3)."""
+        t = np.asarray(t, dtype=float)
+        out = np.broadcast_to(self.constant, (t.size, *self.constant.shape)).copy()
+        for ell in range(self.amplitude.shape[1]):
+            out += self.amplitude[None, :, ell] * np.sin(
+                self.frequency[None, :, ell] * t[:, None, None] + self.phase[None, :, ell]
+            )
+        return out
+
+
+def sinusoid_sum(
+    n_followers: int,
+    constant=(0.0, 0.0, 0.0),
+    sinusoids=(),
+    follower_phase_step=(0.0, 0.0, 0.0),
+    follower_phase_offset=(0.0, 0.0, 0.0),
+    random_rms=None,
+    random_band=(0.1, 2.0),
+    random_components: int = 16,
+    rng: np.random.Generator | None = None,
+) -> SinusoidSum:
+    """Assemble a disturbance model.
+
+    Parameters
+    ----------
+    n_followers : int
+    constant : (3,) m/s^2, the same for every follower
+    sinusoids : sequence of (amplitude (3,), frequency (3,), phase_multiplier)
+        Component l of follower i gets phase ``phase_multiplier * phi_i`` with
+        ``phi_i = (i - 1) * follower_phase_step + follower_phase_offset`` (1-based i),
+        which is DESIGN.md's paper disturbance for multipliers 1 and 2.
+    random_rms : (3,) m/s^2 or None
+        If given, add a band-limited random process per follower and axis with this RMS:
+        ``random_components`` sinusoids of equal amplitude ``rms sqrt(2/K)`` at
+        frequencies uniform in ``random_band`` (rad/s) and uniform phases, drawn from ``rng``.
+    rng : numpy.random.Generator
+        Required with ``random_rms``.
+    """
+    n = n_followers
+    index = np.arange(n, dtype=float)[:, None]
+    phi = index * np.asarray(follower_phase_step, float) + np.asarray(follower_phase_offset, float)
+    amps, freqs, phases = [], [], []
+    for amplitude, frequency, multiplier in sinusoids:
+        amps.append(np.broadcast_to(np.asarray(amplitude, float), (n, 3)))
+        freqs.append(np.broadcast_to(np.asarray(frequency, float), (n, 3)))
+        phases.append(multiplier * phi)
+    if random_rms is not None:
+        if rng is None:
+            raise ValueError("a random disturbance needs a seeded numpy Generator")
+        k = int(random_components)
+        lo, hi = random_band
+        rms = np.asarray(random_rms, float)
+        draws_w = rng.uniform(lo, hi, size=(n, k, 3))
+        draws_phi = rng.uniform(0.0, 2.0 * np.pi, size=(n, k, 3))
+        for ell in range(k):
+            amps.append(np.broadcast_to(rms * np.sqrt(2.0 / k), (n, 3)))
+            freqs.append(draws_w[:, ell])
+            phases.append(draws_phi[:, ell])
+    if not amps:
+        amps, freqs, phases = [np.zeros((n, 3))], [np.zeros((n, 3))], [np.zeros((n, 3))]
+    return SinusoidSum(
+        constant=np.broadcast_to(np.asarray(constant, float), (n, 3)).copy(),
+        amplitude=np.ascontiguousarray(np.stack(amps, axis=1)),
+        frequency=np.ascontiguousarray(np.stack(freqs, axis=1)),
+        phase=np.ascontiguousarray(np.stack(phases, axis=1)),
+    )
+
+
+@nb.njit(cache=True, fastmath=False)
+def disturbance_at(constant, amplitude, frequency, phase, i, t, out):
+    """Write Delta_i(t) (3,) into ``out``; the compiled twin of :meth:`SinusoidSum.evaluate`."""
+    for k in range(3):
+        acc = constant[i, k]
+        for ell in range(amplitude.shape[1]):
+            acc += amplitude[i, ell, k] * np.sin(frequency[i, ell, k] * t + phase[i, ell, k])
+        out[k] = acc
