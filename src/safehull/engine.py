@@ -1,0 +1,377 @@
+"""The compiled lock-step simulation loop (Sec. 4).
+
+Per plant step: every ``control_every`` steps each follower's controller runs once on
+the broadcast bus (zero-order hold in between); safety and input metrics are updated;
+a sample is logged every ``log_every`` steps; the plant advances by RK4 or Euler. The
+loop is one numba function over a range of steps, so the Python side only calls it
+once per chunk (for a progress bar) and nothing runs in Python per step.
+
+The engine knows blocks, not file formats: it takes a :class:`~safehull.scenario.Scenario`
+only in :func:`simulate`, to build the arrays.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES, safety_margin
+from .control.eso import eso_discretization
+from .control.follower import (
+    FAILED,
+    RELAXED,
+    ControllerParams,
+    follower_step,
+    make_scratch,
+)
+from .control.fto import FTO_MODES
+from .leaders import evaluate_leaders
+from .plant.disturbance import disturbance_at
+from .plant.translational import EULER, RK4, step_euler, step_rk4
+
+# Layout of the counters array filled in the loop.
+C_MIN_MARGIN = 0
+C_MIN_MARGIN_T = 1
+C_MIN_MARGIN_PAIR = 2
+C_COLLISION_STEPS = 3
+C_FIRST_COLLISION_T = 4
+C_MAX_INPUT_VIOLATION = 5
+C_QP_MODIFIED = 6
+C_QP_INFEASIBLE = 7
+C_QP_FAILED = 8
+C_MAX_SLACK = 9
+C_FOLLOWER_TICKS = 10
+C_MAX_ROWS = 11
+C_NONFINITE_T = 12
+N_COUNTERS = 13
+
+OK = 0
+NONFINITE = 1
+
+
+class SimState(NamedTuple):
+    """Mutable state carried between chunks (N followers)."""
+
+    x: np.ndarray  # (N, 3) true position, m
+    v: np.ndarray  # (N, 3) true velocity, m/s
+    eso: np.ndarray  # (N, 3, 3) ESO states per axis [x_hat, v_hat, Delta_hat]
+    vhat: np.ndarray  # (N, 3) FTO estimates, m/s
+    bus_x: np.ndarray  # (N, 3) broadcast positions of the current period
+    bus_v: np.ndarray  # (N, 3)
+    bus_vhat: np.ndarray  # (N, 3)
+    u: np.ndarray  # (N, 3) applied (held) command
+    u_nominal: np.ndarray  # (N, 3)
+    modified: np.ndarray  # (N,) bool, filter changed u_bar this period
+    infeasible: np.ndarray  # (N,) bool, QP infeasible this period
+    delta: np.ndarray  # (3, N, 3) Delta at t, t + dt/2, t + dt
+    counters: np.ndarray  # (N_COUNTERS,)
+    qp_modified: np.ndarray  # (N,) int64 periods with the command modified
+    qp_infeasible: np.ndarray  # (N,) int64 infeasible periods
+
+
+class SimLog(NamedTuple):
+    """Decimated time series."""
+
+    t: np.ndarray  # (T,)
+    x: np.ndarray  # (T, N, 3)
+    v: np.ndarray
+    u: np.ndarray
+    u_nominal: np.ndarray
+    delta_hat: np.ndarray
+    vhat: np.ndarray
+    margin: np.ndarray  # (T, P) pairwise safety margins
+    modified: np.ndarray  # (T, N) bool
+    infeasible: np.ndarray  # (T, N) bool
+
+
+class Disturbance(NamedTuple):
+    constant: np.ndarray
+    amplitude: np.ndarray
+    frequency: np.ndarray
+    phase: np.ndarray
+
+
+@nb.njit(cache=True)
+def _disturbances(dist, n, t, out):
+    for i in range(n):
+        disturbance_at(dist.constant, dist.amplitude, dist.frequency, dist.phase, i, t, out[i])
+
+
+@nb.njit(cache=True)
+def run_steps(
+    k_start, k_end, steps, dt, control_every, log_every, integrator, params, dist,
+    leader_p, leader_q, tick0, state, log, scratch, pair_i, pair_j,
+):
+    """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
+
+    Parameters
+    ----------
+    leader_p, leader_q : (K, M, 3) leaders at the control ticks of this chunk, the
+        first being tick ``tick0`` (tick = k // control_every)
+    state : SimState, log : SimLog, scratch : FollowerScratch
+    pair_i, pair_j : (P,) follower pairs for the metrics
+
+    Returns
+    -------
+    code : OK, or NONFINITE if a state or command stopped being finite
+    k : the step reached
+    """
+    n = state.x.shape[0]
+    c = state.counters
+    npairs = pair_i.shape[0]
+    shift = params.input_form == ACCELERATION
+    for k in range(k_start, k_end):
+        t = k * dt
+        if k % control_every == 0:
+            tick = k // control_every - tick0
+            for i in range(n):
+                for d in range(3):
+                    state.bus_x[i, d] = state.x[i, d]
+                    state.bus_v[i, d] = state.v[i, d]
+                    state.bus_vhat[i, d] = state.vhat[i, d]
+            worst_violation = 0.0
+            for i in range(n):
+                status, modified, slack, rows = follower_step(
+                    i, t, params, state.bus_x, state.bus_v, state.bus_vhat,
+                    leader_p[tick], leader_q[tick], state.eso, state.vhat, scratch,
+                    state.u[i], state.u_nominal[i],
+                )
+                for d in range(3):
+                    if not np.isfinite(state.u[i, d]):
+                        c[C_NONFINITE_T] = t
+                        return NONFINITE, k
+                state.modified[i] = modified
+                state.infeasible[i] = status != 0
+                c[C_FOLLOWER_TICKS] += 1
+                if modified:
+                    c[C_QP_MODIFIED] += 1
+                    state.qp_modified[i] += 1
+                if status == RELAXED:
+                    c[C_QP_INFEASIBLE] += 1
+                    state.qp_infeasible[i] += 1
+                elif status == FAILED:
+                    c[C_QP_FAILED] += 1
+                    state.qp_infeasible[i] += 1
+                c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
+                c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
+                for d in range(3):
+                    a = state.u[i, d] + (params.gravity[d] if shift else 0.0)
+                    worst_violation = max(worst_violation, abs(a) - params.alpha[i])
+            c[C_MAX_INPUT_VIOLATION] = max(c[C_MAX_INPUT_VIOLATION], worst_violation)
+
+        collided = False
+        for p in range(npairs):
+            margin = safety_margin(state.x[pair_i[p]], state.x[pair_j[p]], params.metric,
+                                   params.safe_distance)
+            if margin < c[C_MIN_MARGIN]:
+                c[C_MIN_MARGIN] = margin
+                c[C_MIN_MARGIN_T] = t
+                c[C_MIN_MARGIN_PAIR] = p
+            if margin < 0.0:
+                collided = True
+            if k % log_every == 0:
+                log.margin[k // log_every, p] = margin
+        if collided:
+            c[C_COLLISION_STEPS] += 1
+            if c[C_FIRST_COLLISION_T] < 0.0:
+                c[C_FIRST_COLLISION_T] = t
+
+        if k % log_every == 0:
+            s = k // log_every
+            log.t[s] = t
+            for i in range(n):
+                log.modified[s, i] = state.modified[i]
+                log.infeasible[s, i] = state.infeasible[i]
+                for d in range(3):
+                    log.x[s, i, d] = state.x[i, d]
+                    log.v[s, i, d] = state.v[i, d]
+                    log.u[s, i, d] = state.u[i, d]
+                    log.u_nominal[s, i, d] = state.u_nominal[i, d]
+                    log.delta_hat[s, i, d] = state.eso[i, d, 2]
+                    log.vhat[s, i, d] = state.vhat[i, d]
+
+        if k >= steps:
+            break
+        # Delta at t is Delta at t + dt of the previous step: evaluate two new points.
+        _disturbances(dist, n, t + 0.5 * dt, state.delta[1])
+        _disturbances(dist, n, t + dt, state.delta[2])
+        for i in range(n):
+            if integrator == RK4:
+                step_rk4(state.x[i], state.v[i], state.u[i], params.gravity, params.drag[i],
+                         state.delta[0, i], state.delta[1, i], state.delta[2, i], dt)
+            else:
+                step_euler(state.x[i], state.v[i], state.u[i], params.gravity,
+                           params.drag[i], state.delta[0, i], dt)
+            for d in range(3):
+                state.delta[0, i, d] = state.delta[2, i, d]
+                if not (np.isfinite(state.x[i, d]) and np.isfinite(state.v[i, d])):
+                    c[C_NONFINITE_T] = t + dt
+                    return NONFINITE, k + 1
+    return OK, k_end
+
+
+def controller_params(scenario) -> ControllerParams:
+    """The team's :class:`ControllerParams` from a scenario."""
+    cfg = scenario.config
+    graph = scenario.graph
+    phi, gamma = eso_discretization(scenario.eso_bandwidth, scenario.control_dt)
+    oc, sc = cfg.observers, cfg.safety
+    return ControllerParams(
+        adjacency_ff=np.ascontiguousarray(graph.follower_adjacency),
+        adjacency_fl=np.ascontiguousarray(graph.leader_adjacency),
+        degree=graph.adjacency[: graph.n_followers].sum(axis=1),
+        drag=np.ascontiguousarray(scenario.drag),
+        gravity=np.array([0.0, 0.0, -cfg.team.gravity]),
+        eso_phi=phi,
+        eso_gamma=gamma,
+        fto_k1=float(oc.fto_k1),
+        fto_k2=float(oc.fto_k2),
+        fto_exponent=float(oc.fto_exponent),
+        fto_mode=FTO_MODES[oc.fto_mode],
+        fto_boundary=float(oc.fto_boundary),
+        k3=float(cfg.nominal.k3),
+        k4=float(cfg.nominal.k4),
+        safety_enabled=bool(sc.enabled),
+        safe_distance=float(sc.safe_distance_m),
+        metric=scenario.metric.copy(),
+        gain_h=float(scenario.ecbf_gains[0]),
+        gain_hdot=float(scenario.ecbf_gains[1]),
+        alpha=scenario.alpha.astype(float).copy(),
+        input_form=INPUT_FORMS[sc.input_form],
+        margin_mode=MARGIN_MODES[sc.disturbance_margin],
+        disturbance_bound=float(scenario.disturbance_bound),
+        eso_error_bound=float(scenario.eso_error_bound),
+        eso_settle_time=float(scenario.eso_settle_time),
+        sensing_radius=float(sc.sensing_radius_m) if sc.sensing_radius_m else np.inf,
+        dt=float(scenario.control_dt),
+    )
+
+
+def initial_state(scenario) -> SimState:
+    """State at t = 0: ESO x_hat(0) = x(0), v_hat(0) = 0, Delta_hat(0) = 0 (DESIGN)."""
+    n = scenario.n_followers
+    eso = np.zeros((n, 3, 3))
+    eso[:, :, 0] = scenario.initial_position
+    delta = np.zeros((3, n, 3))
+    delta[0] = scenario.disturbance.evaluate(np.array([0.0]))[0]
+    counters = np.zeros(N_COUNTERS)
+    counters[C_MIN_MARGIN] = np.inf
+    counters[C_FIRST_COLLISION_T] = -1.0
+    counters[C_NONFINITE_T] = -1.0
+    return SimState(
+        x=scenario.initial_position.copy(),
+        v=scenario.initial_velocity.copy(),
+        eso=eso,
+        vhat=scenario.fto_initial.copy(),
+        bus_x=np.zeros((n, 3)),
+        bus_v=np.zeros((n, 3)),
+        bus_vhat=np.zeros((n, 3)),
+        u=np.zeros((n, 3)),
+        u_nominal=np.zeros((n, 3)),
+        modified=np.zeros(n, dtype=np.bool_),
+        infeasible=np.zeros(n, dtype=np.bool_),
+        delta=delta,
+        counters=counters,
+        qp_modified=np.zeros(n, dtype=np.int64),
+        qp_infeasible=np.zeros(n, dtype=np.int64),
+    )
+
+
+def empty_log(n_samples: int, n: int, n_pairs: int) -> SimLog:
+    shape = (n_samples, n, 3)
+    return SimLog(
+        t=np.zeros(n_samples),
+        x=np.zeros(shape), v=np.zeros(shape), u=np.zeros(shape), u_nominal=np.zeros(shape),
+        delta_hat=np.zeros(shape), vhat=np.zeros(shape),
+        margin=np.zeros((n_samples, max(n_pairs, 0))),
+        modified=np.zeros((n_samples, n), dtype=np.bool_),
+        infeasible=np.zeros((n_samples, n), dtype=np.bool_),
+    )
+
+
+class EngineRun(NamedTuple):
+    """What :func:`run_engine` returns."""
+
+    log: SimLog
+    state: SimState
+    code: int
+    steps_done: int
+    wall_time_s: float
+    compile_time_s: float
+    pairs: np.ndarray  # (P, 2) 0-based follower pairs
+
+
+def run_engine(
+    scenario,
+    chunks: int = 50,
+    progress: Callable[[float], None] | None = None,
+    on_compile: Callable[[], None] | None = None,
+) -> EngineRun:
+    """Run a scenario through the compiled loop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    chunks : int
+        The loop is called this many times (each a compiled range of steps), so that
+        ``progress(fraction)`` can report; Python does no per-step work.
+    on_compile : callable, optional
+        Called before the first (compiling) call when no compiled code is cached.
+
+    Returns
+    -------
+    EngineRun
+    """
+    from ._numba_cache import has_cached_engine
+
+    n = scenario.n_followers
+    steps = scenario.steps
+    ce, le = scenario.control_every, scenario.log_every
+    dt = scenario.config.time.dt_s
+    integrator = RK4 if scenario.config.time.integrator == "rk4" else EULER
+    params = controller_params(scenario)
+    d = scenario.disturbance
+    dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase)
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
+    pairs = pairs.reshape(-1, 2)
+    pair_i, pair_j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    state = initial_state(scenario)
+    log = empty_log(steps // le + 1, n, len(pairs))
+    scratch = make_scratch(n - 1)
+    m = scenario.graph.n_leaders
+
+    if on_compile is not None and not has_cached_engine():
+        on_compile()
+    empty = np.zeros((1, m, 3))
+    t0 = time.perf_counter()
+    run_steps(0, 0, steps, dt, ce, le, integrator, params, dist, empty, empty, 0, state, log,
+              scratch, pair_i, pair_j)
+    compile_time = time.perf_counter() - t0
+
+    bounds = np.linspace(0, steps + 1, max(1, chunks) + 1).round().astype(np.int64)
+    code, k_reached = OK, 0
+    wall = 0.0
+    for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
+        if k1 <= k0:
+            continue
+        tick_a, tick_b = k0 // ce, (k1 - 1) // ce
+        ticks = np.arange(tick_a, tick_b + 1) * ce * dt
+        t0 = time.perf_counter()
+        lp, lq, _ = evaluate_leaders(scenario.maneuver, ticks)
+        code, k_reached = run_steps(int(k0), int(k1), steps, dt, ce, le, integrator, params,
+                                    dist, lp, lq, int(tick_a), state, log, scratch, pair_i,
+                                    pair_j)
+        wall += time.perf_counter() - t0
+        if progress is not None:
+            progress(min(1.0, k1 / (steps + 1)))
+        if code != OK:
+            break
+    if code != OK:
+        kept = min(log.t.shape[0], (k_reached - 1) // le + 1 if k_reached > 0 else 0)
+        log = SimLog(*(arr[:kept] for arr in log))
+    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time,
+                     pairs)

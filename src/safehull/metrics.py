@@ -1,0 +1,141 @@
+"""Metrics of a run (names as in DESIGN.md, used in metrics.json, the CLI and sweeps).
+
+The loop itself counts what needs every step (safety margins, collisions, input
+violations, QP events); this module turns those counters and the logged series into
+the metrics dictionary.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import nnls
+
+from . import engine as E
+
+
+def containment_error(x: np.ndarray, x_desired: np.ndarray) -> np.ndarray:
+    """||x_i - x_id|| of (21), (T, N) in m."""
+    return np.linalg.norm(x - x_desired, axis=-1)
+
+
+def hull_distance(point: np.ndarray, vertices: np.ndarray) -> float:
+    """Euclidean distance from ``point`` (3,) to the convex hull of ``vertices`` (M, 3).
+
+    Solves min ||V^T lam - point|| over the simplex as a non-negative least-squares problem
+    with the affine constraint sum(lam) = 1 as a heavily weighted extra row.
+    """
+    scale = 1.0 + float(np.abs(vertices).max())
+    weight = 1e4 * scale
+    matrix = np.vstack([vertices.T, weight * np.ones(vertices.shape[0])])
+    target = np.concatenate([point, [weight]])
+    lam, _ = nnls(matrix, target)
+    lam /= lam.sum()
+    return float(np.linalg.norm(vertices.T @ lam - point))
+
+
+def settle_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float | None:
+    """First time after which ``error`` (T,) stays within ``tolerance``; None if never."""
+    above = np.nonzero(error > tolerance)[0]
+    if above.size == 0:
+        return 0.0
+    if above[-1] == error.size - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def _finite(value: float) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
+    """The metrics dictionary of a run.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    run : engine.EngineRun
+    series : dict with at least t, x, x_desired, vhat_desired, v_desired, delta, delta_hat
+    """
+    cfg = scenario.config
+    c = run.state.counters
+    t = series["t"]
+    n = scenario.n_followers
+    out: dict = {"scenario": scenario.name, "status": "ok" if run.code == E.OK else "diverged"}
+    if run.code != E.OK:
+        out["diverged_at_s"] = float(c[E.C_NONFINITE_T])
+
+    # Safety (7).
+    min_margin = _finite(c[E.C_MIN_MARGIN])
+    out["min_safety_margin_m"] = min_margin
+    if len(run.pairs) and min_margin is not None:
+        i, j = run.pairs[int(c[E.C_MIN_MARGIN_PAIR])]
+        out["min_safety_margin_pair"] = [int(i) + 1, int(j) + 1]
+        out["min_safety_margin_time_s"] = float(c[E.C_MIN_MARGIN_T])
+    out["collision_steps"] = int(c[E.C_COLLISION_STEPS])
+    out["first_collision_time_s"] = (
+        float(c[E.C_FIRST_COLLISION_T]) if c[E.C_FIRST_COLLISION_T] >= 0 else None)
+    out["max_input_violation"] = float(max(0.0, c[E.C_MAX_INPUT_VIOLATION]))
+    out["input_form"] = cfg.safety.input_form
+
+    # Containment (6), (21).
+    err = containment_error(series["x"], series["x_desired"])
+    out["containment_error_final_m"] = [float(e) for e in err[-1]] if len(err) else []
+    out["containment_error_final_max_m"] = float(err[-1].max()) if len(err) else None
+    tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if len(t) else np.zeros(0, bool)
+    rms_tail = np.sqrt(np.mean(err[tail] ** 2, axis=0)) if tail.any() else np.full(n, np.nan)
+    out["containment_error_rms_tail_m"] = [_finite(e) for e in rms_tail]
+    out["containment_error_rms_tail_max_m"] = _finite(float(np.max(rms_tail)))
+    transient = (cfg.metrics.transient_s if cfg.metrics.transient_s is not None
+                 else scenario.fto_bound)
+    out["transient_s"] = float(transient)
+    after = np.nonzero(t >= transient)[0]
+    if after.size:
+        pick = after[:: max(1, after.size // 2000)]
+        p = series["leader_p"]
+        worst = 0.0
+        for s in pick:
+            for i in range(n):
+                worst = max(worst, hull_distance(series["x"][s, i], p[s]))
+        out["hull_distance_max_m"] = worst
+    else:
+        out["hull_distance_max_m"] = None
+
+    # Observers (20), (34).
+    fto_err = np.linalg.norm(series["vhat_desired"] - series["v_desired"], axis=-1).max(axis=1)
+    out["fto_settle_time_s"] = settle_time(t, fto_err, cfg.observers.fto_settle_tolerance)
+    out["fto_settle_tolerance"] = cfg.observers.fto_settle_tolerance
+    out["fto_bound_s"] = scenario.fto_bound
+    eso_err = np.linalg.norm(series["delta_hat"] - series["delta"], axis=-1)
+    late = t >= scenario.eso_settle_time
+    out["eso_settle_time_s"] = scenario.eso_settle_time
+    out["eso_error_rms"] = _finite(float(np.sqrt(np.mean(eso_err[late] ** 2)))) if late.any() \
+        else None
+    out["eso_error_max_after_settle"] = _finite(float(eso_err[late].max())) if late.any() \
+        else None
+    out["eso_error_bound"] = scenario.eso_error_bound
+
+    # Filter.
+    ticks = max(1.0, c[E.C_FOLLOWER_TICKS])
+    out["qp_modified_fraction"] = float(c[E.C_QP_MODIFIED] / ticks)
+    out["qp_modified_fraction_per_follower"] = [
+        float(v / (ticks / n)) for v in run.state.qp_modified]
+    out["qp_infeasible_steps"] = int(c[E.C_QP_INFEASIBLE] + c[E.C_QP_FAILED])
+    out["qp_failed_steps"] = int(c[E.C_QP_FAILED])
+    out["qp_max_slack"] = float(c[E.C_MAX_SLACK])
+
+    # Bounds and constants the run relied on.
+    out["disturbance_bound"] = scenario.disturbance_bound
+    out["disturbance_rate_bound"] = scenario.disturbance_rate_bound
+    out["leader_accel_max"] = scenario.leader_accel_max
+    out["r_bar"] = cfg.leaders.r_bar
+
+    # Cost.
+    simulated = run.steps_done * cfg.time.dt_s
+    out["steps"] = int(run.steps_done)
+    out["simulated_time_s"] = simulated
+    out["wall_time_s"] = run.wall_time_s
+    out["compile_time_s"] = run.compile_time_s
+    out["realtime_factor"] = simulated / run.wall_time_s if run.wall_time_s > 0 else None
+    return out

@@ -1,0 +1,609 @@
+"""Scenario files: TOML -> validated :class:`Scenario`.
+
+This is the only module that knows the file format. Validation happens in two layers:
+pydantic checks keys, types and ranges (unknown keys, NaN/inf and wrong types are
+errors); :func:`build_scenario` then checks what only the whole scenario can tell (graph
+reachability, k2 > r_bar, a safe start, dt against the observers). Every problem becomes
+one line ``key: reason`` in a :class:`ScenarioError`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from annotated_types import Len
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .control.ecbf import downwash_metric, pole_placement_gains
+from .control.eso import eso_error_bound, eso_settling_time
+from .graph import ContainmentGraph, GraphError, containment_graph, fixed_time_bound
+from .leaders import (
+    LeaderManeuver,
+    Morph,
+    Move,
+    VelocityRamp,
+    Weave,
+    as_primitives,
+    maneuver_conflicts,
+    max_leader_acceleration,
+)
+from .plant.disturbance import SinusoidSum, sinusoid_sum
+
+Vec3 = Annotated[list[float], Len(3, 3)]
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+#: Largest omega * control_dt accepted: the sampled ESO needs its bandwidth well below
+#: the sample rate (about 30 samples per time constant).
+MAX_ESO_OMEGA_DT = 0.2
+
+
+class ScenarioError(ValueError):
+    """A scenario file is wrong. ``problems`` holds ``(key, reason)`` pairs."""
+
+    def __init__(self, problems: list[tuple[str, str]], source: str = "scenario"):
+        self.problems = problems
+        self.source = source
+        super().__init__("\n".join(f"{source}: {key}: {reason}" for key, reason in problems))
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+
+
+class TimeConfig(_Model):
+    """Horizon, steps and logging."""
+
+    horizon_s: Positive
+    dt_s: Positive = 1e-3
+    control_dt_s: Positive | None = None
+    integrator: Literal["rk4", "euler"] = "rk4"
+    log_dt_s: Positive = 0.01
+
+
+class TeamConfig(_Model):
+    """The followers and their translational model (2)."""
+
+    n_followers: Annotated[int, Field(ge=1)]
+    mass_kg: Positive = 0.3
+    gravity: Positive = 9.8
+    drag: Vec3 | list[Vec3] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    initial_position: list[Vec3]
+    initial_velocity: list[Vec3] | None = None
+
+
+class GraphConfig(_Model):
+    """Edges ``[from, to]`` or ``[from, to, weight]`` in the paper's 1-based numbering."""
+
+    edges: list[Annotated[list[float], Len(2, 3)]]
+    mirror_follower_edges: bool = True
+
+
+class MoveConfig(_Model):
+    kind: Literal["move"]
+    start: NonNegative
+    end: NonNegative
+    delta: Vec3
+
+
+class VelocityRampConfig(_Model):
+    kind: Literal["velocity_ramp"]
+    start: NonNegative
+    end: NonNegative
+    velocity: Vec3
+
+
+class WeaveConfig(_Model):
+    kind: Literal["weave"]
+    start: NonNegative
+    end: NonNegative
+    amplitude: Vec3
+    frequency: Positive
+    phase: float = 0.0
+    rise: Positive = 1.0
+    fall: Positive = 1.0
+
+
+class MorphConfig(_Model):
+    kind: Literal["morph"]
+    start: NonNegative
+    end: NonNegative
+    shape: list[Vec3]
+
+
+PrimitiveConfig = Annotated[
+    MoveConfig | VelocityRampConfig | WeaveConfig | MorphConfig, Field(discriminator="kind")
+]
+
+
+class LeadersConfig(_Model):
+    """Virtual leaders (5) as a maneuver script."""
+
+    r_bar: Positive
+    center: Vec3
+    shape: list[Vec3]
+    maneuver: list[PrimitiveConfig] = Field(default_factory=list)
+
+
+class SinusoidConfig(_Model):
+    amplitude: Vec3
+    frequency: Vec3
+    phase_multiplier: float = 1.0
+
+
+class RandomDisturbanceConfig(_Model):
+    rms: Vec3
+    band: Annotated[list[Positive], Len(2, 2)] = Field(default_factory=lambda: [0.1, 2.0])
+    components: Annotated[int, Field(ge=1, le=512)] = 16
+
+
+class DisturbanceConfig(_Model):
+    """Lumped disturbance Delta_i (2): constant + sinusoids + band-limited random."""
+
+    constant: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    follower_phase_step: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    follower_phase_offset: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    sinusoids: list[SinusoidConfig] = Field(default_factory=list)
+    random: RandomDisturbanceConfig | None = None
+
+
+class ObserversConfig(_Model):
+    """ESO (17) and FTO (24) settings."""
+
+    eso_bandwidth: Positive | Vec3 = 20.0
+    fto_k1: Positive = 1.0
+    fto_k2: Positive = 4.0
+    fto_exponent: Annotated[float, Field(gt=1)] = 2.0
+    fto_mode: Literal["sgn", "boundary_layer", "implicit"] = "sgn"
+    fto_boundary: Positive = 0.05
+    fto_initial: list[Vec3] | None = None
+    fto_settle_tolerance: Positive = 0.05
+
+
+class NominalConfig(_Model):
+    """Backstepping gains (39), (41) and the nu of Theorem 3.4 (42)."""
+
+    k3: Positive = 3.0
+    k4: Positive = 3.0
+    nu1: Positive = 1.0
+    nu2: Positive = 1.0
+
+
+class SafetyConfig(_Model):
+    """ECBF-QP safety filter (48)-(62)."""
+
+    enabled: bool = True
+    safe_distance_m: Positive = 2.0
+    downwash_scale: Annotated[float, Field(ge=1)] = 1.5
+    poles: Annotated[list[Annotated[float, Field(lt=0)]], Len(2, 2)] = Field(
+        default_factory=lambda: [-1.0, -2.0]
+    )
+    alpha: Positive | list[Positive] = 5.0
+    input_form: Literal["acceleration", "literal"] = "acceleration"
+    disturbance_margin: Literal["worst_case", "estimate"] = "worst_case"
+    disturbance_bound: NonNegative | None = None
+    sensing_radius_m: Positive | None = None
+
+
+class MetricsConfig(_Model):
+    transient_s: NonNegative | None = None
+
+
+class ScenarioConfig(_Model):
+    """A whole scenario file."""
+
+    name: str
+    description: str = ""
+    seed: Annotated[int, Field(ge=0)] = 0
+    time: TimeConfig
+    team: TeamConfig
+    graph: GraphConfig
+    leaders: LeadersConfig
+    disturbance: DisturbanceConfig = Field(default_factory=DisturbanceConfig)
+    observers: ObserversConfig = Field(default_factory=ObserversConfig)
+    nominal: NominalConfig = Field(default_factory=NominalConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario with everything derived from it.
+
+    Attributes
+    ----------
+    config : ScenarioConfig
+    text : str, the TOML source (stored with results)
+    graph : ContainmentGraph
+    maneuver : LeaderManeuver
+    disturbance : SinusoidSum
+    drag : (N, 3) rho_i
+    alpha : (N,) input bounds, m/s^2
+    eso_bandwidth : (N, 3) rad/s
+    ecbf_gains : (2,) K of (51)
+    metric : (3,) diag (Lambda^-1)^2
+    disturbance_bound : Delta_bar used by the filter, m/s^2
+    disturbance_rate_bound : Delta-dot-bar, m/s^3
+    eso_error_bound : zeta_1 (20), m/s^2;  eso_settle_time : T_1 (20), s
+    fto_bound : fixed-time bound T_2 (34), corrected, per axis, s
+    leader_accel_max : max ||r_j||_inf on a 1 ms grid, m/s^2
+    steps, control_every, log_every : int
+    """
+
+    config: ScenarioConfig
+    text: str
+    graph: ContainmentGraph
+    maneuver: LeaderManeuver
+    disturbance: SinusoidSum
+    drag: np.ndarray
+    alpha: np.ndarray
+    eso_bandwidth: np.ndarray
+    initial_position: np.ndarray
+    initial_velocity: np.ndarray
+    fto_initial: np.ndarray
+    ecbf_gains: np.ndarray
+    metric: np.ndarray
+    disturbance_bound: float
+    disturbance_rate_bound: float
+    eso_error_bound: float
+    eso_settle_time: float
+    fto_bound: float
+    leader_accel_max: float
+    steps: int
+    control_every: int
+    log_every: int
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    @property
+    def n_followers(self) -> int:
+        return self.config.team.n_followers
+
+    @property
+    def control_dt(self) -> float:
+        return self.config.time.dt_s * self.control_every
+
+
+def _format_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("move", "velocity_ramp", "weave", "morph", "float", "list[float]",
+                      "list[list[float]]", "list[constrained-float]"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def _pydantic_problems(err: ValidationError) -> list[tuple[str, str]]:
+    problems: dict[str, str] = {}
+    for item in err.errors():
+        key = _format_loc(tuple(item["loc"]))
+        if item["type"] == "extra_forbidden":
+            reason = "unknown key"
+        elif item["type"] == "missing":
+            reason = "required key is missing"
+        else:
+            value = item.get("input")
+            shown = json.dumps(value) if isinstance(value, int | float | str | bool) else None
+            if isinstance(value, float) and not math.isfinite(value):
+                shown = str(value)
+            reason = item["msg"] + (f" (got {shown})" if shown is not None else "")
+        # Unions report once per member; keep the first reason per key.
+        problems.setdefault(key, reason)
+    return list(problems.items())
+
+
+def _per_follower(value, n: int, key: str, problems, width: int | None = None) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if width is None:
+        if arr.ndim == 0:
+            return np.full(n, float(arr))
+        if arr.shape != (n,):
+            problems.append((key, f"needs one value or {n} (one per follower), got {arr.size}"))
+            return np.full(n, float(arr.flat[0]) if arr.size else 1.0)
+        return arr
+    if arr.ndim == 1:
+        return np.tile(arr, (n, 1))
+    if arr.shape != (n, width):
+        problems.append((key, f"needs one entry or {n} (one per follower), got {arr.shape[0]}"))
+        return np.tile(arr[0], (n, 1))
+    return arr
+
+
+def _maneuver(cfg: LeadersConfig) -> LeaderManeuver:
+    prims = []
+    for p in cfg.maneuver:
+        if isinstance(p, MoveConfig):
+            prims.append(Move(p.start, p.end, tuple(p.delta)))
+        elif isinstance(p, VelocityRampConfig):
+            prims.append(VelocityRamp(p.start, p.end, tuple(p.velocity)))
+        elif isinstance(p, WeaveConfig):
+            prims.append(Weave(p.start, p.end, tuple(p.amplitude), p.frequency, p.phase,
+                               p.rise, p.fall))
+        else:
+            prims.append(Morph(p.start, p.end, tuple(tuple(o) for o in p.shape)))
+    # Keep the file order for error messages: conflicts refer to maneuver[k] indices.
+    return LeaderManeuver(tuple(cfg.center), tuple(tuple(o) for o in cfg.shape), tuple(prims))
+
+
+def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenario") -> Scenario:
+    """Check a parsed config as a whole and derive everything the engine needs.
+
+    Raises
+    ------
+    ScenarioError
+        Listing every problem found, one ``(key, reason)`` each.
+    """
+    problems: list[tuple[str, str]] = []
+    cfg = config
+    n = cfg.team.n_followers
+    m = len(cfg.leaders.shape)
+    if m < 1:
+        problems.append(("leaders.shape", "at least one leader offset is needed"))
+    positions = np.asarray(cfg.team.initial_position, float)
+    if positions.shape != (n, 3):
+        problems.append(("team.initial_position",
+                         f"needs {n} positions (team.n_followers), got {len(positions)}"))
+        positions = np.zeros((n, 3))
+    velocities = np.zeros((n, 3))
+    if cfg.team.initial_velocity is not None:
+        velocities = np.asarray(cfg.team.initial_velocity, float)
+        if velocities.shape != (n, 3):
+            problems.append(("team.initial_velocity", f"needs {n} velocities"))
+            velocities = np.zeros((n, 3))
+    drag = _per_follower(cfg.team.drag, n, "team.drag", problems, width=3)
+    alpha = _per_follower(cfg.safety.alpha, n, "safety.alpha", problems)
+    omega = np.broadcast_to(np.asarray(cfg.observers.eso_bandwidth, float), (n, 3)).copy()
+
+    # Time grid.
+    tc = cfg.time
+    steps = round(tc.horizon_s / tc.dt_s)
+    if abs(steps * tc.dt_s - tc.horizon_s) > 1e-9 * tc.horizon_s:
+        problems.append(("time.horizon_s", f"must be a whole number of dt_s = {tc.dt_s}"))
+    control_dt = tc.control_dt_s if tc.control_dt_s is not None else tc.dt_s
+    control_every = max(1, round(control_dt / tc.dt_s))
+    if abs(control_every * tc.dt_s - control_dt) > 1e-9 * control_dt:
+        problems.append(("time.control_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
+    log_every = max(1, round(tc.log_dt_s / tc.dt_s))
+    if abs(log_every * tc.dt_s - tc.log_dt_s) > 1e-9 * tc.log_dt_s:
+        problems.append(("time.log_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
+    if log_every % control_every:
+        problems.append(("time.log_dt_s", (
+            f"must be a whole multiple of control_dt_s = {control_dt} (logged commands are "
+            "those of a control sample)")))
+    if steps < 1:
+        problems.append(("time.horizon_s", "shorter than one step"))
+
+    # Graph (Sec. 2.5).
+    graph = None
+    try:
+        graph = containment_graph(n, m, cfg.graph.edges, cfg.graph.mirror_follower_edges)
+    except GraphError as exc:
+        problems.append(("graph.edges", str(exc)))
+
+    # Leaders (5).
+    maneuver = _maneuver(cfg.leaders)
+    conflicts = maneuver_conflicts(maneuver)
+    for text_problem in conflicts:
+        key, _, reason = text_problem.partition(": ")
+        problems.append((f"leaders.{key}", reason))
+    r_max = 0.0
+    if not conflicts and m >= 1:
+        maneuver = LeaderManeuver(maneuver.center, maneuver.shape, as_primitives(
+            maneuver.primitives))
+        r_max, r_t, r_j = max_leader_acceleration(maneuver, tc.horizon_s)
+        if r_max > cfg.leaders.r_bar:
+            problems.append(("leaders.r_bar", (
+                f"leader {n + r_j + 1} accelerates at ||r||_inf = {r_max:.3f} m/s^2 "
+                f"(t = {r_t:.2f} s) > r_bar = {cfg.leaders.r_bar}; slow the maneuver or raise "
+                "r_bar (and observers.fto_k2)")))
+
+    # Observers.
+    oc = cfg.observers
+    if oc.fto_k2 <= cfg.leaders.r_bar:
+        problems.append(("observers.fto_k2", (
+            f"= {oc.fto_k2} must exceed leaders.r_bar = {cfg.leaders.r_bar} (Theorem 3.2)")))
+    omega_dt = float(omega.max()) * control_dt
+    if omega_dt > MAX_ESO_OMEGA_DT:
+        problems.append(("observers.eso_bandwidth", (
+            f"omega * control_dt = {omega_dt:.3g} > {MAX_ESO_OMEGA_DT}: the control rate is "
+            "too slow for this ESO bandwidth; lower omega or time.control_dt_s")))
+    fto_initial = np.zeros((n, 3))
+    if oc.fto_initial is not None:
+        fto_initial = np.asarray(oc.fto_initial, float)
+        if fto_initial.shape != (n, 3):
+            problems.append(("observers.fto_initial", f"needs {n} velocities"))
+            fto_initial = np.zeros((n, 3))
+    if graph is not None and m >= 1 and not conflicts:
+        _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems)
+
+    # Nominal gains (42).
+    nc = cfg.nominal
+    if nc.k3 <= nc.nu1 / 2:
+        problems.append(("nominal.k3", f"= {nc.k3} must exceed nu1/2 = {nc.nu1 / 2} (42)"))
+    if nc.k4 <= nc.nu2 / 2:
+        problems.append(("nominal.k4", f"= {nc.k4} must exceed nu2/2 = {nc.nu2 / 2} (42)"))
+
+    # Safety.
+    sc = cfg.safety
+    metric = downwash_metric(sc.downwash_scale)
+    gains = pole_placement_gains(sc.poles)
+    if sc.enabled:
+        for i in range(n):
+            for j in range(i + 1, n):
+                d = float(np.sqrt(np.sum(metric * (positions[i] - positions[j]) ** 2)))
+                if d < sc.safe_distance_m:
+                    problems.append(("team.initial_position", (
+                        f"followers {i + 1} and {j + 1} start inside the unsafe set: "
+                        f"||Lambda^-1 x_ij|| = {d:.3f} m < D_s = {sc.safe_distance_m} m; the "
+                        "ECBF guarantee needs a safe start (Lemma 2.5)")))
+        if sc.input_form == "literal" and np.any(alpha < cfg.team.gravity):
+            problems.append(("safety.alpha", (
+                f"with input_form = 'literal' the bound ||u||_inf <= alpha needs alpha >= g "
+                f"= {cfg.team.gravity} to hover (u_z carries gravity, DESIGN erratum 5)")))
+
+    rng = np.random.default_rng(cfg.seed)
+    dc = cfg.disturbance
+    disturbance = sinusoid_sum(
+        n,
+        constant=dc.constant,
+        sinusoids=[(s.amplitude, s.frequency, s.phase_multiplier) for s in dc.sinusoids],
+        follower_phase_step=dc.follower_phase_step,
+        follower_phase_offset=dc.follower_phase_offset,
+        random_rms=None if dc.random is None else dc.random.rms,
+        random_band=(0.1, 2.0) if dc.random is None else tuple(dc.random.band),
+        random_components=16 if dc.random is None else dc.random.components,
+        rng=rng,
+    )
+    if dc.random is not None and dc.random.band[1] <= dc.random.band[0]:
+        problems.append(("disturbance.random.band", "needs [low, high] with low < high"))
+    delta_bar = disturbance.bound()
+    delta_rate_bar = disturbance.rate_bound()
+    used_bound = delta_bar if sc.disturbance_bound is None else sc.disturbance_bound
+
+    if problems:
+        raise ScenarioError(problems, source)
+    assert graph is not None
+    omega_min = float(omega.min())
+    return Scenario(
+        config=cfg,
+        text=text,
+        graph=graph,
+        maneuver=maneuver,
+        disturbance=disturbance,
+        drag=drag,
+        alpha=alpha,
+        eso_bandwidth=omega,
+        initial_position=positions,
+        initial_velocity=velocities,
+        fto_initial=fto_initial,
+        ecbf_gains=gains,
+        metric=metric,
+        disturbance_bound=float(used_bound),
+        disturbance_rate_bound=delta_rate_bar,
+        eso_error_bound=eso_error_bound(delta_rate_bar, omega_min),
+        eso_settle_time=eso_settling_time(omega_min),
+        fto_bound=fixed_time_bound(graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent,
+                                   cfg.leaders.r_bar),
+        leader_accel_max=r_max,
+        steps=int(steps),
+        control_every=int(control_every),
+        log_every=int(log_every),
+    )
+
+
+def _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> None:
+    """Erratum 10: explicit Euler of k1 sig^a(e) needs a k1 lambda_max |e|^(a-1) dt < 1.
+
+    |e| is bounded through the FTO's Lyapunov function (26): V_1 does not grow, so
+    ||e|| <= lambda_max sqrt(lambda_max / lambda_min) ||v_tilde_d(0)|| per axis.
+    """
+    from .leaders import evaluate_leaders
+
+    oc = cfg.observers
+    _, q0, _ = evaluate_leaders(maneuver, np.array([0.0]))
+    v_d0 = graph.weights @ q0[0]
+    error0 = fto_initial - v_d0
+    bound = graph.lambda_max * np.sqrt(graph.lambda_max / graph.lambda_min) * float(
+        np.linalg.norm(error0, axis=0).max())
+    bound = max(bound, float(np.abs(graph.t1 @ fto_initial + graph.t2 @ q0[0]).max()))
+    gain = oc.fto_exponent * oc.fto_k1 * graph.lambda_max * bound ** (oc.fto_exponent - 1.0)
+    if gain * control_dt >= 1.0:
+        problems.append(("time.control_dt_s", (
+            f"too coarse for the FTO: a k1 lambda_max |e|^(a-1) dt = {gain * control_dt:.3g} "
+            f">= 1 with the initial observer error |e| <= {bound:.3g} m/s; explicit Euler of "
+            "(24) would diverge (DESIGN erratum 10). Use a smaller control_dt_s, a smaller "
+            "fto_k1, or start observers.fto_initial closer to the leaders' velocity")))
+
+
+def set_override(data: dict, dotted: str, value: Any) -> None:
+    """Set ``data['a']['b'] = value`` for ``dotted = 'a.b'`` (creating tables)."""
+    parts = dotted.split(".")
+    node = data
+    for part in parts[:-1]:
+        nxt = node.get(part)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            node[part] = nxt
+        node = nxt
+    node[parts[-1]] = value
+
+
+def shipped_scenarios() -> dict[str, str]:
+    """Names and descriptions of the scenarios shipped with safehull."""
+    out = {}
+    for item in sorted(resources.files("safehull.scenarios").iterdir(), key=lambda p: p.name):
+        if item.name.endswith(".toml"):
+            data = tomllib.loads(item.read_text())
+            out[item.name[:-5]] = str(data.get("description", "")).strip()
+    return out
+
+
+def _read_source(path_or_name: str | Path) -> tuple[str, str]:
+    path = Path(path_or_name)
+    if path.is_file():
+        return path.read_text(), str(path)
+    name = str(path_or_name)
+    name = name[:-5] if name.endswith(".toml") else name
+    res = resources.files("safehull.scenarios").joinpath(f"{name}.toml")
+    if res.is_file():
+        return res.read_text(), name
+    known = ", ".join(shipped_scenarios())
+    raise ScenarioError([("(file)", f"no file or shipped scenario named '{path_or_name}' "
+                                    f"(shipped: {known})")], str(path_or_name))
+
+
+def parse_scenario(text: str, source: str = "scenario",
+                   overrides: dict[str, Any] | None = None) -> Scenario:
+    """Parse and validate TOML text (see :func:`load_scenario`)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([("(file)", f"invalid TOML: {exc}")], source) from None
+    for key, value in (overrides or {}).items():
+        set_override(data, key, value)
+    try:
+        config = ScenarioConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_pydantic_problems(exc), source) from None
+    return build_scenario(config, text, source)
+
+
+def load_scenario(path_or_name: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a scenario from a TOML file or by the name of a shipped one.
+
+    Parameters
+    ----------
+    path_or_name : str or Path
+        A path to a ``.toml`` file, or a shipped name such as ``"paper-ecbf"``.
+    overrides : dict, optional
+        Dotted keys to replace before validation, e.g. ``{"time.horizon_s": 10.0}``.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        One ``key: reason`` line per problem.
+    """
+    text, source = _read_source(path_or_name)
+    return parse_scenario(text, source, overrides)
+
+
+def scenario_schema() -> dict:
+    """JSON schema of the scenario file format."""
+    return ScenarioConfig.model_json_schema()
