@@ -29,7 +29,7 @@ from .control.follower import (
     make_scratch,
 )
 from .control.fto import FTO_MODES
-from .leaders import evaluate_leaders
+from .leaders import leader_table, leaders_at
 from .plant.disturbance import disturbance_at
 from .plant.translational import EULER, RK4, step_euler, step_rk4
 
@@ -71,6 +71,9 @@ class SimState(NamedTuple):
     counters: np.ndarray  # (N_COUNTERS,)
     qp_modified: np.ndarray  # (N,) int64 periods with the command modified
     qp_infeasible: np.ndarray  # (N,) int64 infeasible periods
+    leader_p: np.ndarray  # (M, 3) leaders at the current control sample
+    leader_q: np.ndarray
+    leader_r: np.ndarray
 
 
 class SimLog(NamedTuple):
@@ -95,23 +98,26 @@ class Disturbance(NamedTuple):
     phase: np.ndarray
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _disturbances(dist, n, t, out):
     for i in range(n):
         disturbance_at(dist.constant, dist.amplitude, dist.frequency, dist.phase, i, t, out[i])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def run_steps(
     k_start, k_end, steps, dt, control_every, log_every, integrator, params, dist,
-    leader_p, leader_q, tick0, state, log, scratch, pair_i, pair_j,
+    leaders, state, log, scratch, pair_i, pair_j,
 ):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
 
+    Compiled without numba's reference counting (``_nrt=False``): nothing in the loop
+    allocates, every block is inlined, and the atomic refcount traffic on the arrays of
+    the parameter tuples would otherwise cost more than the whole control law.
+
     Parameters
     ----------
-    leader_p, leader_q : (K, M, 3) leaders at the control ticks of this chunk, the
-        first being tick ``tick0`` (tick = k // control_every)
+    leaders : LeaderTable, evaluated at each control sample
     state : SimState, log : SimLog, scratch : FollowerScratch
     pair_i, pair_j : (P,) follower pairs for the metrics
 
@@ -127,7 +133,7 @@ def run_steps(
     for k in range(k_start, k_end):
         t = k * dt
         if k % control_every == 0:
-            tick = k // control_every - tick0
+            leaders_at(leaders, t, state.leader_p, state.leader_q, state.leader_r)
             for i in range(n):
                 for d in range(3):
                     state.bus_x[i, d] = state.x[i, d]
@@ -137,7 +143,7 @@ def run_steps(
             for i in range(n):
                 status, modified, slack, rows = follower_step(
                     i, t, params, state.bus_x, state.bus_v, state.bus_vhat,
-                    leader_p[tick], leader_q[tick], state.eso, state.vhat, scratch,
+                    state.leader_p, state.leader_q, state.eso, state.vhat, scratch,
                     state.u[i], state.u_nominal[i],
                 )
                 for d in range(3):
@@ -254,6 +260,7 @@ def controller_params(scenario) -> ControllerParams:
 def initial_state(scenario) -> SimState:
     """State at t = 0: ESO x_hat(0) = x(0), v_hat(0) = 0, Delta_hat(0) = 0 (DESIGN)."""
     n = scenario.n_followers
+    m = scenario.graph.n_leaders
     eso = np.zeros((n, 3, 3))
     eso[:, :, 0] = scenario.initial_position
     delta = np.zeros((3, n, 3))
@@ -278,6 +285,9 @@ def initial_state(scenario) -> SimState:
         counters=counters,
         qp_modified=np.zeros(n, dtype=np.int64),
         qp_infeasible=np.zeros(n, dtype=np.int64),
+        leader_p=np.zeros((m, 3)),
+        leader_q=np.zeros((m, 3)),
+        leader_r=np.zeros((m, 3)),
     )
 
 
@@ -342,13 +352,12 @@ def run_engine(
     state = initial_state(scenario)
     log = empty_log(steps // le + 1, n, len(pairs))
     scratch = make_scratch(n - 1)
-    m = scenario.graph.n_leaders
+    leaders = leader_table(scenario.maneuver)
 
     if on_compile is not None and not has_cached_engine():
         on_compile()
-    empty = np.zeros((1, m, 3))
     t0 = time.perf_counter()
-    run_steps(0, 0, steps, dt, ce, le, integrator, params, dist, empty, empty, 0, state, log,
+    run_steps(0, 0, steps, dt, ce, le, integrator, params, dist, leaders, state, log,
               scratch, pair_i, pair_j)
     compile_time = time.perf_counter() - t0
 
@@ -358,13 +367,9 @@ def run_engine(
     for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
         if k1 <= k0:
             continue
-        tick_a, tick_b = k0 // ce, (k1 - 1) // ce
-        ticks = np.arange(tick_a, tick_b + 1) * ce * dt
         t0 = time.perf_counter()
-        lp, lq, _ = evaluate_leaders(scenario.maneuver, ticks)
         code, k_reached = run_steps(int(k0), int(k1), steps, dt, ce, le, integrator, params,
-                                    dist, lp, lq, int(tick_a), state, log, scratch, pair_i,
-                                    pair_j)
+                                    dist, leaders, state, log, scratch, pair_i, pair_j)
         wall += time.perf_counter() - t0
         if progress is not None:
             progress(min(1.0, k1 / (steps + 1)))

@@ -14,29 +14,30 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 
 
-def smoothstep(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Quintic smoothstep on [0, 1] and its integral and first two derivatives.
-
-    Parameters
-    ----------
-    tau : ndarray
-        Normalized time; values outside [0, 1] are clipped.
+@nb.njit(cache=True, inline="always")
+def smoothstep(tau):
+    """Quintic smoothstep s(tau) = tau^3 (10 - 15 tau + 6 tau^2) on [0, 1], clipped outside.
 
     Returns
     -------
-    integral, value, first, second : ndarray
-        ``int_0^tau s``, ``s``, ``ds/dtau`` and ``d2s/dtau2``.
+    integral, value, first, second : float
+        ``int_0^tau s`` (continued linearly past 1), ``s``, ``ds/dtau``, ``d2s/dtau2``.
     """
-    x = np.clip(tau, 0.0, 1.0)
-    inside = (tau > 0.0) & (tau < 1.0)
-    value = x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
-    integral = x**4 * (2.5 - 3.0 * x + x**2) + np.where(tau > 1.0, tau - 1.0, 0.0)
-    first = np.where(inside, 30.0 * x**2 * (1.0 - x) ** 2, 0.0)
-    second = np.where(inside, 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x), 0.0)
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return tau - 0.5, 1.0, 0.0, 0.0
+    x = tau
+    integral = x**4 * (2.5 - 3.0 * x + x * x)
+    value = x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
+    first = 30.0 * x * x * (1.0 - x) ** 2
+    second = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x)
     return integral, value, first, second
 
 
@@ -133,19 +134,144 @@ def maneuver_conflicts(maneuver: LeaderManeuver) -> list[str]:
     return problems
 
 
-def _window(t: np.ndarray, start: float, end: float):
-    length = end - start
-    integral, value, first, second = smoothstep((t - start) / length)
-    return length, integral, value, first, second
+MOVE, VELOCITY_RAMP, WEAVE, MORPH = 0, 1, 2, 3
 
 
-def _weave_envelope(t: np.ndarray, prim: Weave):
-    _, _, up, up1, up2 = _window(t, prim.start, prim.start + prim.rise)
-    _, _, down, down1, down2 = _window(t, prim.end - prim.fall, prim.end)
-    w = up - down
-    w1 = up1 / prim.rise - down1 / prim.fall
-    w2 = up2 / prim.rise**2 - down2 / prim.fall**2
-    return w, w1, w2
+class LeaderTable(NamedTuple):
+    """A maneuver as arrays for compiled evaluation (P primitives, M leaders).
+
+    kinds (P,) int64; window (P, 4) start, end, rise, fall (s); vec (P, 3) the move's
+    delta, the ramp's velocity change or the weave's amplitude; wave (P, 2) weave
+    frequency (rad/s) and phase; dshape (P, M, 3) the morph's offset change;
+    center (3,) and shape (M, 3) at t = 0.
+    """
+
+    kinds: np.ndarray
+    window: np.ndarray
+    vec: np.ndarray
+    wave: np.ndarray
+    dshape: np.ndarray
+    center: np.ndarray
+    shape: np.ndarray
+
+
+def leader_table(maneuver: LeaderManeuver) -> LeaderTable:
+    """Compile a maneuver into a :class:`LeaderTable` (targets chained in start order)."""
+    prims = as_primitives(maneuver.primitives)
+    m = maneuver.n_leaders
+    count = len(prims)
+    kinds = np.zeros(count, dtype=np.int64)
+    window = np.zeros((count, 4))
+    vec = np.zeros((count, 3))
+    wave = np.zeros((count, 2))
+    dshape = np.zeros((count, m, 3))
+    cruise = np.zeros(3)
+    shape = np.asarray(maneuver.shape, float)
+    for k, prim in enumerate(prims):
+        window[k, :2] = prim.start, prim.end
+        if isinstance(prim, Move):
+            kinds[k] = MOVE
+            vec[k] = prim.delta
+        elif isinstance(prim, VelocityRamp):
+            kinds[k] = VELOCITY_RAMP
+            target = np.asarray(prim.velocity, float)
+            vec[k] = target - cruise
+            cruise = target
+        elif isinstance(prim, Weave):
+            kinds[k] = WEAVE
+            window[k, 2:] = prim.rise, prim.fall
+            vec[k] = prim.amplitude
+            wave[k] = prim.frequency, prim.phase
+        elif isinstance(prim, Morph):
+            kinds[k] = MORPH
+            target = np.asarray(prim.shape, float)
+            dshape[k] = target - shape
+            shape = target
+        else:  # pragma: no cover - the union is closed
+            raise TypeError(f"unknown primitive {prim!r}")
+    initial_shape = np.array(maneuver.shape, dtype=float).reshape(m, 3)
+    return LeaderTable(kinds, window, vec, wave, dshape,
+                       np.asarray(maneuver.center, float).copy(), initial_shape)
+
+
+@nb.njit(cache=True, inline="always")
+def leaders_at(table, t, p, q, r):
+    """Leader positions, velocities and accelerations (5) at time t, written in place.
+
+    Parameters
+    ----------
+    table : LeaderTable
+    t : float, s
+    p, q, r : (M, 3) outputs, m, m/s, m/s^2
+    """
+    m = table.shape.shape[0]
+    cp0, cp1, cp2 = table.center[0], table.center[1], table.center[2]
+    cv0 = cv1 = cv2 = 0.0
+    ca0 = ca1 = ca2 = 0.0
+    for j in range(m):
+        for d in range(3):
+            p[j, d] = table.shape[j, d]
+            q[j, d] = 0.0
+            r[j, d] = 0.0
+    for k in range(table.kinds.shape[0]):
+        start, end = table.window[k, 0], table.window[k, 1]
+        if t <= start:
+            continue
+        kind = table.kinds[k]
+        length = end - start
+        integral, value, first, second = smoothstep((t - start) / length)
+        if kind == MORPH:
+            for j in range(m):
+                for d in range(3):
+                    ds = table.dshape[k, j, d]
+                    p[j, d] += value * ds
+                    q[j, d] += first / length * ds
+                    r[j, d] += second / length**2 * ds
+            continue
+        if kind == MOVE:
+            cx, cv, ca = value, first / length, second / length**2
+        elif kind == VELOCITY_RAMP:
+            cx, cv, ca = length * integral, value, first / length
+        else:  # WEAVE: w(t) sin(f (t - start) + phase), w up over rise, down over fall
+            if t >= end:
+                continue
+            rise, fall = table.window[k, 2], table.window[k, 3]
+            _, up, up1, up2 = smoothstep((t - start) / rise)
+            _, down, down1, down2 = smoothstep((t - (end - fall)) / fall)
+            w = up - down
+            w1 = up1 / rise - down1 / fall
+            w2 = up2 / rise**2 - down2 / fall**2
+            freq = table.wave[k, 0]
+            arg = freq * (t - start) + table.wave[k, 1]
+            sn, cs = np.sin(arg), np.cos(arg)
+            cx = w * sn
+            cv = w1 * sn + w * freq * cs
+            ca = w2 * sn + 2.0 * w1 * freq * cs - w * freq * freq * sn
+        cp0 += cx * table.vec[k, 0]
+        cp1 += cx * table.vec[k, 1]
+        cp2 += cx * table.vec[k, 2]
+        cv0 += cv * table.vec[k, 0]
+        cv1 += cv * table.vec[k, 1]
+        cv2 += cv * table.vec[k, 2]
+        ca0 += ca * table.vec[k, 0]
+        ca1 += ca * table.vec[k, 1]
+        ca2 += ca * table.vec[k, 2]
+    for j in range(m):
+        p[j, 0] += cp0
+        p[j, 1] += cp1
+        p[j, 2] += cp2
+        q[j, 0] += cv0
+        q[j, 1] += cv1
+        q[j, 2] += cv2
+        r[j, 0] += ca0
+        r[j, 1] += ca1
+        r[j, 2] += ca2
+
+
+@nb.njit(cache=True)
+def _leader_series(table, t, p, q, r):
+    for s in range(t.shape[0]):
+        leaders_at(table, t[s], p[s], q[s], r[s])
 
 
 def evaluate_leaders(
@@ -163,52 +289,10 @@ def evaluate_leaders(
     p, q, r : (T, M, 3) ndarray
         Position (m), velocity (m/s) and acceleration (m/s^2) of each leader.
     """
-    t = np.asarray(t, dtype=float)
-    center = np.broadcast_to(np.asarray(maneuver.center, float), (t.size, 3)).copy()
-    center_v = np.zeros((t.size, 3))
-    center_a = np.zeros((t.size, 3))
-    offset = np.broadcast_to(np.asarray(maneuver.shape, float), (t.size, maneuver.n_leaders, 3))
-    offset = offset.copy()
-    offset_v = np.zeros_like(offset)
-    offset_a = np.zeros_like(offset)
-
-    cruise = np.zeros(3)
-    shape = np.asarray(maneuver.shape, float)
-    for prim in sorted(maneuver.primitives, key=lambda p: p.start):
-        length, integral, value, first, second = _window(t, prim.start, prim.end)
-        if isinstance(prim, Move):
-            delta = np.asarray(prim.delta, float)
-            center += value[:, None] * delta
-            center_v += (first / length)[:, None] * delta
-            center_a += (second / length**2)[:, None] * delta
-        elif isinstance(prim, VelocityRamp):
-            target = np.asarray(prim.velocity, float)
-            dv = target - cruise
-            cruise = target
-            center += (length * integral)[:, None] * dv
-            center_v += value[:, None] * dv
-            center_a += (first / length)[:, None] * dv
-        elif isinstance(prim, Weave):
-            amp = np.asarray(prim.amplitude, float)
-            w, w1, w2 = _weave_envelope(t, prim)
-            arg = prim.frequency * (t - prim.start) + prim.phase
-            g, g1 = np.sin(arg), prim.frequency * np.cos(arg)
-            g2 = -(prim.frequency**2) * g
-            center += (w * g)[:, None] * amp
-            center_v += (w1 * g + w * g1)[:, None] * amp
-            center_a += (w2 * g + 2.0 * w1 * g1 + w * g2)[:, None] * amp
-        elif isinstance(prim, Morph):
-            target = np.asarray(prim.shape, float)
-            dshape = target - shape
-            shape = target
-            offset += value[:, None, None] * dshape
-            offset_v += (first / length)[:, None, None] * dshape
-            offset_a += (second / length**2)[:, None, None] * dshape
-        else:  # pragma: no cover - the union above is closed
-            raise TypeError(f"unknown primitive {prim!r}")
-    p = center[:, None, :] + offset
-    q = center_v[:, None, :] + offset_v
-    r = center_a[:, None, :] + offset_a
+    t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
+    shape = (t.size, maneuver.n_leaders, 3)
+    p, q, r = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    _leader_series(leader_table(maneuver), t, p, q, r)
     return p, q, r
 
 

@@ -40,7 +40,7 @@ def downwash_metric(scale: float) -> np.ndarray:
     return np.array([1.0, 1.0, 1.0 / scale**2])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def barrier(x_i, x_j, metric, safe_distance):
     """h_ij = x_ij^T (Lambda^-1)^2 x_ij - D_s^2 of (48), x_ij = x_i - x_j.
 
@@ -52,7 +52,7 @@ def barrier(x_i, x_j, metric, safe_distance):
     return s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def barrier_rate(x_i, x_j, v_i, v_j, metric):
     """dh_ij/dt = 2 x_ij^T (Lambda^-1)^2 v_ij of (53)."""
     s = 0.0
@@ -61,7 +61,7 @@ def barrier_rate(x_i, x_j, v_i, v_j, metric):
     return 2.0 * s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def barrier_curvature(v_i, v_j, metric):
     """2 v_ij^T (Lambda^-1)^2 v_ij, the input-free part of (54)."""
     s = 0.0
@@ -70,7 +70,7 @@ def barrier_curvature(v_i, v_j, metric):
     return 2.0 * s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def safety_margin(x_i, x_j, metric, safe_distance):
     """||Lambda^-1 (x_i - x_j)|| - D_s of (7), m (< 0 is a collision)."""
     s = 0.0
@@ -79,7 +79,7 @@ def safety_margin(x_i, x_j, metric, safe_distance):
     return np.sqrt(s) - safe_distance
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def ecbf_row(
     x_i, v_i, x_j, v_j, drag_i, drag_j, metric, safe_distance, gain_h, gain_hdot,
     share, disturbance_term, delta_hat_i, row,

@@ -75,7 +75,7 @@ def eso_settling_time(omega_min: float) -> float:
     return 10.0 / omega_min
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def eso_update(state, phi, gamma, x_meas, w_known):
     """Advance one follower's ESO by one control period, in place.
 

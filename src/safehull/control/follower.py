@@ -101,7 +101,7 @@ def make_scratch(max_rows: int) -> FollowerScratch:
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def follower_step(
     i, t, params, x_bus, v_bus, vhat_bus, leader_p, leader_q, eso_state, vhat,
     scratch, u_out, u_nominal_out,

@@ -16,13 +16,13 @@ IMPLICIT = 2
 FTO_MODES = {"sgn": SGN, "boundary_layer": BOUNDARY_LAYER, "implicit": IMPLICIT}
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def sig(value, exponent):
     """sig^a(c) = |c|^a sgn(c) (Sec. 2.1)."""
     return np.abs(value) ** exponent * np.sign(value)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def synchronization_error(i, vhat_bus, adjacency_ff, adjacency_fl, leader_q, out):
     """e_i of (23): sum_j a_ij (v_hat_id - v_hat_jd), with v_hat_jd = q_j for leaders.
 
@@ -47,7 +47,7 @@ def synchronization_error(i, vhat_bus, adjacency_ff, adjacency_fl, leader_q, out
         out[k] = acc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def fto_rate(e, degree, k1, k2, exponent, mode, boundary, dt, out):
     """d v_hat_id / dt of (24) for one sample, per axis.
 

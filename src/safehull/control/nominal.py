@@ -5,7 +5,7 @@ from __future__ import annotations
 import numba as nb
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def nominal_command(
     i, x_bus, v_bus, adjacency_ff, adjacency_fl, leader_p, leader_q,
     vhat_d, vhat_d_rate, delta_hat, drag, gravity, k3, k4, out,

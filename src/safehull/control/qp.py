@@ -77,7 +77,7 @@ def make_workspace(max_rows: int) -> QPWorkspace:
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _gram_solve(ws, q, n, p):
     """r = (N N^T)^-1 N n_p and z = n_p - N^T r for the q active rows; returns z.z.
 
@@ -132,7 +132,7 @@ def _gram_solve(ws, q, n, p):
     return zz
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def solve_projection(ws, m, n, max_iter):
     """Project ``ws.y0[:n]`` onto ``{y : rows[c] . y <= rhs[c], c < m}`` (dual active set).
 
@@ -231,7 +231,7 @@ def solve_projection(ws, m, n, max_iter):
     return FAILED
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _load_box(ws, start, n, lo, hi):
     for k in range(n):
         for c in range(MAX_DIM):
@@ -243,7 +243,7 @@ def _load_box(ws, start, n, lo, hi):
         ws.rhs[start + 2 * k + 1] = -lo[k]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     """Solve (62) exactly; fall back to the minimal-violation command if infeasible.
 
@@ -267,39 +267,31 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     """
     n = 3
     max_iter = 8 * (m + 2 * n + 1) + 32
-    for c in range(m):
-        for k in range(n):
-            ws.rows[c, k] = G[c, k]
-        ws.rows[c, 3] = 0.0
-        ws.rhs[c] = h[c]
-    _load_box(ws, m, n, lo, hi)
-    for k in range(n):
-        ws.y0[k] = y0[k]
-    status = solve_projection(ws, m + 2 * n, n, max_iter)
-    if status == OPTIMAL:
-        for k in range(n):
-            out[k] = ws.y[k]
-        return OPTIMAL, 0.0
-    # Minimal violation: slack sigma = sqrt(M) s as a 4th variable with unit cost.
     eps = 1.0 / np.sqrt(SLACK_WEIGHT)
-    for c in range(m):
-        for k in range(n):
-            ws.rows[c, k] = G[c, k]
-        ws.rows[c, 3] = -eps
-        ws.rhs[c] = h[c]
-    _load_box(ws, m, n, lo, hi)
-    for k in range(MAX_DIM):
-        ws.rows[m + 2 * n, k] = 0.0
-    ws.rows[m + 2 * n, 3] = -1.0
-    ws.rhs[m + 2 * n] = 0.0
-    for k in range(n):
-        ws.y0[k] = y0[k]
-    ws.y0[3] = 0.0
-    status = solve_projection(ws, m + 2 * n + 1, 4, max_iter)
-    if status == OPTIMAL:
-        for k in range(n):
-            out[k] = ws.y[k]
-        return RELAXED, ws.y[3] * eps
+    # Pass 0: the QP itself. Pass 1, only if infeasible: the minimal-violation problem
+    # with sigma = sqrt(M) s as a 4th variable of unit cost, rows G y - sigma/sqrt(M) <= h.
+    for relaxed in range(2):
+        dim = n + relaxed
+        for c in range(m):
+            for k in range(n):
+                ws.rows[c, k] = G[c, k]
+            ws.rows[c, 3] = -eps if relaxed else 0.0
+            ws.rhs[c] = h[c]
+        _load_box(ws, m, n, lo, hi)
+        for k in range(MAX_DIM):
+            ws.rows[m + 2 * n, k] = 0.0
+            ws.y0[k] = y0[k] if k < n else 0.0
+        ws.rows[m + 2 * n, 3] = -1.0
+        ws.rhs[m + 2 * n] = 0.0
+        status = solve_projection(ws, m + 2 * n + relaxed, dim, max_iter)
+        if status == OPTIMAL:
+            for k in range(n):
+                out[k] = ws.y[k]
+            if relaxed:
+                return RELAXED, ws.y[3] * eps
+            return OPTIMAL, 0.0
+        if status == FAILED:
+            break
     for k in range(n):
         out[k] = min(max(y0[k], lo[k]), hi[k])
     return FAILED, 0.0

@@ -118,7 +118,7 @@ def sinusoid_sum(
     )
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, inline="always")
 def disturbance_at(constant, amplitude, frequency, phase, i, t, out):
     """Write Delta_i(t) (3,) into ``out``; the compiled twin of :meth:`SinusoidSum.evaluate`."""
     for k in range(3):

@@ -13,12 +13,12 @@ RK4 = 0
 EULER = 1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _accel(u, gravity, drag, v, delta, k):
     return u[k] + gravity[k] + drag[k] * v[k] + delta[k]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def step_rk4(x, v, u, gravity, drag, delta0, delta_mid, delta1, dt):
     """Advance (x, v) in place by one classical Runge-Kutta step of (2).
 
@@ -45,7 +45,7 @@ def step_rk4(x, v, u, gravity, drag, delta0, delta_mid, delta1, dt):
         v[k] = vk + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def step_euler(x, v, u, gravity, drag, delta0, dt):
     """Advance (x, v) in place by one forward-Euler step of (2) (arguments as step_rk4)."""
     for k in range(3):
