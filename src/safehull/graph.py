@@ -107,15 +107,16 @@ def adjacency_matrix(
                 f"edges[{k}]: node {dst} is a leader; leaders only send (Sec. 2.5)"
             )
         i, j = dst - 1, src - 1
-        if adjacency[i, j] != 0.0 and adjacency[i, j] != weight:
+        mirrored = mirror_follower_edges and src <= n
+        if mirrored and adjacency[j, i] not in (0.0, weight):
+            raise GraphError(
+                f"edges[{k}]: directed follower edge: {src}->{dst} has weight {weight} but "
+                f"{dst}->{src} has {adjacency[j, i]}; the follower graph is undirected"
+            )
+        if adjacency[i, j] not in (0.0, weight):
             raise GraphError(f"edges[{k}]: edge {src}->{dst} given twice with different weights")
         adjacency[i, j] = weight
-        if mirror_follower_edges and src <= n:
-            if adjacency[j, i] not in (0.0, weight):
-                raise GraphError(
-                    f"edges[{k}]: directed follower edge: {src}->{dst} has weight {weight} but "
-                    f"{dst}->{src} has {adjacency[j, i]}; the follower graph is undirected"
-                )
+        if mirrored:
             adjacency[j, i] = weight
     return adjacency
 

@@ -9,14 +9,18 @@ polytope of R^3. We solve it with the dual active-set method of Goldfarb and Idn
 (Math. Programming 27, 1983) specialised to H = I: it starts at the unconstrained
 minimum y0 (dual feasible), adds the most violated constraint, and drops constraints
 whose multiplier would turn negative, so it ends in a finite number of steps at the
-exact optimum. With at most n = 4 active constraints the small Gram systems are solved
+exact optimum. With at most n = 3 active constraints the small Gram systems are solved
 directly by Cholesky; no factorization is carried between iterations.
 
 When the rows contradict each other or the box (erratum 8), the method detects it (a
 violated constraint that is a non-negative combination of active ones) and the
-minimal-violation command is returned instead: the safety rows get one shared slack s,
-``G y <= h + s``, weighted by ``SLACK_WEIGHT`` in the cost, the box is kept (it is
-physical). Both problems go through the same routine.
+minimal-violation command is returned instead: the safety rows, scaled to unit normals,
+get one shared slack s, ``G_c y / ||G_c|| <= h_c / ||G_c|| + s``, the box is kept (it is
+physical), and s is as small as possible; among the commands achieving it, the closest
+to y0. This is the limit of a slack weighted ever more heavily in the cost, computed
+exactly (bisection on s with the exact feasibility test of the same routine) rather than
+with a large finite weight, whose multipliers grow like the weight and lose all accuracy
+on nearly dependent rows.
 
 Everything is allocation-free: callers pass a :class:`QPWorkspace` made once.
 """
@@ -32,12 +36,9 @@ OPTIMAL = 0
 RELAXED = 1
 FAILED = 2
 
-SLACK_WEIGHT = 1.0e6
-"""Weight M of the squared slack in the minimal-violation problem (erratum 8)."""
-
 _FEAS_TOL = 1e-12
 _DEP_TOL = 1e-14
-MAX_DIM = 4
+MAX_DIM = 3
 
 
 class QPWorkspace(NamedTuple):
@@ -48,7 +49,7 @@ class QPWorkspace(NamedTuple):
 
     rows: np.ndarray  # (max_rows + 2 * MAX_DIM + 1, MAX_DIM) constraint normals
     rhs: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,)
-    norms: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,)
+    norms: np.ndarray  # (2 * max_rows + 2 * MAX_DIM + 1,) row norms, then row scales
     active: np.ndarray  # (MAX_DIM,) int64, indices of active rows
     mult: np.ndarray  # (MAX_DIM,) multipliers of the active rows
     gram: np.ndarray  # (MAX_DIM, MAX_DIM)
@@ -65,7 +66,7 @@ def make_workspace(max_rows: int) -> QPWorkspace:
     return QPWorkspace(
         rows=np.zeros((size, MAX_DIM)),
         rhs=np.zeros(size),
-        norms=np.zeros(size),
+        norms=np.zeros(size + max_rows),
         active=np.zeros(MAX_DIM, dtype=np.int64),
         mult=np.zeros(MAX_DIM),
         gram=np.zeros((MAX_DIM, MAX_DIM)),
@@ -190,7 +191,9 @@ def solve_projection(ws, m, n, max_iter):
                 zz = norms[p] * norms[p]
             if zz < 0.0:
                 return FAILED
-            dependent = zz <= _DEP_TOL * norms[p] * norms[p]
+            # With n rows active any further row is dependent; round-off must not say
+            # otherwise (it would also overflow the active set).
+            dependent = q >= n or zz <= _DEP_TOL * norms[p] * norms[p]
             s = -rhs[p]
             for k in range(n):
                 s += rows[p, k] * y[k]
@@ -244,8 +247,23 @@ def _load_box(ws, start, n, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
+def _row_violation(ws, m, y):
+    worst = -np.inf
+    for c in range(m):
+        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - ws.rhs[c]
+        worst = max(worst, v)
+    return worst
+
+
+@nb.njit(cache=True, inline="always")
+def _set_rhs(ws, h, m, shift):
+    for c in range(m):
+        ws.rhs[c] = h[c] * ws.norms[m + 2 * 3 + 1 + c] + shift
+
+
+@nb.njit(cache=True, inline="always")
 def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
-    """Solve (62) exactly; fall back to the minimal-violation command if infeasible.
+    """Solve (62) exactly; return the minimal-violation command if it is infeasible.
 
     Parameters
     ----------
@@ -260,38 +278,55 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     Returns
     -------
     status : int
-        OPTIMAL, RELAXED (infeasible: minimal-violation command returned, box kept) or
-        FAILED (iteration limit; the nominal command clipped to the box is returned).
+        OPTIMAL; RELAXED when the rows contradict each other or the box: ``out`` is then
+        the minimal-violation command (erratum 8), i.e. with unit row normals
+        ``s* = min over the box of max_c (G_c y - h_c)`` and ``out`` the projection of y0
+        onto ``{G_c y <= h_c + s*} x box``, the limit of a slack weighted ever more heavily;
+        FAILED if the iteration limit was hit (y0 clipped to the box is returned).
     slack : float
-        The shared slack s >= 0 of the relaxed problem (0 when OPTIMAL).
+        s*, the largest distance by which a safety row is violated (0 when OPTIMAL).
     """
     n = 3
     max_iter = 8 * (m + 2 * n + 1) + 32
-    eps = 1.0 / np.sqrt(SLACK_WEIGHT)
-    # Pass 0: the QP itself. Pass 1, only if infeasible: the minimal-violation problem
-    # with sigma = sqrt(M) s as a 4th variable of unit cost, rows G y - sigma/sqrt(M) <= h.
-    for relaxed in range(2):
-        dim = n + relaxed
-        for c in range(m):
-            for k in range(n):
-                ws.rows[c, k] = G[c, k]
-            ws.rows[c, 3] = -eps if relaxed else 0.0
-            ws.rhs[c] = h[c]
-        _load_box(ws, m, n, lo, hi)
-        for k in range(MAX_DIM):
-            ws.rows[m + 2 * n, k] = 0.0
-            ws.y0[k] = y0[k] if k < n else 0.0
-        ws.rows[m + 2 * n, 3] = -1.0
-        ws.rhs[m + 2 * n] = 0.0
-        status = solve_projection(ws, m + 2 * n + relaxed, dim, max_iter)
-        if status == OPTIMAL:
-            for k in range(n):
-                out[k] = ws.y[k]
-            if relaxed:
-                return RELAXED, ws.y[3] * eps
-            return OPTIMAL, 0.0
-        if status == FAILED:
-            break
+    scales = m + 2 * n + 1  # ws.norms[scales + c] keeps 1/||G_c|| for the rhs updates
+    for c in range(m):
+        # Unit normals: the slack is then a distance, the same for every row.
+        norm = np.sqrt(G[c, 0] ** 2 + G[c, 1] ** 2 + G[c, 2] ** 2)
+        scale = 1.0 / norm if norm > 0.0 else 1.0
+        ws.norms[scales + c] = scale
+        for k in range(n):
+            ws.rows[c, k] = G[c, k] * scale
+        ws.rhs[c] = h[c] * scale
+    _load_box(ws, m, n, lo, hi)
+    for k in range(n):
+        ws.y0[k] = y0[k]
+    status = solve_projection(ws, m + 2 * n, n, max_iter)
+    if status == OPTIMAL:
+        for k in range(n):
+            out[k] = ws.y[k]
+        return OPTIMAL, 0.0
+    if status == FAILED:
+        for k in range(n):
+            out[k] = min(max(y0[k], lo[k]), hi[k])
+        return FAILED, 0.0
+    # Infeasible. Feasibility of {G y <= h + s} x box is monotone in s and decided exactly
+    # by the dual method: bisect s between 0 (infeasible) and the violation of the clipped
+    # nominal command (feasible), then project at the smallest feasible s found.
     for k in range(n):
         out[k] = min(max(y0[k], lo[k]), hi[k])
-    return FAILED, 0.0
+    s_lo = 0.0
+    s_hi = max(0.0, _row_violation(ws, m, out))
+    for _ in range(200):
+        if s_hi - s_lo <= 1e-12 * (1.0 + s_hi):
+            break
+        mid = 0.5 * (s_lo + s_hi)
+        _set_rhs(ws, h, m, mid)
+        if solve_projection(ws, m + 2 * n, n, max_iter) == OPTIMAL:
+            s_hi = mid
+        else:
+            s_lo = mid
+    _set_rhs(ws, h, m, s_hi)
+    if solve_projection(ws, m + 2 * n, n, max_iter) == OPTIMAL:
+        for k in range(n):
+            out[k] = ws.y[k]
+    return RELAXED, s_hi

@@ -1,0 +1,47 @@
+import numpy as np
+import pytest
+
+from safehull.plant.disturbance import disturbance_at, sinusoid_sum
+from safehull.scenario import load_scenario
+
+
+def test_paper_disturbance_bounds():
+    d = load_scenario("paper-ecbf").disturbance
+    assert d.bound() == pytest.approx(0.555, abs=5e-4)  # DESIGN: Delta_bar
+    assert d.rate_bound() == pytest.approx(0.570, abs=5e-4)  # DESIGN: Delta-dot-bar
+    t = np.linspace(0, 400, 400001)
+    values = d.evaluate(t)
+    assert np.linalg.norm(values, axis=-1).max() <= d.bound()
+    rate = np.gradient(values, t, axis=0)
+    assert np.linalg.norm(rate, axis=-1).max() <= d.rate_bound() + 1e-6
+    # The paper disturbance, written out (DESIGN.md), for follower 2.
+    phi = np.array([1.3, 2.1, 0.7]) + np.array([0.0, 1.0, 2.0])
+    expect = (np.array([0, 0, -0.15]) + np.array([0.25, 0.25, 0.10]) * np.sin(
+        np.array([0.7, 0.5, 0.9]) * 3.0 + phi) + np.array([0.08, 0.08, 0.05]) * np.sin(
+        np.array([3.1, 2.3, 2.7]) * 3.0 + 2 * phi))
+    np.testing.assert_allclose(d.evaluate(np.array([3.0]))[0, 1], expect, atol=1e-15)
+
+
+def test_compiled_matches_vectorized():
+    d = load_scenario("paper-ecbf").disturbance
+    out = np.zeros(3)
+    for t in (0.0, 1.234, 77.7):
+        for i in range(3):
+            disturbance_at(d.constant, d.amplitude, d.frequency, d.phase, i, t, out)
+            np.testing.assert_allclose(out, d.evaluate(np.array([t]))[0, i], atol=1e-14)
+
+
+def test_random_process_seeded_rms_and_bounds():
+    make = lambda seed: sinusoid_sum(  # noqa: E731
+        4, random_rms=(0.3, 0.2, 0.1), random_band=(0.2, 3.0), random_components=32,
+        rng=np.random.default_rng(seed))
+    a, b, c = make(7), make(7), make(8)
+    np.testing.assert_array_equal(a.frequency, b.frequency)
+    assert not np.array_equal(a.phase, c.phase)
+    t = np.linspace(0, 3000, 300001)
+    values = a.evaluate(t)
+    rms = np.sqrt(np.mean(values**2, axis=0))
+    np.testing.assert_allclose(rms, np.tile([0.3, 0.2, 0.1], (4, 1)), rtol=0.05)
+    assert np.linalg.norm(values, axis=-1).max() <= a.bound()
+    freq = a.frequency
+    assert freq.min() >= 0.2 and freq.max() <= 3.0

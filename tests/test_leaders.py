@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from safehull.leaders import (
+    LeaderManeuver,
+    Morph,
+    Move,
+    VelocityRamp,
+    Weave,
+    evaluate_leaders,
+    maneuver_conflicts,
+    max_leader_acceleration,
+)
+from safehull.scenario import load_scenario
+
+
+def _finite_difference_check(maneuver, t):
+    h = 1e-5
+    p_m, q_m, _ = evaluate_leaders(maneuver, t - h)
+    p_p, q_p, _ = evaluate_leaders(maneuver, t + h)
+    _, q, r = evaluate_leaders(maneuver, t)
+    np.testing.assert_allclose((p_p - p_m) / (2 * h), q, atol=1e-6)
+    np.testing.assert_allclose((q_p - q_m) / (2 * h), r, atol=1e-5)
+
+
+def test_paper_maneuver_derivatives_are_exact():
+    maneuver = load_scenario("paper-ecbf").maneuver
+    t = np.random.default_rng(0).uniform(0, 100, 4000)
+    _finite_difference_check(maneuver, t)
+
+
+def test_paper_maneuver_values():
+    maneuver = load_scenario("paper-ecbf").maneuver
+    p, q, _ = evaluate_leaders(maneuver, np.array([0.0, 100.0]))
+    np.testing.assert_allclose(p[0], [[14, 0, 10], [4, 0, 10], [-4, 0, 10]])  # printed p(0)
+    np.testing.assert_allclose(q, 0.0, atol=1e-12)  # at rest at both ends
+    # cruise at 1 m/s from the ramp mid-points 12.5 s to 82.5 s: 70 m along y.
+    np.testing.assert_allclose(p[1, :, 1], 70.0, atol=1e-9)
+    # DESIGN: max ||r_j||_inf = 1.58 <= r_bar.
+    r_max, _, _ = max_leader_acceleration(maneuver, 100.0)
+    assert r_max == pytest.approx(1.58, abs=0.005)
+
+
+def test_primitives_each():
+    shape = ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0))
+    cases = [
+        Move(1.0, 3.0, (2.0, -1.0, 0.5)),
+        VelocityRamp(0.5, 2.0, (0.0, 1.0, 0.0)),
+        Weave(0.0, 4.0, (0.5, 0.2, 0.0), 2.0, 0.3, 1.0, 1.5),
+        Morph(1.0, 2.0, ((0.0, 1.0, 0.0), (0.0, -1.0, 0.3))),
+    ]
+    t = np.linspace(-0.5, 5.0, 777)
+    for prim in cases:
+        maneuver = LeaderManeuver((0.0, 0.0, 0.0), shape, (prim,))
+        _finite_difference_check(maneuver, t)
+        p, q, r = evaluate_leaders(maneuver, np.array([-1.0, 10.0]))
+        np.testing.assert_allclose(r, 0.0, atol=1e-12)
+    # End states: move displaced, morph reached its shape, weave vanished.
+    p, _, _ = evaluate_leaders(LeaderManeuver((0, 0, 0), shape, (cases[0],)), np.array([9.0]))
+    np.testing.assert_allclose(p[0, 0], [3.0, -1.0, 0.5])
+    p, _, _ = evaluate_leaders(LeaderManeuver((0, 0, 0), shape, (cases[3],)), np.array([9.0]))
+    np.testing.assert_allclose(p[0], cases[3].shape)
+    p, q, _ = evaluate_leaders(LeaderManeuver((0, 0, 0), shape, (cases[2],)), np.array([9.0]))
+    np.testing.assert_allclose(p[0], shape, atol=1e-12)
+    # Ramp: after the window the center moves at the target speed, having covered
+    # the average-speed distance during the ramp.
+    p, q, _ = evaluate_leaders(LeaderManeuver((0, 0, 0), shape, (cases[1],)), np.array([3.0]))
+    np.testing.assert_allclose(q[0, 0], [0, 1, 0])
+    np.testing.assert_allclose(p[0, 0, 1], 0.75 + 1.0)
+
+
+def test_overlapping_ramps_are_reported():
+    shape = ((0.0, 0.0, 0.0),)
+    maneuver = LeaderManeuver((0, 0, 0), shape, (
+        VelocityRamp(0, 2, (1, 0, 0)), VelocityRamp(1, 3, (0, 0, 0)),
+        Morph(0, 1, ((1, 0, 0), (2, 0, 0)))))
+    problems = maneuver_conflicts(maneuver)
+    assert any("overlaps" in p for p in problems)
+    assert any("2 offsets" in p for p in problems)
