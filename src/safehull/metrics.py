@@ -50,6 +50,13 @@ def _finite(value: float) -> float | None:
 
 
 def compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
+    """The metrics dictionary of a run (see :func:`_compute_metrics`)."""
+    # A diverged run logs values up to overflow; their metrics are still computed.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _compute_metrics(scenario, run, series)
+
+
+def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     """The metrics dictionary of a run.
 
     Parameters
