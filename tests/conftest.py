@@ -12,8 +12,10 @@ import safehull
 @pytest.fixture(scope="session")
 def paper_runs():
     """Results of the three shipped paper scenarios, by name."""
-    return {name: safehull.simulate(safehull.load_scenario(name))
-            for name in ("paper-nominal", "paper-ecbf", "paper-ecbf-smooth")}
+    return {
+        name: safehull.simulate(safehull.load_scenario(name))
+        for name in ("paper-nominal", "paper-ecbf", "paper-ecbf-smooth")
+    }
 
 
 @pytest.fixture

@@ -16,9 +16,11 @@ def test_paper_disturbance_bounds():
     assert np.linalg.norm(rate, axis=-1).max() <= d.rate_bound() + 1e-6
     # The paper disturbance, written out (DESIGN.md), for follower 2.
     phi = np.array([1.3, 2.1, 0.7]) + np.array([0.0, 1.0, 2.0])
-    expect = (np.array([0, 0, -0.15]) + np.array([0.25, 0.25, 0.10]) * np.sin(
-        np.array([0.7, 0.5, 0.9]) * 3.0 + phi) + np.array([0.08, 0.08, 0.05]) * np.sin(
-        np.array([3.1, 2.3, 2.7]) * 3.0 + 2 * phi))
+    expect = (
+        np.array([0, 0, -0.15])
+        + np.array([0.25, 0.25, 0.10]) * np.sin(np.array([0.7, 0.5, 0.9]) * 3.0 + phi)
+        + np.array([0.08, 0.08, 0.05]) * np.sin(np.array([3.1, 2.3, 2.7]) * 3.0 + 2 * phi)
+    )
     np.testing.assert_allclose(d.evaluate(np.array([3.0]))[0, 1], expect, atol=1e-15)
 
 
@@ -33,8 +35,12 @@ def test_compiled_matches_vectorized():
 
 def test_random_process_seeded_rms_and_bounds():
     make = lambda seed: sinusoid_sum(  # noqa: E731
-        4, random_rms=(0.3, 0.2, 0.1), random_band=(0.2, 3.0), random_components=32,
-        rng=np.random.default_rng(seed))
+        4,
+        random_rms=(0.3, 0.2, 0.1),
+        random_band=(0.2, 3.0),
+        random_components=32,
+        rng=np.random.default_rng(seed),
+    )
     a, b, c = make(7), make(7), make(8)
     np.testing.assert_array_equal(a.frequency, b.frequency)
     assert not np.array_equal(a.phase, c.phase)

@@ -16,8 +16,7 @@ def test_pole_placement_places_the_poles(rng):
         poles = -rng.uniform(0.1, 10.0, 2)
         K = pole_placement_gains(poles)
         A_s = np.array([[0.0, 1.0], [0.0, 0.0]]) - np.array([[0.0], [1.0]]) @ K[None, :]
-        np.testing.assert_allclose(np.sort(np.linalg.eigvals(A_s).real), np.sort(poles),
-                                   rtol=1e-9)
+        np.testing.assert_allclose(np.sort(np.linalg.eigvals(A_s).real), np.sort(poles), rtol=1e-9)
     with pytest.raises(ValueError):
         pole_placement_gains([1.0, -2.0])
 
@@ -30,21 +29,40 @@ def test_row_matches_the_printed_formulas(rng):
         rho_i, rho_j = -rng.uniform(0, 0.2, 3), -rng.uniform(0, 0.2, 3)
         ds, K, share, dbar = 1.7, np.array([2.0, 3.0]), rng.uniform(0.2, 0.8), 0.4
         x_ij, v_ij = x_i - x_j, v_i - v_j
-        h = x_ij @ lam_inv2 @ x_ij - ds**2                                        # (48)
-        hdot = 2 * x_ij @ lam_inv2 @ v_ij                                         # (53)
-        A = -2 * x_ij @ lam_inv2                                                  # (56)
-        b_bar = (K @ [h, hdot] + 2 * v_ij @ lam_inv2 @ v_ij - A @ (rho_i * v_i - rho_j * v_j)
-                 - 2 * np.linalg.norm(A) * dbar)                                  # (58)
+        h = x_ij @ lam_inv2 @ x_ij - ds**2  # (48)
+        hdot = 2 * x_ij @ lam_inv2 @ v_ij  # (53)
+        A = -2 * x_ij @ lam_inv2  # (56)
+        b_bar = (
+            K @ [h, hdot]
+            + 2 * v_ij @ lam_inv2 @ v_ij
+            - A @ (rho_i * v_i - rho_j * v_j)
+            - 2 * np.linalg.norm(A) * dbar
+        )  # (58)
         row = np.zeros(4)
-        norm = ecbf_row(x_i, v_i, x_j, v_j, rho_i, rho_j, metric, ds, K[0], K[1], share,
-                        dbar, np.zeros(3), row)
+        norm = ecbf_row(
+            x_i, v_i, x_j, v_j, rho_i, rho_j, metric, ds, K[0], K[1], share, dbar, np.zeros(3), row
+        )
         assert norm == pytest.approx(np.linalg.norm(A))
         np.testing.assert_allclose(row[:3] * norm, A, rtol=1e-12)
-        assert row[3] * norm == pytest.approx(share * b_bar, rel=1e-10, abs=1e-10)   # (60)
+        assert row[3] * norm == pytest.approx(share * b_bar, rel=1e-10, abs=1e-10)  # (60)
         # The two halves add up to the pair constraint (59): A_ji = -A_ij, b_ji = b_ij.
         other = np.zeros(4)
-        ecbf_row(x_j, v_j, x_i, v_i, rho_j, rho_i, metric, ds, K[0], K[1], 1 - share, dbar,
-                 np.zeros(3), other)
+        ecbf_row(
+            x_j,
+            v_j,
+            x_i,
+            v_i,
+            rho_j,
+            rho_i,
+            metric,
+            ds,
+            K[0],
+            K[1],
+            1 - share,
+            dbar,
+            np.zeros(3),
+            other,
+        )
         np.testing.assert_allclose(other[:3], -row[:3], atol=1e-15)
         assert (row[3] + other[3]) * norm == pytest.approx(b_bar, rel=1e-10, abs=1e-10)
 

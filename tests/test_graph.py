@@ -15,8 +15,9 @@ def test_paper_graph_exact_values():
     g = containment_graph(3, 3, PAPER_EDGES)
     np.testing.assert_array_equal(g.t1, [[2, -1, 0], [-1, 3, -1], [0, -1, 2]])
     np.testing.assert_allclose(np.linalg.eigvalsh(g.t1), [1, 2, 4], atol=1e-12)
-    np.testing.assert_allclose(g.weights, np.array([[5, 2, 1], [2, 4, 2], [1, 2, 5]]) / 8,
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        g.weights, np.array([[5, 2, 1], [2, 4, 2], [1, 2, 5]]) / 8, atol=1e-15
+    )
     # x_2d(0) = 4.5 = x_2(0) with the printed p(0) (DESIGN erratum 3).
     p0 = np.array([[14, 0, 10], [4, 0, 10], [-4, 0, 10]], float)
     assert g.weights[1] @ p0[:, 0] == pytest.approx(4.5)
@@ -46,8 +47,9 @@ def _random_containment_edges(rng, n, m):
         if not any({e[0], e[1]} == {i, j} for e in edges):
             edges.append([int(i), int(j), float(rng.uniform(0.2, 3))])
     for _ in range(rng.integers(0, 2 * m)):
-        edges.append([n + 1 + int(rng.integers(m)), int(rng.integers(n)) + 1,
-                      float(rng.uniform(0.2, 3))])
+        edges.append(
+            [n + 1 + int(rng.integers(m)), int(rng.integers(n)) + 1, float(rng.uniform(0.2, 3))]
+        )
     dedup = {}
     for e in edges:
         dedup.setdefault((e[0], e[1]) if e[0] > n else tuple(sorted(e[:2])), e)
@@ -76,15 +78,18 @@ def test_random_graphs_containment_weights(rng):
         np.testing.assert_allclose(g.weights @ p, x_new, atol=1e-9)
 
 
-@pytest.mark.parametrize("edges, message", [
-    ([[4, 1], [5, 2], [1, 2]], "not reached"),
-    ([[4, 1], [5, 2], [6, 1], [1, 2]], "not reached"),
-    ([[4, 1], [5, 2], [6, 3], [1, 2, 1.0], [2, 1, 2.0], [2, 3]], "directed follower edge"),
-    ([[4, 1], [1, 4]], "leader"),
-    ([[4, 1], [1, 1]], "self-loop"),
-    ([[4, 1, 0.0]], "weight"),
-    ([[4, 9]], "not in 1..6"),
-])
+@pytest.mark.parametrize(
+    "edges, message",
+    [
+        ([[4, 1], [5, 2], [1, 2]], "not reached"),
+        ([[4, 1], [5, 2], [6, 1], [1, 2]], "not reached"),
+        ([[4, 1], [5, 2], [6, 3], [1, 2, 1.0], [2, 1, 2.0], [2, 3]], "directed follower edge"),
+        ([[4, 1], [1, 4]], "leader"),
+        ([[4, 1], [1, 1]], "self-loop"),
+        ([[4, 1, 0.0]], "weight"),
+        ([[4, 9]], "not in 1..6"),
+    ],
+)
 def test_bad_graphs(edges, message):
     with pytest.raises(GraphError, match=message):
         containment_graph(3, 3, edges)

@@ -71,9 +71,15 @@ def test_primitives_each():
 
 def test_overlapping_ramps_are_reported():
     shape = ((0.0, 0.0, 0.0),)
-    maneuver = LeaderManeuver((0, 0, 0), shape, (
-        VelocityRamp(0, 2, (1, 0, 0)), VelocityRamp(1, 3, (0, 0, 0)),
-        Morph(0, 1, ((1, 0, 0), (2, 0, 0)))))
+    maneuver = LeaderManeuver(
+        (0, 0, 0),
+        shape,
+        (
+            VelocityRamp(0, 2, (1, 0, 0)),
+            VelocityRamp(1, 3, (0, 0, 0)),
+            Morph(0, 1, ((1, 0, 0), (2, 0, 0))),
+        ),
+    )
     problems = maneuver_conflicts(maneuver)
     assert any("overlaps" in p for p in problems)
     assert any("2 offsets" in p for p in problems)

@@ -56,10 +56,11 @@ def test_eso_error_below_zeta1_after_t1():
             worst = max(worst, float(np.linalg.norm(state[:, 2] - delta)))
         w = u + gravity + drag * v
         eso_update(state, phi[0], gamma[0], x, w)
+
         # exact-enough plant: RK4 with the disturbance at the stages
         def acc(tt, vv, u=u):
-            return u + gravity + drag * vv + amp * np.sin(freq * tt) + np.array(
-                [0.1, 0.0, -0.15])
+            return u + gravity + drag * vv + amp * np.sin(freq * tt) + np.array([0.1, 0.0, -0.15])
+
         a1 = acc(t, v)
         a2 = acc(t + dt / 2, v + dt / 2 * a1)
         a3 = acc(t + dt / 2, v + dt / 2 * a2)
@@ -109,8 +110,9 @@ def test_fto_settles_within_fixed_time_bound(mode, tol):
     phase = rng.uniform(0, 2 * np.pi, (3, 3))
     for trial in range(3):
         vhat0 = rng.uniform(-8, 8, (3, 3))
-        t, err = _run_fto(graph, lambda t: amp * np.sin(freq * t + phase), vhat0, mode,
-                          k1, k2, a, dt, bound + 3.0)
+        t, err = _run_fto(
+            graph, lambda t: amp * np.sin(freq * t + phase), vhat0, mode, k1, k2, a, dt, bound + 3.0
+        )
         assert err[0] > 1.0
         assert np.all(err[t >= bound] <= tol), (trial, err[t >= bound].max())
 
@@ -120,8 +122,17 @@ def test_fto_needs_k2_above_r_bar():
     graph = containment_graph(3, 3, PAPER_EDGES)
     freq = 2.0
     amp = 3.0 / freq  # r = 3 m/s^2 > k2 = 1
-    t, err = _run_fto(graph, lambda t: np.full((3, 3), amp * np.sin(freq * t)),
-                      np.zeros((3, 3)), IMPLICIT, 0.2, 1.0, 2.0, 1e-3, 20.0)
+    t, err = _run_fto(
+        graph,
+        lambda t: np.full((3, 3), amp * np.sin(freq * t)),
+        np.zeros((3, 3)),
+        IMPLICIT,
+        0.2,
+        1.0,
+        2.0,
+        1e-3,
+        20.0,
+    )
     assert err[t > 10].max() > 0.05
 
 
@@ -130,8 +141,12 @@ def test_implicit_fto_does_not_chatter():
     the implicit discretization tracks with the leaders' own variation instead."""
     graph = containment_graph(3, 3, PAPER_EDGES)
     q_fn = lambda t: np.full((3, 3), np.sin(0.8 * t))  # noqa: E731
-    travel = {mode: _run_fto(graph, q_fn, np.zeros((3, 3)), mode, 1.0, 4.0, 2.0, 1e-3, 20.0,
-                             return_travel=True) for mode in (SGN, IMPLICIT)}
+    travel = {
+        mode: _run_fto(
+            graph, q_fn, np.zeros((3, 3)), mode, 1.0, 4.0, 2.0, 1e-3, 20.0, return_travel=True
+        )
+        for mode in (SGN, IMPLICIT)
+    }
     leaders_travel = 9 * 10.0 * 0.8 * 2 / np.pi  # sum over 9 entries of int |d/dt sin|
     assert travel[IMPLICIT] < 1.5 * leaders_travel
     assert travel[SGN] > 5 * travel[IMPLICIT]

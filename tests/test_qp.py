@@ -30,8 +30,13 @@ def min_violation(G, h, lo, hi):
     single point (degenerate), positive when infeasible.
     """
     m = G.shape[0]
-    lp = linprog(np.r_[0.0, 0.0, 0.0, 1.0], A_ub=np.hstack([G, -np.ones((m, 1))]), b_ub=h,
-                 bounds=[*zip(lo, hi, strict=True), (None, None)], method="highs")
+    lp = linprog(
+        np.r_[0.0, 0.0, 0.0, 1.0],
+        A_ub=np.hstack([G, -np.ones((m, 1))]),
+        b_ub=h,
+        bounds=[*zip(lo, hi, strict=True), (None, None)],
+        method="highs",
+    )
     assert lp.status == 0
     return float(lp.x[3])
 
@@ -85,8 +90,16 @@ def check_kkt(ws, n_rows, dim, tol=1e-9):
     assert np.abs(lam * residual).max(initial=0.0) <= tol * scale
 
 
-KINDS = ["plain", "feasible", "parallel", "opposite", "redundant", "vertex",
-         "near-parallel", "box-aligned"]
+KINDS = [
+    "plain",
+    "feasible",
+    "parallel",
+    "opposite",
+    "redundant",
+    "vertex",
+    "near-parallel",
+    "box-aligned",
+]
 
 
 def test_against_quadprog_and_kkt():
@@ -123,8 +136,7 @@ def test_against_quadprog_and_kkt():
                 assert min_violation(unit_g, unit_h, lo, hi) >= -1e-9, (trial, kind)
                 continue
             assert status == OPTIMAL and slack == 0.0
-            np.testing.assert_allclose(out, expected, atol=tol,
-                                       err_msg=f"trial {trial} ({kind})")
+            np.testing.assert_allclose(out, expected, atol=tol, err_msg=f"trial {trial} ({kind})")
             continue
         counts["relaxed"] += 1
         assert status == RELAXED, (trial, kind)
@@ -135,8 +147,7 @@ def test_against_quadprog_and_kkt():
         # sum(lambda) d / distance (first-order sensitivity of the optimum).
         for shift in (1e-12, 1e-11, 1e-10, 1e-9, 1e-8):
             try:
-                ref = _quadprog_projection(unit_g, unit_h + slack + shift * (1 + slack),
-                                           lo, hi, y0)
+                ref = _quadprog_projection(unit_g, unit_h + slack + shift * (1 + slack), lo, hi, y0)
                 break
             except ValueError:
                 continue
@@ -165,6 +176,7 @@ def test_projection_onto_one_halfspace_closed_form():
         n /= np.linalg.norm(n)
         y0 = rng.normal(size=3)
         b = n @ y0 - rng.uniform(0.01, 1.0)  # violated
-        solve_safety_qp(n[None, :], np.array([b]), 1, -1e3 * np.ones(3), 1e3 * np.ones(3),
-                        y0, out, ws)
+        solve_safety_qp(
+            n[None, :], np.array([b]), 1, -1e3 * np.ones(3), 1e3 * np.ones(3), y0, out, ws
+        )
         np.testing.assert_allclose(out, y0 - (n @ y0 - b) * n, atol=1e-12)

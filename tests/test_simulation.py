@@ -55,27 +55,33 @@ def test_observer_bounds_hold_in_closed_loop(paper_runs, name):
 def test_logged_desired_positions_are_the_containment_combination(paper_runs):
     res = paper_runs["paper-ecbf"]
     weights = np.array([[5, 2, 1], [2, 4, 2], [1, 2, 5]]) / 8
-    np.testing.assert_allclose(res["x_desired"], np.einsum("nm,tmk->tnk", weights,
-                                                           res["leader_p"]), atol=1e-12)
+    np.testing.assert_allclose(
+        res["x_desired"], np.einsum("nm,tmk->tnk", weights, res["leader_p"]), atol=1e-12
+    )
 
 
 def test_deterministic():
-    scenario = safehull.load_scenario("paper-ecbf", {"time.horizon_s": 20.0, "disturbance.random":
-                                                     {"rms": [0.1, 0.1, 0.05]}})
+    scenario = safehull.load_scenario(
+        "paper-ecbf", {"time.horizon_s": 20.0, "disturbance.random": {"rms": [0.1, 0.1, 0.05]}}
+    )
     a, b = safehull.simulate(scenario), safehull.simulate(scenario)
     for name in a.arrays:
         assert np.array_equal(a[name], b[name]), name
-    c = safehull.simulate(safehull.load_scenario(
-        "paper-ecbf", {"time.horizon_s": 20.0, "seed": 1,
-                       "disturbance.random": {"rms": [0.1, 0.1, 0.05]}}))
+    c = safehull.simulate(
+        safehull.load_scenario(
+            "paper-ecbf",
+            {"time.horizon_s": 20.0, "seed": 1, "disturbance.random": {"rms": [0.1, 0.1, 0.05]}},
+        )
+    )
     assert not np.array_equal(a["x"], c["x"])
 
 
 def test_euler_and_rk4_agree_to_first_order():
     over = {"time.horizon_s": 10.0}
     rk4 = safehull.simulate(safehull.load_scenario("paper-ecbf-smooth", over))
-    euler = safehull.simulate(safehull.load_scenario("paper-ecbf-smooth",
-                                                     {**over, "time.integrator": "euler"}))
+    euler = safehull.simulate(
+        safehull.load_scenario("paper-ecbf-smooth", {**over, "time.integrator": "euler"})
+    )
     diff = np.abs(rk4["x"] - euler["x"]).max()
     assert 1e-6 < diff < 5e-3
 
@@ -83,17 +89,28 @@ def test_euler_and_rk4_agree_to_first_order():
 def test_control_rate_slower_than_plant():
     """Zero-order hold: with control at 100 Hz the command is constant over 10 plant steps
     and the closed loop still reaches containment."""
-    res = safehull.simulate(safehull.load_scenario("paper-nominal", {
-        "time.control_dt_s": 0.01, "time.log_dt_s": 0.01}))
+    res = safehull.simulate(
+        safehull.load_scenario("paper-nominal", {"time.control_dt_s": 0.01, "time.log_dt_s": 0.01})
+    )
     assert res.metrics["containment_error_final_max_m"] < 0.02
 
 
 def test_divergence_is_reported_not_raised():
     """High gains sampled at 10 Hz make the loop unstable: the state overflows, and the run
     stops with status 'diverged' and the samples logged until then."""
-    res = safehull.simulate(safehull.load_scenario("paper-nominal", {
-        "time.control_dt_s": 0.1, "time.log_dt_s": 0.1, "observers.eso_bandwidth": 1.0,
-        "nominal.k3": 40.0, "nominal.k4": 40.0, "time.horizon_s": 60.0}))
+    res = safehull.simulate(
+        safehull.load_scenario(
+            "paper-nominal",
+            {
+                "time.control_dt_s": 0.1,
+                "time.log_dt_s": 0.1,
+                "observers.eso_bandwidth": 1.0,
+                "nominal.k3": 40.0,
+                "nominal.k4": 40.0,
+                "time.horizon_s": 60.0,
+            },
+        )
+    )
     assert res.metrics["status"] == "diverged"
     assert 1.0 < res.metrics["diverged_at_s"] < 60.0
     assert res["t"][-1] < res.metrics["diverged_at_s"]

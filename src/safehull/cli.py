@@ -75,30 +75,51 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
     when = m.get("min_safety_margin_time_s")
     where = f" (pair {pair[0]}-{pair[1]}, t = {when:.2f} s)" if pair and when is not None else ""
     rows = [
-        ("status", m["status"] + (f" at t = {m['diverged_at_s']:.3f} s"
-                                  if m.get("diverged_at_s") is not None else "")),
+        (
+            "status",
+            m["status"]
+            + (f" at t = {m['diverged_at_s']:.3f} s" if m.get("diverged_at_s") is not None else ""),
+        ),
         ("min safety margin", _fmt(m["min_safety_margin_m"], "m") + where),
-        ("collision steps", _fmt(m["collision_steps"]) + (
-            f" (first at {m['first_collision_time_s']:.2f} s)"
-            if m.get("first_collision_time_s") is not None else "")),
+        (
+            "collision steps",
+            _fmt(m["collision_steps"])
+            + (
+                f" (first at {m['first_collision_time_s']:.2f} s)"
+                if m.get("first_collision_time_s") is not None
+                else ""
+            ),
+        ),
         (f"max input violation ({m['input_form']})", _fmt(m["max_input_violation"], "m/s^2")),
         ("containment error, final", _fmt(m["containment_error_final_m"], "m")),
         ("containment error, RMS last 10 %", _fmt(m["containment_error_rms_tail_m"], "m")),
-        ("max distance to leaders' hull", _fmt(m["hull_distance_max_m"], "m")
-         + f" (t >= {m['transient_s']:.1f} s)"),
-        ("FTO settle time / bound T2", f"{_fmt(m['fto_settle_time_s'], 's')} / "
-                                       f"{_fmt(m['fto_bound_s'], 's')}"),
-        ("ESO error RMS / bound zeta1", f"{_fmt(m['eso_error_rms'], 'm/s^2')} / "
-                                        f"{_fmt(m['eso_error_bound'], 'm/s^2')}"),
-        ("QP modified / infeasible", f"{100 * m['qp_modified_fraction']:.1f} % / "
-                                     f"{m['qp_infeasible_steps']} samples"),
-        ("engine time", f"{m['wall_time_s']:.3f} s for {m['simulated_time_s']:.1f} s simulated "
-                        f"({_fmt(m['realtime_factor'], 'x real time', 4)})"),
+        (
+            "max distance to leaders' hull",
+            _fmt(m["hull_distance_max_m"], "m") + f" (t >= {m['transient_s']:.1f} s)",
+        ),
+        (
+            "FTO settle time / bound T2",
+            f"{_fmt(m['fto_settle_time_s'], 's')} / {_fmt(m['fto_bound_s'], 's')}",
+        ),
+        (
+            "ESO error RMS / bound zeta1",
+            f"{_fmt(m['eso_error_rms'], 'm/s^2')} / {_fmt(m['eso_error_bound'], 'm/s^2')}",
+        ),
+        (
+            "QP modified / infeasible",
+            f"{100 * m['qp_modified_fraction']:.1f} % / {m['qp_infeasible_steps']} samples",
+        ),
+        (
+            "engine time",
+            f"{m['wall_time_s']:.3f} s for {m['simulated_time_s']:.1f} s simulated "
+            f"({_fmt(m['realtime_factor'], 'x real time', 4)})",
+        ),
     ]
     return rows
 
 
-def print_table(rows: list[tuple[str, str]], stream=sys.stdout) -> None:
+def print_table(rows: list[tuple[str, str]], stream=None) -> None:
+    stream = stream or sys.stdout
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         stream.write(f"  {key:<{width}}  {value}\n")
@@ -109,8 +130,11 @@ def cmd_run(args) -> int:
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario, _parse_overrides(args.set))
-    out = Path(args.out) if args.out else Path("runs") / (
-        f"{scenario.name}-{datetime.now().strftime('%Y%m%d-%H%M%S')}")
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / (f"{scenario.name}-{datetime.now().strftime('%Y%m%d-%H%M%S')}")
+    )
     chatty = not (args.quiet or args.json)
 
     def on_compile():
@@ -130,12 +154,17 @@ def cmd_run(args) -> int:
     elif not args.quiet:
         print(f"{scenario.name}: {scenario.config.description}")
         print_table(summary_rows(result.metrics))
-        print(f"  written to {out}/ (result.h5, metrics.json"
-              + ("" if args.no_figures else ", figures") + f") in {saved:.2f} s")
+        print(
+            f"  written to {out}/ (result.h5, metrics.json"
+            + ("" if args.no_figures else ", figures")
+            + f") in {saved:.2f} s"
+        )
     if result.metrics["status"] != "ok":
-        sys.stderr.write(f"error: the run diverged (non-finite state) at t = "
-                         f"{result.metrics['diverged_at_s']:.3f} s; results up to then are in "
-                         f"{out}/\n")
+        sys.stderr.write(
+            f"error: the run diverged (non-finite state) at t = "
+            f"{result.metrics['diverged_at_s']:.3f} s; results up to then are in "
+            f"{out}/\n"
+        )
         return EXIT_DIVERGED
     return EXIT_OK
 
@@ -178,8 +207,17 @@ def cmd_validate(args) -> int:
         sys.stdout.write("\n")
     else:
         print(f"{args.file}: valid")
-        print_table([(k, _fmt(v) if not isinstance(v, list) or not v or not isinstance(
-            v[0], list) else "; ".join(_fmt(r) for r in v)) for k, v in facts.items()])
+        print_table(
+            [
+                (
+                    k,
+                    _fmt(v)
+                    if not isinstance(v, list) or not v or not isinstance(v[0], list)
+                    else "; ".join(_fmt(r) for r in v),
+                )
+                for k, v in facts.items()
+            ]
+        )
     return EXIT_OK
 
 
@@ -204,12 +242,26 @@ def cmd_compare(args) -> int:
     a, b = results
     out = Path(args.out) if args.out else Path(args.dir_b)
     save_comparison(a, b, out)
-    keys = ["min_safety_margin_m", "collision_steps", "max_input_violation",
-            "containment_error_final_max_m", "containment_error_rms_tail_max_m",
-            "hull_distance_max_m", "qp_modified_fraction", "qp_infeasible_steps"]
+    keys = [
+        "min_safety_margin_m",
+        "collision_steps",
+        "max_input_violation",
+        "containment_error_final_max_m",
+        "containment_error_rms_tail_max_m",
+        "hull_distance_max_m",
+        "qp_modified_fraction",
+        "qp_infeasible_steps",
+    ]
     if args.json:
-        json.dump({"out": str(out), a.scenario_name: {k: a.metrics.get(k) for k in keys},
-                   b.scenario_name: {k: b.metrics.get(k) for k in keys}}, sys.stdout, indent=2)
+        json.dump(
+            {
+                "out": str(out),
+                a.scenario_name: {k: a.metrics.get(k) for k in keys},
+                b.scenario_name: {k: b.metrics.get(k) for k in keys},
+            },
+            sys.stdout,
+            indent=2,
+        )
         sys.stdout.write("\n")
     else:
         width = max(len(k) for k in keys)
@@ -223,14 +275,20 @@ def cmd_compare(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="safehull",
-        description="Safety-critical containment control of quadrotor teams (ECBF-QP).")
+        description="Safety-critical containment control of quadrotor teams (ECBF-QP).",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="simulate a scenario; write result.h5, metrics, figures")
     run.add_argument("scenario", help="a .toml file or a shipped name (see 'safehull list')")
     run.add_argument("--out", help="output directory (default runs/<scenario>-<timestamp>)")
-    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a scenario key, e.g. --set time.horizon_s=20")
+    run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --set time.horizon_s=20",
+    )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
@@ -277,8 +335,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - the last line of defence of a CLI
         if os.environ.get("SAFEHULL_DEBUG"):
             raise
-        sys.stderr.write(f"internal error: {type(exc).__name__}: {exc} "
-                         "(set SAFEHULL_DEBUG=1 for the traceback; please report it)\n")
+        sys.stderr.write(
+            f"internal error: {type(exc).__name__}: {exc} "
+            "(set SAFEHULL_DEBUG=1 for the traceback; please report it)\n"
+        )
         return EXIT_INTERNAL
 
 

@@ -106,8 +106,21 @@ def _disturbances(dist, n, t, out):
 
 @nb.njit(cache=True, _nrt=False)
 def run_steps(
-    k_start, k_end, steps, dt, control_every, log_every, integrator, params, dist,
-    leaders, state, log, scratch, pair_i, pair_j,
+    k_start,
+    k_end,
+    steps,
+    dt,
+    control_every,
+    log_every,
+    integrator,
+    params,
+    dist,
+    leaders,
+    state,
+    log,
+    scratch,
+    pair_i,
+    pair_j,
 ):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
 
@@ -142,9 +155,19 @@ def run_steps(
             worst_violation = 0.0
             for i in range(n):
                 status, modified, slack, rows = follower_step(
-                    i, t, params, state.bus_x, state.bus_v, state.bus_vhat,
-                    state.leader_p, state.leader_q, state.eso, state.vhat, scratch,
-                    state.u[i], state.u_nominal[i],
+                    i,
+                    t,
+                    params,
+                    state.bus_x,
+                    state.bus_v,
+                    state.bus_vhat,
+                    state.leader_p,
+                    state.leader_q,
+                    state.eso,
+                    state.vhat,
+                    scratch,
+                    state.u[i],
+                    state.u_nominal[i],
                 )
                 for d in range(3):
                     if not np.isfinite(state.u[i, d]):
@@ -171,8 +194,9 @@ def run_steps(
 
         collided = False
         for p in range(npairs):
-            margin = safety_margin(state.x[pair_i[p]], state.x[pair_j[p]], params.metric,
-                                   params.safe_distance)
+            margin = safety_margin(
+                state.x[pair_i[p]], state.x[pair_j[p]], params.metric, params.safe_distance
+            )
             if margin < c[C_MIN_MARGIN]:
                 c[C_MIN_MARGIN] = margin
                 c[C_MIN_MARGIN_T] = t
@@ -207,11 +231,27 @@ def run_steps(
         _disturbances(dist, n, t + dt, state.delta[2])
         for i in range(n):
             if integrator == RK4:
-                step_rk4(state.x[i], state.v[i], state.u[i], params.gravity, params.drag[i],
-                         state.delta[0, i], state.delta[1, i], state.delta[2, i], dt)
+                step_rk4(
+                    state.x[i],
+                    state.v[i],
+                    state.u[i],
+                    params.gravity,
+                    params.drag[i],
+                    state.delta[0, i],
+                    state.delta[1, i],
+                    state.delta[2, i],
+                    dt,
+                )
             else:
-                step_euler(state.x[i], state.v[i], state.u[i], params.gravity,
-                           params.drag[i], state.delta[0, i], dt)
+                step_euler(
+                    state.x[i],
+                    state.v[i],
+                    state.u[i],
+                    params.gravity,
+                    params.drag[i],
+                    state.delta[0, i],
+                    dt,
+                )
             for d in range(3):
                 state.delta[0, i, d] = state.delta[2, i, d]
                 if not (np.isfinite(state.x[i, d]) and np.isfinite(state.v[i, d])):
@@ -295,8 +335,12 @@ def empty_log(n_samples: int, n: int, n_pairs: int) -> SimLog:
     shape = (n_samples, n, 3)
     return SimLog(
         t=np.zeros(n_samples),
-        x=np.zeros(shape), v=np.zeros(shape), u=np.zeros(shape), u_nominal=np.zeros(shape),
-        delta_hat=np.zeros(shape), vhat=np.zeros(shape),
+        x=np.zeros(shape),
+        v=np.zeros(shape),
+        u=np.zeros(shape),
+        u_nominal=np.zeros(shape),
+        delta_hat=np.zeros(shape),
+        vhat=np.zeros(shape),
         margin=np.zeros((n_samples, max(n_pairs, 0))),
         modified=np.zeros((n_samples, n), dtype=np.bool_),
         infeasible=np.zeros((n_samples, n), dtype=np.bool_),
@@ -357,8 +401,23 @@ def run_engine(
     if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
-    run_steps(0, 0, steps, dt, ce, le, integrator, params, dist, leaders, state, log,
-              scratch, pair_i, pair_j)
+    run_steps(
+        0,
+        0,
+        steps,
+        dt,
+        ce,
+        le,
+        integrator,
+        params,
+        dist,
+        leaders,
+        state,
+        log,
+        scratch,
+        pair_i,
+        pair_j,
+    )
     compile_time = time.perf_counter() - t0
 
     bounds = np.linspace(0, steps + 1, max(1, chunks) + 1).round().astype(np.int64)
@@ -368,8 +427,23 @@ def run_engine(
         if k1 <= k0:
             continue
         t0 = time.perf_counter()
-        code, k_reached = run_steps(int(k0), int(k1), steps, dt, ce, le, integrator, params,
-                                    dist, leaders, state, log, scratch, pair_i, pair_j)
+        code, k_reached = run_steps(
+            int(k0),
+            int(k1),
+            steps,
+            dt,
+            ce,
+            le,
+            integrator,
+            params,
+            dist,
+            leaders,
+            state,
+            log,
+            scratch,
+            pair_i,
+            pair_j,
+        )
         wall += time.perf_counter() - t0
         if progress is not None:
             progress(min(1.0, k1 / (steps + 1)))
@@ -378,5 +452,4 @@ def run_engine(
     if code != OK:
         kept = min(log.t.shape[0], (k_reached - 1) // le + 1 if k_reached > 0 else 0)
         log = SimLog(*(arr[:kept] for arr in log))
-    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time,
-                     pairs)
+    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time, pairs)

@@ -21,8 +21,17 @@ import numpy as np  # noqa: E402
 from .results import Result, atomic_path  # noqa: E402
 
 FORMATS = ("png", "pdf")
-FOLLOWER_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple",
-                   "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+FOLLOWER_COLORS = (
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+)
 
 
 def _color(i: int) -> str:
@@ -57,20 +66,39 @@ def plot_trajectories(result: Result, ax=None, label_suffix: str = "", style: st
     if own:
         fig, ax = plt.subplots(figsize=(7, 7))
     for j in range(p.shape[1]):
-        ax.plot(p[:, j, 0], p[:, j, 1], color="0.6", lw=0.8, ls=":",
-                label="leaders" if j == 0 and not label_suffix else None)
+        ax.plot(
+            p[:, j, 0],
+            p[:, j, 1],
+            color="0.6",
+            lw=0.8,
+            ls=":",
+            label="leaders" if j == 0 and not label_suffix else None,
+        )
     for i in range(x.shape[1]):
-        ax.plot(x[:, i, 0], x[:, i, 1], color=_color(i), lw=1.2, ls=style,
-                label=f"follower {i + 1}{label_suffix}")
+        ax.plot(
+            x[:, i, 0],
+            x[:, i, 1],
+            color=_color(i),
+            lw=1.2,
+            ls=style,
+            label=f"follower {i + 1}{label_suffix}",
+        )
     if own:
         for s in _snapshot_indices(t):
             hull = np.vstack([p[s, :, :2], p[s, :1, :2]])
             ax.plot(hull[:, 0], hull[:, 1], color="0.3", lw=0.8)
             ax.scatter(p[s, :, 0], p[s, :, 1], marker="^", color="0.3", s=18, zorder=3)
-            ax.scatter(x[s, :, 0], x[s, :, 1], c=[_color(i) for i in range(x.shape[1])],
-                       s=14, zorder=4)
-            ax.annotate(f"{t[s]:.0f} s", p[s, 0, :2], fontsize=7, color="0.3",
-                        xytext=(4, 2), textcoords="offset points")
+            ax.scatter(
+                x[s, :, 0], x[s, :, 1], c=[_color(i) for i in range(x.shape[1])], s=14, zorder=4
+            )
+            ax.annotate(
+                f"{t[s]:.0f} s",
+                p[s, 0, :2],
+                fontsize=7,
+                color="0.3",
+                xytext=(4, 2),
+                textcoords="offset points",
+            )
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_title(f"{result.scenario_name}: trajectories in the x-y plane")
@@ -155,8 +183,9 @@ def save_figures(result: Result, directory: str | Path) -> list[Path]:
     return paths
 
 
-def save_comparison(a: Result, b: Result, directory: str | Path,
-                    labels: tuple[str, str] | None = None) -> list[Path]:
+def save_comparison(
+    a: Result, b: Result, directory: str | Path, labels: tuple[str, str] | None = None
+) -> list[Path]:
     """Overlay two runs (e.g. nominal against ECBF-QP) and write ``compare_*`` figures."""
     directory = Path(directory)
     la, lb = labels or (a.scenario_name, b.scenario_name)

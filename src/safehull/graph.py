@@ -103,9 +103,7 @@ def adjacency_matrix(
         if src == dst:
             raise GraphError(f"edges[{k}]: self-loop on node {src}")
         if dst > n:
-            raise GraphError(
-                f"edges[{k}]: node {dst} is a leader; leaders only send (Sec. 2.5)"
-            )
+            raise GraphError(f"edges[{k}]: node {dst} is a leader; leaders only send (Sec. 2.5)")
         i, j = dst - 1, src - 1
         mirrored = mirror_follower_edges and src <= n
         if mirrored and adjacency[j, i] not in (0.0, weight):
@@ -130,7 +128,8 @@ def laplacian_blocks(adjacency: np.ndarray, n_followers: int) -> tuple[np.ndarra
     t2 : (N, M) ndarray
     """
     laplacian = np.diag(adjacency.sum(axis=1)) - adjacency
-    return laplacian[:n_followers, :n_followers].copy(), laplacian[:n_followers, n_followers:].copy()
+    n = n_followers
+    return laplacian[:n, :n].copy(), laplacian[:n, n:].copy()
 
 
 def unreachable_followers(adjacency: np.ndarray, n_followers: int) -> list[int]:

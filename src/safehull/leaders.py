@@ -125,7 +125,7 @@ def maneuver_conflicts(maneuver: LeaderManeuver) -> list[str]:
         windows = sorted(
             (p.start, p.end, k) for k, p in enumerate(maneuver.primitives) if isinstance(p, kind)
         )
-        for (s0, e0, k0), (s1, _, k1) in zip(windows, windows[1:], strict=False):
+        for (_, e0, k0), (s1, _, k1) in zip(windows, windows[1:], strict=False):
             if s1 < e0:
                 problems.append(
                     f"maneuver[{k1}]: {kind.__name__} overlaps maneuver[{k0}] "
@@ -190,8 +190,9 @@ def leader_table(maneuver: LeaderManeuver) -> LeaderTable:
         else:  # pragma: no cover - the union is closed
             raise TypeError(f"unknown primitive {prim!r}")
     initial_shape = np.array(maneuver.shape, dtype=float).reshape(m, 3)
-    return LeaderTable(kinds, window, vec, wave, dshape,
-                       np.asarray(maneuver.center, float).copy(), initial_shape)
+    return LeaderTable(
+        kinds, window, vec, wave, dshape, np.asarray(maneuver.center, float).copy(), initial_shape
+    )
 
 
 @nb.njit(cache=True, inline="always")

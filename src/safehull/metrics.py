@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.optimize import nnls
 
-from . import engine as E
+from . import engine
 
 
 def containment_error(x: np.ndarray, x_desired: np.ndarray) -> np.ndarray:
@@ -69,21 +69,22 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     c = run.state.counters
     t = series["t"]
     n = scenario.n_followers
-    out: dict = {"scenario": scenario.name, "status": "ok" if run.code == E.OK else "diverged"}
-    if run.code != E.OK:
-        out["diverged_at_s"] = float(c[E.C_NONFINITE_T])
+    out: dict = {"scenario": scenario.name, "status": "ok" if run.code == engine.OK else "diverged"}
+    if run.code != engine.OK:
+        out["diverged_at_s"] = float(c[engine.C_NONFINITE_T])
 
     # Safety (7).
-    min_margin = _finite(c[E.C_MIN_MARGIN])
+    min_margin = _finite(c[engine.C_MIN_MARGIN])
     out["min_safety_margin_m"] = min_margin
     if len(run.pairs) and min_margin is not None:
-        i, j = run.pairs[int(c[E.C_MIN_MARGIN_PAIR])]
+        i, j = run.pairs[int(c[engine.C_MIN_MARGIN_PAIR])]
         out["min_safety_margin_pair"] = [int(i) + 1, int(j) + 1]
-        out["min_safety_margin_time_s"] = float(c[E.C_MIN_MARGIN_T])
-    out["collision_steps"] = int(c[E.C_COLLISION_STEPS])
+        out["min_safety_margin_time_s"] = float(c[engine.C_MIN_MARGIN_T])
+    out["collision_steps"] = int(c[engine.C_COLLISION_STEPS])
     out["first_collision_time_s"] = (
-        float(c[E.C_FIRST_COLLISION_T]) if c[E.C_FIRST_COLLISION_T] >= 0 else None)
-    out["max_input_violation"] = float(max(0.0, c[E.C_MAX_INPUT_VIOLATION]))
+        float(c[engine.C_FIRST_COLLISION_T]) if c[engine.C_FIRST_COLLISION_T] >= 0 else None
+    )
+    out["max_input_violation"] = float(max(0.0, c[engine.C_MAX_INPUT_VIOLATION]))
     out["input_form"] = cfg.safety.input_form
 
     # Containment (6), (21).
@@ -94,8 +95,9 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     rms_tail = np.sqrt(np.mean(err[tail] ** 2, axis=0)) if tail.any() else np.full(n, np.nan)
     out["containment_error_rms_tail_m"] = [_finite(e) for e in rms_tail]
     out["containment_error_rms_tail_max_m"] = _finite(float(np.max(rms_tail)))
-    transient = (cfg.metrics.transient_s if cfg.metrics.transient_s is not None
-                 else scenario.fto_bound)
+    transient = (
+        cfg.metrics.transient_s if cfg.metrics.transient_s is not None else scenario.fto_bound
+    )
     out["transient_s"] = float(transient)
     after = np.nonzero(t >= transient)[0]
     if after.size:
@@ -117,20 +119,21 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     eso_err = np.linalg.norm(series["delta_hat"] - series["delta"], axis=-1)
     late = t >= scenario.eso_settle_time
     out["eso_settle_time_s"] = scenario.eso_settle_time
-    out["eso_error_rms"] = _finite(float(np.sqrt(np.mean(eso_err[late] ** 2)))) if late.any() \
-        else None
-    out["eso_error_max_after_settle"] = _finite(float(eso_err[late].max())) if late.any() \
-        else None
+    out["eso_error_rms"] = (
+        _finite(float(np.sqrt(np.mean(eso_err[late] ** 2)))) if late.any() else None
+    )
+    out["eso_error_max_after_settle"] = _finite(float(eso_err[late].max())) if late.any() else None
     out["eso_error_bound"] = scenario.eso_error_bound
 
     # Filter.
-    ticks = max(1.0, c[E.C_FOLLOWER_TICKS])
-    out["qp_modified_fraction"] = float(c[E.C_QP_MODIFIED] / ticks)
+    ticks = max(1.0, c[engine.C_FOLLOWER_TICKS])
+    out["qp_modified_fraction"] = float(c[engine.C_QP_MODIFIED] / ticks)
     out["qp_modified_fraction_per_follower"] = [
-        float(v / (ticks / n)) for v in run.state.qp_modified]
-    out["qp_infeasible_steps"] = int(c[E.C_QP_INFEASIBLE] + c[E.C_QP_FAILED])
-    out["qp_failed_steps"] = int(c[E.C_QP_FAILED])
-    out["qp_max_slack"] = float(c[E.C_MAX_SLACK])
+        float(v / (ticks / n)) for v in run.state.qp_modified
+    ]
+    out["qp_infeasible_steps"] = int(c[engine.C_QP_INFEASIBLE] + c[engine.C_QP_FAILED])
+    out["qp_failed_steps"] = int(c[engine.C_QP_FAILED])
+    out["qp_max_slack"] = float(c[engine.C_MAX_SLACK])
 
     # Bounds and constants the run relied on.
     out["disturbance_bound"] = scenario.disturbance_bound

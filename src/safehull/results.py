@@ -125,8 +125,9 @@ class Result:
 
             f.attrs["safehull_version"] = __version__
             for name, arr in self.arrays.items():
-                ds = f.create_dataset(name, data=arr, compression="gzip", compression_opts=4,
-                                      shuffle=True)
+                ds = f.create_dataset(
+                    name, data=arr, compression="gzip", compression_opts=4, shuffle=True
+                )
                 ds.attrs["units"] = UNITS.get(name, "")
                 ds.attrs["description"] = DESCRIPTIONS.get(name, "")
         write_text_atomic(directory / METRICS_FILE, json.dumps(self.metrics, indent=2) + "\n")

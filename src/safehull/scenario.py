@@ -80,7 +80,8 @@ class TeamConfig(_Model):
 
 
 class GraphConfig(_Model):
-    """Edges ``[from, to]`` or ``[from, to, weight]`` in the paper's 1-based numbering."""
+    """Edges ``[from, to]`` or ``[from, to, "
+    "weight]`` in the paper's 1-based numbering."""
 
     edges: list[Annotated[list[float], Len(2, 3)]]
     mirror_follower_edges: bool = True
@@ -278,8 +279,16 @@ def _format_loc(loc: tuple) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("move", "velocity_ramp", "weave", "morph", "float", "list[float]",
-                      "list[list[float]]", "list[constrained-float]"):
+        elif part in (
+            "move",
+            "velocity_ramp",
+            "weave",
+            "morph",
+            "float",
+            "list[float]",
+            "list[list[float]]",
+            "list[constrained-float]",
+        ):
             continue
         else:
             out += ("." if out else "") + str(part)
@@ -330,8 +339,9 @@ def _maneuver(cfg: LeadersConfig) -> LeaderManeuver:
         elif isinstance(p, VelocityRampConfig):
             prims.append(VelocityRamp(p.start, p.end, tuple(p.velocity)))
         elif isinstance(p, WeaveConfig):
-            prims.append(Weave(p.start, p.end, tuple(p.amplitude), p.frequency, p.phase,
-                               p.rise, p.fall))
+            prims.append(
+                Weave(p.start, p.end, tuple(p.amplitude), p.frequency, p.phase, p.rise, p.fall)
+            )
         else:
             prims.append(Morph(p.start, p.end, tuple(tuple(o) for o in p.shape)))
     # Keep the file order for error messages: conflicts refer to maneuver[k] indices.
@@ -354,8 +364,12 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         problems.append(("leaders.shape", "at least one leader offset is needed"))
     positions = np.asarray(cfg.team.initial_position, float)
     if positions.shape != (n, 3):
-        problems.append(("team.initial_position",
-                         f"needs {n} positions (team.n_followers), got {len(positions)}"))
+        problems.append(
+            (
+                "team.initial_position",
+                f"needs {n} positions (team.n_followers), got {len(positions)}",
+            )
+        )
         positions = np.zeros((n, 3))
     velocities = np.zeros((n, 3))
     if cfg.team.initial_velocity is not None:
@@ -380,9 +394,16 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     if abs(log_every * tc.dt_s - tc.log_dt_s) > 1e-9 * tc.log_dt_s:
         problems.append(("time.log_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
     if log_every % control_every:
-        problems.append(("time.log_dt_s", (
-            f"must be a whole multiple of control_dt_s = {control_dt} (logged commands are "
-            "those of a control sample)")))
+        problems.append(
+            (
+                "time.log_dt_s",
+                (
+                    "must be a whole multiple of control_dt_s "
+                    f"= {control_dt} (logged commands are "
+                    "those of a control sample)"
+                ),
+            )
+        )
     if steps < 1:
         problems.append(("time.horizon_s", "shorter than one step"))
 
@@ -401,25 +422,45 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         problems.append((f"leaders.{key}", reason))
     r_max = 0.0
     if not conflicts and m >= 1:
-        maneuver = LeaderManeuver(maneuver.center, maneuver.shape, as_primitives(
-            maneuver.primitives))
+        maneuver = LeaderManeuver(
+            maneuver.center, maneuver.shape, as_primitives(maneuver.primitives)
+        )
         r_max, r_t, r_j = max_leader_acceleration(maneuver, tc.horizon_s)
         if r_max > cfg.leaders.r_bar:
-            problems.append(("leaders.r_bar", (
-                f"leader {n + r_j + 1} accelerates at ||r||_inf = {r_max:.3f} m/s^2 "
-                f"(t = {r_t:.2f} s) > r_bar = {cfg.leaders.r_bar}; slow the maneuver or raise "
-                "r_bar (and observers.fto_k2)")))
+            problems.append(
+                (
+                    "leaders.r_bar",
+                    (
+                        f"leader {n + r_j + 1} accelerates "
+                        f"at ||r||_inf = {r_max:.3f} m/s^2 "
+                        f"(t = {r_t:.2f} s) > r_bar = {cfg.leaders.r_bar}; "
+                        "slow the maneuver or raise "
+                        "r_bar (and observers.fto_k2)"
+                    ),
+                )
+            )
 
     # Observers.
     oc = cfg.observers
     if oc.fto_k2 <= cfg.leaders.r_bar:
-        problems.append(("observers.fto_k2", (
-            f"= {oc.fto_k2} must exceed leaders.r_bar = {cfg.leaders.r_bar} (Theorem 3.2)")))
+        problems.append(
+            (
+                "observers.fto_k2",
+                (f"= {oc.fto_k2} must exceed leaders.r_bar = {cfg.leaders.r_bar} (Theorem 3.2)"),
+            )
+        )
     omega_dt = float(omega.max()) * control_dt
     if omega_dt > MAX_ESO_OMEGA_DT:
-        problems.append(("observers.eso_bandwidth", (
-            f"omega * control_dt = {omega_dt:.3g} > {MAX_ESO_OMEGA_DT}: the control rate is "
-            "too slow for this ESO bandwidth; lower omega or time.control_dt_s")))
+        problems.append(
+            (
+                "observers.eso_bandwidth",
+                (
+                    f"omega * control_dt = {omega_dt:.3g} > "
+                    f"{MAX_ESO_OMEGA_DT}: the control rate is "
+                    "too slow for this ESO bandwidth; lower omega or time.control_dt_s"
+                ),
+            )
+        )
     fto_initial = np.zeros((n, 3))
     if oc.fto_initial is not None:
         fto_initial = np.asarray(oc.fto_initial, float)
@@ -445,14 +486,30 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
             for j in range(i + 1, n):
                 d = float(np.sqrt(np.sum(metric * (positions[i] - positions[j]) ** 2)))
                 if d < sc.safe_distance_m:
-                    problems.append(("team.initial_position", (
-                        f"followers {i + 1} and {j + 1} start inside the unsafe set: "
-                        f"||Lambda^-1 x_ij|| = {d:.3f} m < D_s = {sc.safe_distance_m} m; the "
-                        "ECBF guarantee needs a safe start (Lemma 2.5)")))
+                    problems.append(
+                        (
+                            "team.initial_position",
+                            (
+                                f"followers {i + 1} and {j + 1} "
+                                "start inside the unsafe set: "
+                                f"||Lambda^-1 x_ij|| = {d:.3f} m < "
+                                f"D_s = {sc.safe_distance_m} m; the "
+                                "ECBF guarantee needs a safe start (Lemma 2.5)"
+                            ),
+                        )
+                    )
         if sc.input_form == "literal" and np.any(alpha < cfg.team.gravity):
-            problems.append(("safety.alpha", (
-                f"with input_form = 'literal' the bound ||u||_inf <= alpha needs alpha >= g "
-                f"= {cfg.team.gravity} to hover (u_z carries gravity, DESIGN erratum 5)")))
+            problems.append(
+                (
+                    "safety.alpha",
+                    (
+                        "with input_form = 'literal' the bound "
+                        "||u||_inf <= alpha needs alpha >= g "
+                        f"= {cfg.team.gravity} to hover (u_z "
+                        "carries gravity, DESIGN erratum 5)"
+                    ),
+                )
+            )
 
     rng = np.random.default_rng(cfg.seed)
     dc = cfg.disturbance
@@ -495,8 +552,9 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         disturbance_rate_bound=delta_rate_bar,
         eso_error_bound=eso_error_bound(delta_rate_bar, omega_min),
         eso_settle_time=eso_settling_time(omega_min),
-        fto_bound=fixed_time_bound(graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent,
-                                   cfg.leaders.r_bar),
+        fto_bound=fixed_time_bound(
+            graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent, cfg.leaders.r_bar
+        ),
         leader_accel_max=r_max,
         steps=int(steps),
         control_every=int(control_every),
@@ -516,16 +574,28 @@ def _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> 
     _, q0, _ = evaluate_leaders(maneuver, np.array([0.0]))
     v_d0 = graph.weights @ q0[0]
     error0 = fto_initial - v_d0
-    bound = graph.lambda_max * np.sqrt(graph.lambda_max / graph.lambda_min) * float(
-        np.linalg.norm(error0, axis=0).max())
+    bound = (
+        graph.lambda_max
+        * np.sqrt(graph.lambda_max / graph.lambda_min)
+        * float(np.linalg.norm(error0, axis=0).max())
+    )
     bound = max(bound, float(np.abs(graph.t1 @ fto_initial + graph.t2 @ q0[0]).max()))
     gain = oc.fto_exponent * oc.fto_k1 * graph.lambda_max * bound ** (oc.fto_exponent - 1.0)
     if gain * control_dt >= 1.0:
-        problems.append(("time.control_dt_s", (
-            f"too coarse for the FTO: a k1 lambda_max |e|^(a-1) dt = {gain * control_dt:.3g} "
-            f">= 1 with the initial observer error |e| <= {bound:.3g} m/s; explicit Euler of "
-            "(24) would diverge (DESIGN erratum 10). Use a smaller control_dt_s, a smaller "
-            "fto_k1, or start observers.fto_initial closer to the leaders' velocity")))
+        problems.append(
+            (
+                "time.control_dt_s",
+                (
+                    "too coarse for the FTO: a k1 lambda_max "
+                    f"|e|^(a-1) dt = {gain * control_dt:.3g} "
+                    ">= 1 with the initial observer error |e| "
+                    f"<= {bound:.3g} m/s; explicit Euler of "
+                    "(24) would diverge (DESIGN erratum 10). Use a smaller control_dt_s, a smaller "
+                    "fto_k1, or start observers.fto_initial "
+                    "closer to the leaders' velocity"
+                ),
+            )
+        )
 
 
 def set_override(data: dict, dotted: str, value: Any) -> None:
@@ -561,12 +631,15 @@ def _read_source(path_or_name: str | Path) -> tuple[str, str]:
     if res.is_file():
         return res.read_text(), name
     known = ", ".join(shipped_scenarios())
-    raise ScenarioError([("(file)", f"no file or shipped scenario named '{path_or_name}' "
-                                    f"(shipped: {known})")], str(path_or_name))
+    raise ScenarioError(
+        [("(file)", f"no file or shipped scenario named '{path_or_name}' (shipped: {known})")],
+        str(path_or_name),
+    )
 
 
-def parse_scenario(text: str, source: str = "scenario",
-                   overrides: dict[str, Any] | None = None) -> Scenario:
+def parse_scenario(
+    text: str, source: str = "scenario", overrides: dict[str, Any] | None = None
+) -> Scenario:
     """Parse and validate TOML text (see :func:`load_scenario`)."""
     try:
         data = tomllib.loads(text)

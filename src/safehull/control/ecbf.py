@@ -81,8 +81,20 @@ def safety_margin(x_i, x_j, metric, safe_distance):
 
 @nb.njit(cache=True, inline="always")
 def ecbf_row(
-    x_i, v_i, x_j, v_j, drag_i, drag_j, metric, safe_distance, gain_h, gain_hdot,
-    share, disturbance_term, delta_hat_i, row,
+    x_i,
+    v_i,
+    x_j,
+    v_j,
+    drag_i,
+    drag_j,
+    metric,
+    safe_distance,
+    gain_h,
+    gain_hdot,
+    share,
+    disturbance_term,
+    delta_hat_i,
+    row,
 ):
     """Follower i's share of the pairwise ECBF constraint, (56)-(60), normalized.
 

@@ -26,8 +26,13 @@ from .nominal import nominal_command
 from .qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
 
 __all__ = [
-    "ControllerParams", "FollowerScratch", "follower_step", "make_scratch",
-    "OPTIMAL", "RELAXED", "FAILED",
+    "ControllerParams",
+    "FollowerScratch",
+    "follower_step",
+    "make_scratch",
+    "OPTIMAL",
+    "RELAXED",
+    "FAILED",
 ]
 
 
@@ -103,8 +108,19 @@ def make_scratch(max_rows: int) -> FollowerScratch:
 
 @nb.njit(cache=True, inline="always")
 def follower_step(
-    i, t, params, x_bus, v_bus, vhat_bus, leader_p, leader_q, eso_state, vhat,
-    scratch, u_out, u_nominal_out,
+    i,
+    t,
+    params,
+    x_bus,
+    v_bus,
+    vhat_bus,
+    leader_p,
+    leader_q,
+    eso_state,
+    vhat,
+    scratch,
+    u_out,
+    u_nominal_out,
 ):
     """Compute follower i's command for this period and advance its observers.
 
@@ -135,16 +151,32 @@ def follower_step(
     """
     p = params
     e, rate, delta_hat = scratch.vec[0], scratch.vec[1], scratch.vec[2]
-    y0, y, lo, hi, w = scratch.vec[3], scratch.vec[4], scratch.vec[5], scratch.vec[6], scratch.vec[7]
+    y0, y, lo, hi = scratch.vec[3], scratch.vec[4], scratch.vec[5], scratch.vec[6]
+    w = scratch.vec[7]
     for k in range(3):
         delta_hat[k] = eso_state[i, k, 2]
 
     synchronization_error(i, vhat_bus, p.adjacency_ff, p.adjacency_fl, leader_q, e)
-    fto_rate(e, p.degree[i], p.fto_k1, p.fto_k2, p.fto_exponent, p.fto_mode,
-             p.fto_boundary, p.dt, rate)
-    nominal_command(i, x_bus, v_bus, p.adjacency_ff, p.adjacency_fl, leader_p, leader_q,
-                    vhat[i], rate, delta_hat, p.drag[i], p.gravity, p.k3, p.k4,
-                    u_nominal_out)
+    fto_rate(
+        e, p.degree[i], p.fto_k1, p.fto_k2, p.fto_exponent, p.fto_mode, p.fto_boundary, p.dt, rate
+    )
+    nominal_command(
+        i,
+        x_bus,
+        v_bus,
+        p.adjacency_ff,
+        p.adjacency_fl,
+        leader_p,
+        leader_q,
+        vhat[i],
+        rate,
+        delta_hat,
+        p.drag[i],
+        p.gravity,
+        p.k3,
+        p.k4,
+        u_nominal_out,
+    )
 
     status = OPTIMAL
     modified = False
@@ -165,9 +197,22 @@ def follower_step(
             if dist2 > p.sensing_radius * p.sensing_radius:
                 continue
             share = p.alpha[i] / (p.alpha[i] + p.alpha[j])
-            ecbf_row(x_bus[i], v_bus[i], x_bus[j], v_bus[j], p.drag[i], p.drag[j],
-                     p.metric, p.safe_distance, p.gain_h, p.gain_hdot, share, term,
-                     own_hat, scratch.rows[m])
+            ecbf_row(
+                x_bus[i],
+                v_bus[i],
+                x_bus[j],
+                v_bus[j],
+                p.drag[i],
+                p.drag[j],
+                p.metric,
+                p.safe_distance,
+                p.gain_h,
+                p.gain_hdot,
+                share,
+                term,
+                own_hat,
+                scratch.rows[m],
+            )
             for k in range(3):
                 scratch.normals[m, k] = scratch.rows[m, k]
             scratch.rhs[m] = scratch.rows[m, 3]
@@ -177,8 +222,7 @@ def follower_step(
             y0[k] = u_nominal_out[k] + offset
             lo[k] = -p.alpha[i]
             hi[k] = p.alpha[i]
-        status, slack = solve_safety_qp(scratch.normals, scratch.rhs, m, lo, hi, y0, y,
-                                        scratch.qp)
+        status, slack = solve_safety_qp(scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp)
         for k in range(3):
             offset = p.gravity[k] if shift else 0.0
             u_out[k] = y[k] - offset

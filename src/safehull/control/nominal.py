@@ -7,8 +7,21 @@ import numba as nb
 
 @nb.njit(cache=True, inline="always")
 def nominal_command(
-    i, x_bus, v_bus, adjacency_ff, adjacency_fl, leader_p, leader_q,
-    vhat_d, vhat_d_rate, delta_hat, drag, gravity, k3, k4, out,
+    i,
+    x_bus,
+    v_bus,
+    adjacency_ff,
+    adjacency_fl,
+    leader_p,
+    leader_q,
+    vhat_d,
+    vhat_d_rate,
+    delta_hat,
+    drag,
+    gravity,
+    k3,
+    k4,
+    out,
 ):
     """Nominal input u_bar_i of (41).
 
@@ -47,6 +60,4 @@ def nominal_command(
         v_star = -k3 * z2 + vhat_d[k]
         z3 = v_bus[i, k] - v_star
         v_star_rate = -k3 * z2_rate + vhat_d_rate[k]
-        out[k] = (
-            -gravity[k] - drag[k] * v_bus[i, k] - delta_hat[k] - z2 - k4 * z3 + v_star_rate
-        )
+        out[k] = -gravity[k] - drag[k] * v_bus[i, k] - delta_hat[k] - z2 - k4 * z3 + v_star_rate

@@ -1,0 +1,116 @@
+"""The command line end to end on a short scenario, and result files round-tripping."""
+
+import json
+
+import h5py
+import numpy as np
+
+import safehull
+from safehull.cli import main
+
+SHORT = ["--set", "time.horizon_s=6.0"]
+FIGURES = ["trajectories", "safety_margin", "tracking_error", "control_input"]
+
+
+def test_run_writes_everything_and_round_trips(tmp_path, capsys):
+    out = tmp_path / "ecbf"
+    assert main(["run", "paper-ecbf", "--out", str(out), *SHORT]) == 0
+    text = capsys.readouterr().out
+    assert "min safety margin" in text and "engine time" in text
+    for stem in FIGURES:
+        assert (out / f"{stem}.png").stat().st_size > 10_000
+        assert (out / f"{stem}.pdf").stat().st_size > 1_000
+    assert not list(out.glob(".*tmp"))  # atomic writes leave no temporaries
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in (
+        "min_safety_margin_m",
+        "collision_steps",
+        "first_collision_time_s",
+        "max_input_violation",
+        "containment_error_final_m",
+        "containment_error_rms_tail_m",
+        "hull_distance_max_m",
+        "fto_settle_time_s",
+        "fto_bound_s",
+        "eso_error_rms",
+        "qp_modified_fraction",
+        "qp_infeasible_steps",
+        "wall_time_s",
+        "compile_time_s",
+        "steps",
+        "realtime_factor",
+    ):
+        assert key in metrics, key
+    assert metrics["steps"] == 6000
+
+    loaded = safehull.load_result(out)
+    direct = safehull.simulate(safehull.load_scenario("paper-ecbf", {"time.horizon_s": 6.0}))
+    assert loaded.scenario_name == "paper-ecbf"
+    assert set(loaded.arrays) == set(direct.arrays)
+    for name, arr in direct.arrays.items():
+        np.testing.assert_array_equal(loaded[name], arr, err_msg=name)
+    with h5py.File(out / "result.h5") as f:
+        assert f["x"].attrs["units"] == "m"
+        assert f["u"].attrs["units"] == "m/s^2"
+        assert "horizon_s = 100.0" in f.attrs["scenario_toml"]
+
+
+def test_run_json_and_quiet(tmp_path, capsys):
+    assert (
+        main(
+            ["run", "paper-nominal", "--out", str(tmp_path / "a"), "--json", "--no-figures", *SHORT]
+        )
+        == 0
+    )
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["metrics"]["scenario"] == "paper-nominal"
+    assert not (tmp_path / "a" / "trajectories.png").exists()
+    assert (
+        main(
+            [
+                "run",
+                "paper-nominal",
+                "--out",
+                str(tmp_path / "b"),
+                "--quiet",
+                "--no-figures",
+                *SHORT,
+            ]
+        )
+        == 0
+    )
+    assert capsys.readouterr().out == ""
+
+
+def test_compare(tmp_path, capsys):
+    a, b = tmp_path / "nominal", tmp_path / "ecbf"
+    assert main(["run", "paper-nominal", "--out", str(a), "--quiet", "--no-figures", *SHORT]) == 0
+    assert main(["run", "paper-ecbf", "--out", str(b), "--quiet", "--no-figures", *SHORT]) == 0
+    capsys.readouterr()
+    assert main(["compare", str(a), str(b), "--out", str(tmp_path / "cmp"), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload) == {"out", "paper-nominal", "paper-ecbf"}
+    for stem in (
+        "compare_safety_margin",
+        "compare_tracking_error",
+        "compare_control_input",
+        "compare_trajectories",
+    ):
+        assert (tmp_path / "cmp" / f"{stem}.png").exists()
+    assert main(["compare", str(a), str(tmp_path / "missing")]) == 2
+
+
+def test_list_validate_schema(capsys):
+    assert main(["list", "--json"]) == 0
+    names = json.loads(capsys.readouterr().out)
+    assert {"paper-nominal", "paper-ecbf", "paper-ecbf-smooth"} <= set(names)
+    assert main(["validate", "paper-ecbf", "--json"]) == 0
+    facts = json.loads(capsys.readouterr().out)
+    assert facts["valid"] and abs(facts["fto_bound_s"] - 15.45) < 0.01
+    assert main(["schema"]) == 0
+    assert "properties" in json.loads(capsys.readouterr().out)
+
+
+def test_bad_override_is_an_input_error(capsys):
+    assert main(["run", "paper-ecbf", "--set", "nonsense"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
