@@ -51,3 +51,19 @@ def test_random_process_seeded_rms_and_bounds():
     assert np.linalg.norm(values, axis=-1).max() <= a.bound()
     freq = a.frequency
     assert freq.min() >= 0.2 and freq.max() <= 3.0
+
+
+def test_oscillator_tracks_the_exact_disturbance_over_a_long_run():
+    from safehull.plant.disturbance import make_oscillator, oscillator_advance, oscillator_reset
+
+    d = load_scenario("paper-ecbf", {"disturbance.random": {"rms": [0.2, 0.2, 0.1]}}).disturbance
+    half = 0.5e-3
+    osc = make_oscillator(d, half)
+    oscillator_reset(d.frequency, d.phase, osc, 3.0)
+    out = np.zeros((3, 3))
+    steps = 200_000  # 100 s of half steps, longer than any chunk of the loop
+    for k in range(1, steps + 1):
+        oscillator_advance(d.constant, d.amplitude, osc, out)
+        if k % 50_000 == 0:
+            np.testing.assert_allclose(out, d.evaluate(np.array([3.0 + k * half]))[0],
+                                       atol=1e-10)

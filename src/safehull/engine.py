@@ -30,7 +30,7 @@ from .control.follower import (
 )
 from .control.fto import FTO_MODES
 from .leaders import leader_table, leaders_at
-from .plant.disturbance import disturbance_at
+from .plant.disturbance import make_oscillator, oscillator_advance, oscillator_reset
 from .plant.translational import EULER, RK4, step_euler, step_rk4
 
 # Layout of the counters array filled in the loop.
@@ -98,12 +98,6 @@ class Disturbance(NamedTuple):
     phase: np.ndarray
 
 
-@nb.njit(cache=True, inline="always")
-def _disturbances(dist, n, t, out):
-    for i in range(n):
-        disturbance_at(dist.constant, dist.amplitude, dist.frequency, dist.phase, i, t, out[i])
-
-
 @nb.njit(cache=True, _nrt=False)
 def run_steps(
     k_start,
@@ -115,6 +109,7 @@ def run_steps(
     integrator,
     params,
     dist,
+    osc,
     leaders,
     state,
     log,
@@ -130,6 +125,8 @@ def run_steps(
 
     Parameters
     ----------
+    dist : Disturbance; osc : Oscillator of it for the half step dt / 2, re-anchored here
+    dist : Disturbance; osc : its Oscillator for the half step dt / 2, re-anchored here
     leaders : LeaderTable, evaluated at each control sample
     state : SimState, log : SimLog, scratch : FollowerScratch
     pair_i, pair_j : (P,) follower pairs for the metrics
@@ -143,6 +140,7 @@ def run_steps(
     c = state.counters
     npairs = pair_i.shape[0]
     shift = params.input_form == ACCELERATION
+    oscillator_reset(dist.frequency, dist.phase, osc, k_start * dt)
     for k in range(k_start, k_end):
         t = k * dt
         if k % control_every == 0:
@@ -226,9 +224,9 @@ def run_steps(
 
         if k >= steps:
             break
-        # Delta at t is Delta at t + dt of the previous step: evaluate two new points.
-        _disturbances(dist, n, t + 0.5 * dt, state.delta[1])
-        _disturbances(dist, n, t + dt, state.delta[2])
+        # Delta at t is Delta at t + dt of the previous step: two new half-step points.
+        oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[1])
+        oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[2])
         for i in range(n):
             if integrator == RK4:
                 step_rk4(
@@ -390,6 +388,7 @@ def run_engine(
     params = controller_params(scenario)
     d = scenario.disturbance
     dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase)
+    osc = make_oscillator(d, 0.5 * dt)
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
     pairs = pairs.reshape(-1, 2)
     pair_i, pair_j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
@@ -401,23 +400,9 @@ def run_engine(
     if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
-    run_steps(
-        0,
-        0,
-        steps,
-        dt,
-        ce,
-        le,
-        integrator,
-        params,
-        dist,
-        leaders,
-        state,
-        log,
-        scratch,
-        pair_i,
-        pair_j,
-    )
+    loop_args = (steps, dt, ce, le, integrator, params, dist, osc, leaders, state, log, scratch,
+                 pair_i, pair_j)
+    run_steps(0, 0, *loop_args)
     compile_time = time.perf_counter() - t0
 
     bounds = np.linspace(0, steps + 1, max(1, chunks) + 1).round().astype(np.int64)
@@ -427,23 +412,7 @@ def run_engine(
         if k1 <= k0:
             continue
         t0 = time.perf_counter()
-        code, k_reached = run_steps(
-            int(k0),
-            int(k1),
-            steps,
-            dt,
-            ce,
-            le,
-            integrator,
-            params,
-            dist,
-            leaders,
-            state,
-            log,
-            scratch,
-            pair_i,
-            pair_j,
-        )
+        code, k_reached = run_steps(int(k0), int(k1), *loop_args)
         wall += time.perf_counter() - t0
         if progress is not None:
             progress(min(1.0, k1 / (steps + 1)))

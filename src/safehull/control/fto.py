@@ -14,6 +14,7 @@ SGN = 0
 BOUNDARY_LAYER = 1
 IMPLICIT = 2
 FTO_MODES = {"sgn": SGN, "boundary_layer": BOUNDARY_LAYER, "implicit": IMPLICIT}
+TINY = 1e-200
 
 
 @nb.njit(cache=True, inline="always")
@@ -65,12 +66,16 @@ def fto_rate(e, degree, k1, k2, exponent, mode, boundary, dt, out):
     out : (3,) receives the rate, m/s^2
     """
     for k in range(3):
-        smooth = -k1 * sig(e[k], exponent)
+        # The chattering-free modes drive e geometrically to zero; below 1e-200 (no physical
+        # meaning) it is flushed so that the loop never computes with subnormal floats,
+        # which cost about a hundred times a normal operation.
+        ek = e[k] if abs(e[k]) > TINY else 0.0
+        smooth = -k1 * sig(ek, exponent)
         if mode == SGN:
-            switch = np.sign(e[k])
+            switch = np.sign(ek)
         elif mode == BOUNDARY_LAYER:
-            switch = min(1.0, max(-1.0, e[k] / boundary))
+            switch = min(1.0, max(-1.0, ek / boundary))
         else:
-            predicted = e[k] + degree * dt * smooth
+            predicted = ek + degree * dt * smooth
             switch = min(1.0, max(-1.0, predicted / (degree * k2 * dt)))
         out[k] = smooth - k2 * switch

@@ -300,33 +300,39 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     _load_box(ws, m, n, lo, hi)
     for k in range(n):
         ws.y0[k] = y0[k]
-    status = solve_projection(ws, m + 2 * n, n, max_iter)
-    if status == OPTIMAL:
-        for k in range(n):
-            out[k] = ws.y[k]
-        return OPTIMAL, 0.0
-    if status == FAILED:
-        for k in range(n):
-            out[k] = min(max(y0[k], lo[k]), hi[k])
-        return FAILED, 0.0
-    # Infeasible. Feasibility of {G y <= h + s} x box is monotone in s and decided exactly
-    # by the dual method: bisect s between 0 (infeasible) and the violation of the clipped
-    # nominal command (feasible), then project at the smallest feasible s found.
-    for k in range(n):
-        out[k] = min(max(y0[k], lo[k]), hi[k])
-    s_lo = 0.0
-    s_hi = max(0.0, _row_violation(ws, m, out))
-    for _ in range(200):
-        if s_hi - s_lo <= 1e-12 * (1.0 + s_hi):
-            break
-        mid = 0.5 * (s_lo + s_hi)
-        _set_rhs(ws, h, m, mid)
-        if solve_projection(ws, m + 2 * n, n, max_iter) == OPTIMAL:
-            s_hi = mid
+    # Phase 0 solves the QP. If it is infeasible: feasibility of {G y <= h + s} x box is
+    # monotone in s and decided exactly by the dual method, so phase 1 bisects s between 0
+    # (infeasible) and the violation of the clipped nominal command (feasible), and phase 2
+    # projects at the smallest feasible s found. One call site keeps the compiled code small.
+    phase = 0
+    s_lo = s_hi = mid = 0.0
+    for _ in range(256):
+        status = solve_projection(ws, m + 2 * n, n, max_iter)
+        if phase == 0:
+            if status == OPTIMAL:
+                for k in range(n):
+                    out[k] = ws.y[k]
+                return OPTIMAL, 0.0
+            for k in range(n):
+                out[k] = min(max(y0[k], lo[k]), hi[k])
+            if status == FAILED:
+                return FAILED, 0.0
+            s_hi = max(0.0, _row_violation(ws, m, out))
+            phase = 1
+        elif phase == 1:
+            if status == OPTIMAL:
+                s_hi = mid
+            else:
+                s_lo = mid
         else:
-            s_lo = mid
-    _set_rhs(ws, h, m, s_hi)
-    if solve_projection(ws, m + 2 * n, n, max_iter) == OPTIMAL:
-        for k in range(n):
-            out[k] = ws.y[k]
+            if status == OPTIMAL:
+                for k in range(n):
+                    out[k] = ws.y[k]
+            return RELAXED, s_hi
+        if s_hi - s_lo <= 1e-12 * (1.0 + s_hi):
+            phase = 2
+            _set_rhs(ws, h, m, s_hi)
+        else:
+            mid = 0.5 * (s_lo + s_hi)
+            _set_rhs(ws, h, m, mid)
     return RELAXED, s_hi

@@ -13,6 +13,7 @@ the spectral representation with random frequencies and phases.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -126,3 +127,54 @@ def disturbance_at(constant, amplitude, frequency, phase, i, t, out):
         for ell in range(amplitude.shape[1]):
             acc += amplitude[i, ell, k] * np.sin(frequency[i, ell, k] * t + phase[i, ell, k])
         out[k] = acc
+
+
+class Oscillator(NamedTuple):
+    """Phasors of a :class:`SinusoidSum` for stepping on a fixed half-step grid.
+
+    ``sin`` and ``cos`` (N, L, 3) hold sin and cos of W t + phi at the current time;
+    ``rot_sin`` and ``rot_cos`` the sine and cosine of W h for the half step h. Advancing
+    is a rotation (4 multiplications) instead of a sine evaluation; the drift is a few
+    ulps per step and is removed by :func:`oscillator_reset` at every chunk of the loop.
+    """
+
+    sin: np.ndarray
+    cos: np.ndarray
+    rot_sin: np.ndarray
+    rot_cos: np.ndarray
+
+
+def make_oscillator(model: SinusoidSum, half_step: float) -> Oscillator:
+    shape = model.amplitude.shape
+    return Oscillator(np.zeros(shape), np.zeros(shape), np.sin(model.frequency * half_step),
+                      np.cos(model.frequency * half_step))
+
+
+@nb.njit(cache=True, inline="always")
+def oscillator_reset(frequency, phase, osc, t):
+    """Set the phasors exactly to time t."""
+    n, count = frequency.shape[0], frequency.shape[1]
+    for i in range(n):
+        for ell in range(count):
+            for k in range(3):
+                arg = frequency[i, ell, k] * t + phase[i, ell, k]
+                osc.sin[i, ell, k] = np.sin(arg)
+                osc.cos[i, ell, k] = np.cos(arg)
+
+
+@nb.njit(cache=True, inline="always")
+def oscillator_advance(constant, amplitude, osc, out):
+    """Advance the phasors by one half step and write Delta (N, 3) at the new time."""
+    n, count = amplitude.shape[0], amplitude.shape[1]
+    for i in range(n):
+        for k in range(3):
+            acc = constant[i, k]
+            for ell in range(count):
+                s, c = osc.sin[i, ell, k], osc.cos[i, ell, k]
+                rs, rc = osc.rot_sin[i, ell, k], osc.rot_cos[i, ell, k]
+                s_new = s * rc + c * rs
+                c_new = c * rc - s * rs
+                osc.sin[i, ell, k] = s_new
+                osc.cos[i, ell, k] = c_new
+                acc += amplitude[i, ell, k] * s_new
+            out[i, k] = acc

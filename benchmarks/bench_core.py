@@ -1,0 +1,196 @@
+"""Speed and memory figures of the core (issue: safehull core).
+
+Run:  python benchmarks/bench_core.py  [--repeats 7]
+
+Every figure is the median of several runs, printed beside a baseline measured in the same
+run (these machines are noisy: read the ratios):
+
+1. engine time of paper-ecbf (3 followers, 100 s, dt = 1 ms) against paper-nominal (same
+   loop without the filter) and against real time;
+2. the per-follower safety filter (8 pair rows + box: rows built and QP solved) inside
+   compiled code, against quadprog called on the same problems;
+3. compile time with an empty cache, and the load time from the cache afterwards;
+4. ``safehull run paper-ecbf`` end to end (new process, warm cache, figures included);
+5. peak memory of that run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+import safehull
+from safehull.control.ecbf import downwash_metric, ecbf_row
+from safehull.control.qp import make_workspace, solve_safety_qp
+from safehull.engine import run_engine
+
+
+def median_of(values):
+    return statistics.median(values)
+
+
+def bench_engine(repeats: int) -> dict:
+    out = {}
+    for name in ("paper-nominal", "paper-ecbf", "paper-ecbf-smooth"):
+        scenario = safehull.load_scenario(name)
+        run_engine(scenario, chunks=1)  # load from the cache
+        out[name] = median_of([run_engine(scenario, chunks=1).wall_time_s
+                               for _ in range(repeats)])
+    return out
+
+
+@nb.njit(cache=True, _nrt=False)
+def _filter_loop(xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out):
+    """Build the 8 ECBF rows of follower 0 against 8 neighbours and solve (62), per case.
+
+    ``y0s[c, 1]`` is a zero vector (the worst-case margin mode uses no own estimate).
+    """
+    cases = xs.shape[0]
+    n = xs.shape[1]
+    acc = 0.0
+    for c in range(cases):
+        m = 0
+        for j in range(1, n):
+            ecbf_row(xs[c, 0], vs[c, 0], xs[c, j], vs[c, j], drag, drag, metric, 2.0, 2.0,
+                     3.0, 0.5, 0.555, y0s[c, 1], rows[m])
+            for k in range(3):
+                normals[m, k] = rows[m, k]
+            rhs[m] = rows[m, 3]
+            m += 1
+        solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
+        acc += out[0]
+    return acc
+
+
+def _filter_cases(count: int, rng) -> tuple:
+    # Follower 0 amid 8 neighbours at 2-6 m, closing in: most rows matter, some are active.
+    xs = np.zeros((count, 9, 3))
+    vs = rng.normal(scale=1.0, size=(count, 9, 3))
+    directions = rng.normal(size=(count, 8, 3))
+    directions /= np.linalg.norm(directions, axis=2, keepdims=True)
+    xs[:, 1:] = directions * rng.uniform(2.0, 6.0, (count, 8, 1))
+    vs[:, 1:] -= directions * rng.uniform(0.0, 2.0, (count, 8, 1))
+    y0s = np.zeros((count, 2, 3))
+    y0s[:, 0] = rng.normal(scale=3.0, size=(count, 3))
+    return xs, vs, y0s
+
+
+def bench_filter(repeats: int) -> dict:
+    import quadprog
+
+    rng = np.random.default_rng(1)
+    count = 20000
+    xs, vs, y0s = _filter_cases(count, rng)
+    drag = np.array([-0.1, -0.1, -0.05])
+    metric = downwash_metric(1.5)
+    lo, hi = -5.0 * np.ones(3), 5.0 * np.ones(3)
+    normals, rhs, rows = np.zeros((8, 3)), np.zeros(8), np.zeros((8, 4))
+    ws, out = make_workspace(8), np.zeros(3)
+    args = (xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
+    _filter_loop(*args)
+    per_call = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _filter_loop(*args)
+        per_call.append((time.perf_counter() - t0) / count)
+
+    # Baseline: quadprog on the same problems (rows built once, outside the timing).
+    problems = []
+    for c in range(2000):
+        m = 0
+        for j in range(1, 9):
+            ecbf_row(xs[c, 0], vs[c, 0], xs[c, j], vs[c, j], drag, drag, metric, 2.0, 2.0, 3.0,
+                     0.5, 0.555, y0s[c, 1], rows[m])
+            normals[m], rhs[m] = rows[m, :3], rows[m, 3]
+            m += 1
+        C = np.vstack([-normals, -np.eye(3), np.eye(3)]).T.copy()
+        b = np.concatenate([-rhs, -hi, lo])
+        problems.append((C, b, y0s[c, 0].copy()))
+    eye = np.eye(3)
+    baseline = []
+    for _ in range(max(3, repeats // 2)):
+        t0 = time.perf_counter()
+        for C, b, y0 in problems:
+            try:
+                quadprog.solve_qp(eye, y0, C, b)
+            except ValueError:
+                pass
+        baseline.append((time.perf_counter() - t0) / len(problems))
+    return {"filter_s": median_of(per_call), "quadprog_s": median_of(baseline)}
+
+
+def _run_cli(env, out_dir) -> tuple[float, dict, int]:
+    t0 = time.perf_counter()
+    cmd = [sys.executable, "-c",
+           "import resource, sys; from safehull.cli import main; rc = main(sys.argv[1:]); "
+           "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)",
+           "run", "paper-ecbf", "--out", str(out_dir), "--quiet"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    elapsed = time.perf_counter() - t0
+    rss_kb = int(proc.stdout.split("MAXRSS")[-1].strip())
+    metrics = json.loads((Path(out_dir) / "metrics.json").read_text())
+    return elapsed, metrics, rss_kb
+
+
+def bench_cli_and_compile(repeats: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        cold_env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "cache")}
+        _, cold, _ = _run_cli(cold_env, Path(tmp) / "cold")
+        _, warm, _ = _run_cli(cold_env, Path(tmp) / "warm")
+        end_to_end, rss = [], []
+        for k in range(repeats):
+            elapsed, _, rss_kb = _run_cli(cold_env, Path(tmp) / f"e2e{k}")
+            end_to_end.append(elapsed)
+            rss.append(rss_kb)
+    return {"compile_cold_s": cold["compile_time_s"], "cache_load_s": warm["compile_time_s"],
+            "end_to_end_s": median_of(end_to_end), "peak_rss_mb": max(rss) / 1024}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--skip-cli", action="store_true", help="skip 3-5 (subprocesses)")
+    args = parser.parse_args()
+    print(f"safehull {safehull.__version__}, numba {nb.__version__}, {os.cpu_count()} cores; "
+          f"median of {args.repeats}")
+
+    eng = bench_engine(args.repeats)
+    ecbf, nominal = eng["paper-ecbf"], eng["paper-nominal"]
+    print("\n1. engine, 100 s simulated at dt = 1 ms (100 000 steps, 3 followers)")
+    for name, sec in eng.items():
+        print(f"   {name:<18} {sec * 1e3:7.1f} ms   {100.0 / sec:7.0f} x real time   "
+              f"{sec / 1e5 * 1e9:6.0f} ns/step   ({sec / nominal:4.2f} x paper-nominal)")
+    verdict = "meets" if ecbf <= 0.1 else f"misses by {ecbf / 0.1:.2f}x"
+    print(f"   target paper-ecbf <= 100 ms (>= 1000 x real time): {verdict}")
+
+    flt = bench_filter(args.repeats)
+    print("\n2. per-follower filter: 8 ECBF rows built + QP (62) with the box, compiled")
+    print(f"   safehull    {flt['filter_s'] * 1e9:7.0f} ns per follower and period")
+    print(f"   quadprog    {flt['quadprog_s'] * 1e9:7.0f} ns (solve only, from Python)   "
+          f"ratio {flt['quadprog_s'] / flt['filter_s']:.0f} x")
+    verdict = "meets" if flt["filter_s"] <= 0.5e-6 else "misses"
+    print(f"   target <= 500 ns: {verdict}")
+
+    if not args.skip_cli:
+        cli = bench_cli_and_compile(max(3, args.repeats // 2))
+        print("\n3. compilation (empty cache) and cache load")
+        print(f"   compile {cli['compile_cold_s']:.1f} s (target <= 30 s), "
+              f"load from cache {cli['cache_load_s'] * 1e3:.0f} ms")
+        print("\n4. `safehull run paper-ecbf` end to end, warm cache, figures included")
+        print(f"   {cli['end_to_end_s']:.2f} s (target <= 5 s)")
+        print(f"\n5. peak memory of that run: {cli['peak_rss_mb']:.0f} MB (target < 100 MB of "
+              "logs; includes the Python, numba and matplotlib runtime)")
+
+
+if __name__ == "__main__":
+    main()
