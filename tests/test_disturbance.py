@@ -65,5 +65,4 @@ def test_oscillator_tracks_the_exact_disturbance_over_a_long_run():
     for k in range(1, steps + 1):
         oscillator_advance(d.constant, d.amplitude, osc, out)
         if k % 50_000 == 0:
-            np.testing.assert_allclose(out, d.evaluate(np.array([3.0 + k * half]))[0],
-                                       atol=1e-10)
+            np.testing.assert_allclose(out, d.evaluate(np.array([3.0 + k * half]))[0], atol=1e-10)

@@ -400,8 +400,22 @@ def run_engine(
     if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
-    loop_args = (steps, dt, ce, le, integrator, params, dist, osc, leaders, state, log, scratch,
-                 pair_i, pair_j)
+    loop_args = (
+        steps,
+        dt,
+        ce,
+        le,
+        integrator,
+        params,
+        dist,
+        osc,
+        leaders,
+        state,
+        log,
+        scratch,
+        pair_i,
+        pair_j,
+    )
     run_steps(0, 0, *loop_args)
     compile_time = time.perf_counter() - t0
 

@@ -84,7 +84,9 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["first_collision_time_s"] = (
         float(c[engine.C_FIRST_COLLISION_T]) if c[engine.C_FIRST_COLLISION_T] >= 0 else None
     )
-    out["max_input_violation"] = float(max(0.0, c[engine.C_MAX_INPUT_VIOLATION]))
+    # The QP meets the box to ~1e-12 (its feasibility tolerance): not a violation.
+    violation = float(c[engine.C_MAX_INPUT_VIOLATION])
+    out["max_input_violation"] = violation if violation > 1e-9 * (1 + scenario.alpha.max()) else 0.0
     out["input_form"] = cfg.safety.input_form
 
     # Containment (6), (21).

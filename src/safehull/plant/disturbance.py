@@ -146,8 +146,12 @@ class Oscillator(NamedTuple):
 
 def make_oscillator(model: SinusoidSum, half_step: float) -> Oscillator:
     shape = model.amplitude.shape
-    return Oscillator(np.zeros(shape), np.zeros(shape), np.sin(model.frequency * half_step),
-                      np.cos(model.frequency * half_step))
+    return Oscillator(
+        np.zeros(shape),
+        np.zeros(shape),
+        np.sin(model.frequency * half_step),
+        np.cos(model.frequency * half_step),
+    )
 
 
 @nb.njit(cache=True, inline="always")
