@@ -44,9 +44,36 @@ def bench_engine(repeats: int) -> dict:
     for name in ("paper-nominal", "paper-ecbf", "paper-ecbf-smooth"):
         scenario = safehull.load_scenario(name)
         run_engine(scenario, chunks=1)  # load from the cache
-        out[name] = median_of([run_engine(scenario, chunks=1).wall_time_s
-                               for _ in range(repeats)])
+        out[name] = median_of([run_engine(scenario, chunks=1).wall_time_s for _ in range(repeats)])
     return out
+
+
+@nb.njit(cache=True, _nrt=False)
+def _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows):
+    """Follower 0's ECBF rows against its 8 neighbours in case c (worst-case margin)."""
+    m = 0
+    for j in range(1, xs.shape[1]):
+        ecbf_row(
+            xs[c, 0],
+            vs[c, 0],
+            xs[c, j],
+            vs[c, j],
+            drag,
+            drag,
+            metric,
+            2.0,
+            2.0,
+            3.0,
+            0.5,
+            0.555,
+            y0s[c, 1],
+            rows[m],
+        )
+        for k in range(3):
+            normals[m, k] = rows[m, k]
+        rhs[m] = rows[m, 3]
+        m += 1
+    return m
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -56,17 +83,9 @@ def _filter_loop(xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
     ``y0s[c, 1]`` is a zero vector (the worst-case margin mode uses no own estimate).
     """
     cases = xs.shape[0]
-    n = xs.shape[1]
     acc = 0.0
     for c in range(cases):
-        m = 0
-        for j in range(1, n):
-            ecbf_row(xs[c, 0], vs[c, 0], xs[c, j], vs[c, j], drag, drag, metric, 2.0, 2.0,
-                     3.0, 0.5, 0.555, y0s[c, 1], rows[m])
-            for k in range(3):
-                normals[m, k] = rows[m, k]
-            rhs[m] = rows[m, 3]
-            m += 1
+        m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
         solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
         acc += out[0]
     return acc
@@ -77,14 +96,7 @@ def _filter_repeat(c, reps, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, row
     """One case ``reps`` times: per-case timing from Python with the call overhead amortized."""
     acc = 0.0
     for _ in range(reps):
-        m = 0
-        for j in range(1, xs.shape[1]):
-            ecbf_row(xs[c, 0], vs[c, 0], xs[c, j], vs[c, j], drag, drag, metric, 2.0, 2.0,
-                     3.0, 0.5, 0.555, y0s[c, 1], rows[m])
-            for k in range(3):
-                normals[m, k] = rows[m, k]
-            rhs[m] = rows[m, 3]
-            m += 1
+        m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
         solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
         acc += out[0]
     return acc
@@ -134,24 +146,14 @@ def bench_filter(repeats: int) -> dict:
     # Baseline: quadprog on the same problems (rows built once, outside the timing).
     problems = []
     for c in range(2000):
-        m = 0
-        for j in range(1, 9):
-            ecbf_row(xs[c, 0], vs[c, 0], xs[c, j], vs[c, j], drag, drag, metric, 2.0, 2.0, 3.0,
-                     0.5, 0.555, y0s[c, 1], rows[m])
-            normals[m], rhs[m] = rows[m, :3], rows[m, 3]
-            m += 1
+        _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
         C = np.vstack([-normals, -np.eye(3), np.eye(3)]).T.copy()
         b = np.concatenate([-rhs, -hi, lo])
         problems.append((C, b, y0s[c, 0].copy()))
     eye = np.eye(3)
     statuses = []
     for c in range(2000):
-        m = 0
-        for j in range(1, 9):
-            ecbf_row(xs[c, 0], vs[c, 0], xs[c, j], vs[c, j], drag, drag, metric, 2.0, 2.0, 3.0,
-                     0.5, 0.555, y0s[c, 1], rows[m])
-            normals[m], rhs[m] = rows[m, :3], rows[m, 3]
-            m += 1
+        _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
         status, _ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws)
         statuses.append((status, not np.allclose(out, y0s[c, 0])))
     baseline = []
@@ -164,21 +166,25 @@ def bench_filter(repeats: int) -> dict:
                 pass
         baseline.append((time.perf_counter() - t0) / len(problems))
     status = np.array([st for st, _ in statuses])
-    return {"filter_mean_s": median_of(per_call), "quadprog_s": median_of(baseline),
-            "filter_s": float(np.median(per_case)), "filter_p99_s": float(np.quantile(
-                per_case, 0.99)), "feasible_median_s": float(np.median(per_case[status == 0])),
-            "infeasible_median_s": float(np.median(per_case[status != 0]))
-            if np.any(status != 0) else float("nan"),
-            "modified": np.mean([mod for _, mod in statuses]),
-            "infeasible": np.mean([st != 0 for st, _ in statuses])}
+    return {
+        "filter_mean_s": median_of(per_call),
+        "quadprog_s": median_of(baseline),
+        "filter_s": float(np.median(per_case)),
+        "filter_p99_s": float(np.quantile(per_case, 0.99)),
+        "feasible_median_s": float(np.median(per_case[status == 0])),
+        "infeasible_median_s": float(np.median(per_case[status != 0]))
+        if np.any(status != 0)
+        else float("nan"),
+        "modified": np.mean([mod for _, mod in statuses]),
+        "infeasible": np.mean([st != 0 for st, _ in statuses]),
+    }
 
 
 def bench_log_memory() -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for label, log_dt in (("100 Hz", 0.01), ("1 kHz", 0.001)):
-            res = safehull.simulate(safehull.load_scenario("paper-ecbf",
-                                                           {"time.log_dt_s": log_dt}))
+            res = safehull.simulate(safehull.load_scenario("paper-ecbf", {"time.log_dt_s": log_dt}))
             res.save(Path(tmp) / label.replace(" ", ""), figures=False)
             disk = (Path(tmp) / label.replace(" ", "") / "result.h5").stat().st_size
             out[label] = (sum(a.nbytes for a in res.arrays.values()) / 1e6, disk / 1e6)
@@ -187,10 +193,17 @@ def bench_log_memory() -> dict:
 
 def _run_cli(env, out_dir) -> tuple[float, dict, int]:
     t0 = time.perf_counter()
-    cmd = [sys.executable, "-c",
-           "import resource, sys; from safehull.cli import main; rc = main(sys.argv[1:]); "
-           "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)",
-           "run", "paper-ecbf", "--out", str(out_dir), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-c",
+        "import resource, sys; from safehull.cli import main; rc = main(sys.argv[1:]); "
+        "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)",
+        "run",
+        "paper-ecbf",
+        "--out",
+        str(out_dir),
+        "--quiet",
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     elapsed = time.perf_counter() - t0
     rss_kb = int(proc.stdout.split("MAXRSS")[-1].strip())
@@ -208,8 +221,12 @@ def bench_cli_and_compile(repeats: int) -> dict:
             elapsed, _, rss_kb = _run_cli(cold_env, Path(tmp) / f"e2e{k}")
             end_to_end.append(elapsed)
             rss.append(rss_kb)
-    return {"compile_cold_s": cold["compile_time_s"], "cache_load_s": warm["compile_time_s"],
-            "end_to_end_s": median_of(end_to_end), "peak_rss_mb": max(rss) / 1024}
+    return {
+        "compile_cold_s": cold["compile_time_s"],
+        "cache_load_s": warm["compile_time_s"],
+        "end_to_end_s": median_of(end_to_end),
+        "peak_rss_mb": max(rss) / 1024,
+    }
 
 
 def main() -> None:
@@ -217,33 +234,45 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--skip-cli", action="store_true", help="skip 3-5 (subprocesses)")
     args = parser.parse_args()
-    print(f"safehull {safehull.__version__}, numba {nb.__version__}, {os.cpu_count()} cores; "
-          f"median of {args.repeats}")
+    print(
+        f"safehull {safehull.__version__}, numba {nb.__version__}, {os.cpu_count()} cores; "
+        f"median of {args.repeats}"
+    )
 
     eng = bench_engine(args.repeats)
     ecbf, nominal = eng["paper-ecbf"], eng["paper-nominal"]
     print("\n1. engine, 100 s simulated at dt = 1 ms (100 000 steps, 3 followers)")
     for name, sec in eng.items():
-        print(f"   {name:<18} {sec * 1e3:7.1f} ms   {100.0 / sec:7.0f} x real time   "
-              f"{sec / 1e5 * 1e9:6.0f} ns/step   ({sec / nominal:4.2f} x paper-nominal)")
+        print(
+            f"   {name:<18} {sec * 1e3:7.1f} ms   {100.0 / sec:7.0f} x real time   "
+            f"{sec / 1e5 * 1e9:6.0f} ns/step   ({sec / nominal:4.2f} x paper-nominal)"
+        )
     verdict = "meets" if ecbf <= 0.1 else f"misses by {ecbf / 0.1:.2f}x"
     print(f"   target paper-ecbf <= 100 ms (>= 1000 x real time): {verdict}")
 
     flt = bench_filter(args.repeats)
     print("\n2. per-follower filter: 8 ECBF rows built + QP (62) with the box, compiled")
-    print(f"   cases: {100 * flt['modified']:.0f} % modified, {100 * flt['infeasible']:.1f} % "
-          "infeasible (minimal-violation path)")
-    print(f"   safehull    median {flt['filter_s'] * 1e9:5.0f} ns per follower and period "
-          f"(feasible {flt['feasible_median_s'] * 1e9:.0f}, infeasible "
-          f"{flt['infeasible_median_s'] * 1e9:.0f}; p99 {flt['filter_p99_s'] * 1e9:.0f}; "
-          f"mean {flt['filter_mean_s'] * 1e9:.0f})")
-    print(f"   quadprog    mean   {flt['quadprog_s'] * 1e9:5.0f} ns (solve only, from Python)   "
-          f"ratio {flt['quadprog_s'] / flt['filter_mean_s']:.0f} x the mean")
+    print(
+        f"   cases: {100 * flt['modified']:.0f} % modified, {100 * flt['infeasible']:.1f} % "
+        "infeasible (minimal-violation path)"
+    )
+    print(
+        f"   safehull    median {flt['filter_s'] * 1e9:5.0f} ns per follower and period "
+        f"(feasible {flt['feasible_median_s'] * 1e9:.0f}, infeasible "
+        f"{flt['infeasible_median_s'] * 1e9:.0f}; p99 {flt['filter_p99_s'] * 1e9:.0f}; "
+        f"mean {flt['filter_mean_s'] * 1e9:.0f})"
+    )
+    print(
+        f"   quadprog    mean   {flt['quadprog_s'] * 1e9:5.0f} ns (solve only, from Python)   "
+        f"ratio {flt['quadprog_s'] / flt['filter_mean_s']:.0f} x the mean"
+    )
     verdict = "meets" if flt["filter_s"] <= 0.5e-6 else "misses"
     print(f"   target <= 500 ns: {verdict}")
     in_loop = (ecbf - nominal) / (3 * 1e5)
-    print(f"   in the paper-ecbf loop (2 rows): {in_loop * 1e9:.0f} ns per follower and period "
-          "(engine difference to paper-nominal)")
+    print(
+        f"   in the paper-ecbf loop (2 rows): {in_loop * 1e9:.0f} ns per follower and period "
+        "(engine difference to paper-nominal)"
+    )
 
     log = bench_log_memory()
     print("\n5a. logged data of a 100 s run (3 followers), in memory and in result.h5")
@@ -253,12 +282,16 @@ def main() -> None:
     if not args.skip_cli:
         cli = bench_cli_and_compile(max(3, args.repeats // 2))
         print("\n3. compilation (empty cache) and cache load")
-        print(f"   compile {cli['compile_cold_s']:.1f} s (target <= 30 s), "
-              f"load from cache {cli['cache_load_s'] * 1e3:.0f} ms")
+        print(
+            f"   compile {cli['compile_cold_s']:.1f} s (target <= 30 s), "
+            f"load from cache {cli['cache_load_s'] * 1e3:.0f} ms"
+        )
         print("\n4. `safehull run paper-ecbf` end to end, warm cache, figures included")
         print(f"   {cli['end_to_end_s']:.2f} s (target <= 5 s)")
-        print(f"\n5b. peak memory of that process: {cli['peak_rss_mb']:.0f} MB (Python, numba/LLVM "
-              "and matplotlib included; the logs are 5a)")
+        print(
+            f"\n5b. peak memory of that process: {cli['peak_rss_mb']:.0f} MB (Python, numba/LLVM "
+            "and matplotlib included; the logs are 5a)"
+        )
 
 
 if __name__ == "__main__":

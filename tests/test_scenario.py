@@ -146,3 +146,9 @@ def test_cli_entry_point_prints_no_traceback(tmp_path):
 def test_schema_lists_the_sections():
     schema = safehull.scenario.scenario_schema()
     assert {"time", "team", "graph", "leaders", "safety"} <= set(schema["properties"])
+
+
+def test_list_is_in_name_order(capsys):
+    assert main(["list"]) == 0
+    names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert names == sorted(names)

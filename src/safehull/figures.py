@@ -183,6 +183,25 @@ def save_figures(result: Result, directory: str | Path) -> list[Path]:
     return paths
 
 
+def _overlay(
+    runs, series, ylabel, title, directory, stem, log=False, reference=None, ylim=None
+) -> list[Path]:
+    """One time-series figure with a curve per run (and an optional reference line)."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for res, label, style in runs:
+        (ax.semilogy if log else ax.plot)(res["t"], series(res), ls=style, lw=1.2, label=label)
+    if reference is not None:
+        ax.axhline(reference[0], color="k", ls=":", lw=1.2, label=reference[1])
+    if ylim is not None and np.all(np.isfinite(ylim)):
+        ax.set_ylim(*ylim)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both" if log else "major")
+    return _save(fig, directory, stem)
+
+
 def save_comparison(
     a: Result, b: Result, directory: str | Path, labels: tuple[str, str] | None = None
 ) -> list[Path]:
@@ -191,43 +210,37 @@ def save_comparison(
     la, lb = labels or (a.scenario_name, b.scenario_name)
     paths = []
 
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for res, lab, style in ((a, la, "--"), (b, lb, "-")):
-        worst = res["margin"].min(axis=1) + res.params.get("safe_distance_m", 0.0)
-        ax.plot(res["t"], worst, ls=style, lw=1.2, label=f"{lab}: closest pair")
+    runs = ((a, la, "--"), (b, lb, "-"))
     safe = b.params.get("safe_distance_m", 0.0)
-    ax.axhline(safe, color="k", ls=":", lw=1.2, label=f"D_s = {safe:g} m")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("min ||Λ⁻¹ (x_i − x_j)|| (m)")
-    ax.set_title("closest follower pair over time")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    paths += _save(fig, directory, "compare_safety_margin")
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for res, lab, style in ((a, la, "--"), (b, lb, "-")):
-        err = np.linalg.norm(res["x"] - res["x_desired"], axis=-1).max(axis=1)
-        ax.semilogy(res["t"], np.maximum(err, 1e-6), ls=style, lw=1.2, label=lab)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("max_i ||x_i − x_id|| (m)")
-    ax.set_title("containment error")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
-    paths += _save(fig, directory, "compare_tracking_error")
-
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for res, lab, style in ((a, la, "--"), (b, lb, "-")):
-        series, _ = _input_series(res)
-        ax.plot(res["t"], np.abs(series).max(axis=(1, 2)), ls=style, lw=1.0, label=lab)
     alpha = float(np.max(b.params.get("alpha", [np.nan])))
-    ax.axhline(alpha, color="k", ls=":", lw=1.2, label=f"α = {alpha:g} m/s²")
-    ax.set_ylim(0, 3 * alpha)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("max_i ||a_i||∞ (m/s²)")
-    ax.set_title("input against the bound (view clipped at 3α)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    paths += _save(fig, directory, "compare_control_input")
+    paths += _overlay(
+        runs,
+        lambda r: r["margin"].min(axis=1) + r.params.get("safe_distance_m", 0.0),
+        "min ||Λ⁻¹ (x_i − x_j)|| (m)",
+        "closest follower pair over time",
+        directory,
+        "compare_safety_margin",
+        reference=(safe, f"D_s = {safe:g} m"),
+    )
+    paths += _overlay(
+        runs,
+        lambda r: np.maximum(np.linalg.norm(r["x"] - r["x_desired"], axis=-1).max(axis=1), 1e-6),
+        "max_i ||x_i − x_id|| (m)",
+        "containment error",
+        directory,
+        "compare_tracking_error",
+        log=True,
+    )
+    paths += _overlay(
+        runs,
+        lambda r: np.abs(_input_series(r)[0]).max(axis=(1, 2)),
+        "max_i ||a_i||∞ (m/s²)",
+        "input against the bound (view clipped at 3α)",
+        directory,
+        "compare_control_input",
+        reference=(alpha, f"α = {alpha:g} m/s²"),
+        ylim=(0, 3 * alpha),
+    )
 
     fig, ax = plt.subplots(figsize=(7, 7))
     plot_trajectories(a, ax=ax, label_suffix=f" ({la})", style="--")

@@ -614,7 +614,8 @@ def set_override(data: dict, dotted: str, value: Any) -> None:
 def shipped_scenarios() -> dict[str, str]:
     """Names and descriptions of the scenarios shipped with safehull."""
     out = {}
-    for item in sorted(resources.files("safehull.scenarios").iterdir(), key=lambda p: p.name):
+    files = resources.files("safehull.scenarios").iterdir()
+    for item in sorted(files, key=lambda p: p.name.removesuffix(".toml")):
         if item.name.endswith(".toml"):
             data = tomllib.loads(item.read_text())
             out[item.name[:-5]] = str(data.get("description", "")).strip()

@@ -1,0 +1,35 @@
+import numpy as np
+from scipy.optimize import minimize
+
+from safehull.metrics import hull_distance, settle_time
+
+
+def test_hull_distance_against_slsqp(rng):
+    for _ in range(60):
+        m = int(rng.integers(1, 6))
+        vertices = rng.normal(size=(m, 3)) * 5
+        point = rng.normal(size=3) * 6
+
+        def objective(lam, vertices=vertices, point=point):
+            return float(np.sum((vertices.T @ lam - point) ** 2))
+
+        res = minimize(
+            objective,
+            np.full(m, 1 / m),
+            method="SLSQP",
+            bounds=[(0, 1)] * m,
+            constraints=[{"type": "eq", "fun": lambda lam: lam.sum() - 1}],
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
+        assert abs(hull_distance(point, vertices) - np.sqrt(res.fun)) < 1e-5
+    # A point inside the hull is at distance zero; a vertex too.
+    tri = np.array([[0.0, 0, 0], [4, 0, 0], [0, 4, 0]])
+    assert hull_distance(np.array([1.0, 1.0, 0.0]), tri) < 1e-6
+    assert abs(hull_distance(np.array([1.0, 1.0, 2.0]), tri) - 2.0) < 1e-6
+
+
+def test_settle_time():
+    t = np.arange(10.0)
+    assert settle_time(t, np.array([5, 4, 3, 0.1, 0.2, 0, 0, 0, 0, 0.0]), 0.5) == 3.0
+    assert settle_time(t, np.zeros(10), 0.5) == 0.0
+    assert settle_time(t, np.r_[np.zeros(9), 1.0], 0.5) is None
