@@ -183,3 +183,78 @@ def test_rk4_on_so3_against_solve_ivp_quaternions():
     np.testing.assert_allclose(x, ref[:3], atol=1e-7)
     np.testing.assert_allclose(R, matrix_from_quat_xyzw(ref[6:10]), atol=1e-8)
     np.testing.assert_allclose(omega, ref[10:13], atol=1e-7)
+
+
+def test_mixer_reproduces_a_feasible_wrench_and_prioritizes_roll_pitch(rng):
+    from safehull.plant.rigid_body import allocation_matrix, mix
+
+    vp = quad()
+    A = allocation_matrix(vp.rotor_xy, vp.rotor_dir, vp.k_thrust, vp.k_moment)
+    cmd = np.zeros(4)
+    for _ in range(200):  # inside the limits the wrench is delivered exactly
+        T = rng.uniform(3.0, 8.0)
+        M = rng.normal(size=3) * np.array([0.05, 0.05, 0.005])
+        mix(T, M[0], M[1], M[2], vp, cmd)
+        np.testing.assert_allclose(A @ (vp.k_thrust * cmd**2), [T, *M], rtol=1e-9, atol=1e-12)
+    # A yaw demand far beyond the yaw authority is cut, roll and pitch are kept.
+    mix(5.0, 0.05, -0.03, 10.0, vp, cmd)
+    wrench = A @ (vp.k_thrust * cmd**2)
+    np.testing.assert_allclose(wrench[:3], [5.0, 0.05, -0.03], rtol=1e-9)
+    assert 0 < wrench[3] < 10.0
+    # Roll beyond what the thrust leaves room for: thrust is shifted before roll is cut.
+    mix(0.5, 0.2, 0.0, 0.0, vp, cmd)
+    wrench = A @ (vp.k_thrust * cmd**2)
+    assert wrench[1] == pytest.approx(0.2) and wrench[0] > 0.5
+
+
+def test_ground_contact_rest_and_take_off():
+    from safehull.plant.rigid_body import ground_contact
+
+    vp = quad(motor_tau=0.02)
+    ws = make_rigid_scratch()
+    x, v, R, omega = np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)
+    gravity, zero = np.array([0, 0, -G]), np.zeros(3)
+    idle = np.full(4, 200.0)
+    for _ in range(500):  # idle: weight wins, the vehicle stays on the ground
+        step_rigid_rk4(
+            x, v, R, omega, idle.copy(), idle, vp, gravity, zero, zero, zero, zero, 1e-3, ws
+        )
+        assert ground_contact(x, v, R, omega)
+    assert x[2] == 0.0 and v[2] == 0.0
+    climb = np.full(4, 1.1 * hover_rotor_speed(vp, G))
+    rotors = climb.copy()
+    for _ in range(1000):
+        step_rigid_rk4(x, v, R, omega, rotors, climb, vp, gravity, zero, zero, zero, zero, 1e-3, ws)
+        ground_contact(x, v, R, omega)
+    assert x[2] > 0.1 and v[2] > 0
+
+
+def test_case2_on_the_rigid_body():
+    """paper-ecbf-rigid: the filter still keeps every pair apart and the command inside the
+    bound, the team returns into the hull, and the vehicle's limits are reported."""
+    import safehull
+
+    res = safehull.simulate(safehull.load_scenario("paper-ecbf-rigid"))
+    m = res.metrics
+    assert m["status"] == "ok" and m["plant"] == "rigid_body"
+    assert m["collision_steps"] == 0 and m["min_safety_margin_m"] > 0.2
+    assert m["max_input_violation"] == 0.0
+    assert m["containment_error_final_max_m"] < 0.02
+    assert 25.0 < m["max_tilt_deg"] < 45.0  # R tracks R_d, whose tilt is capped at 35 deg
+    R = res["attitude"]
+    np.testing.assert_allclose(
+        np.einsum("tnji,tnjk->tnik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-9
+    )
+    assert res["thrust"].min() > 0
+
+
+def test_eso_faster_than_the_attitude_loop_is_rejected():
+    import safehull
+    from safehull.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="observers.eso_bandwidth"):
+        safehull.load_scenario("paper-ecbf-rigid", {"observers.eso_bandwidth": 20.0})
+    with pytest.raises(ScenarioError, match="vehicle: required"):
+        safehull.load_scenario("paper-ecbf", {"plant": "rigid_body"})
+    with pytest.raises(ScenarioError, match="rotor_speed_max"):
+        safehull.load_scenario("paper-ecbf-rigid", {"vehicle.rotor_speed_max": 400.0})

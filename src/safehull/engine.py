@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
 from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES, safety_margin
 from .control.eso import eso_discretization
 from .control.follower import (
@@ -31,6 +32,14 @@ from .control.follower import (
 from .control.fto import FTO_MODES
 from .leaders import leader_table, leaders_at
 from .plant.disturbance import make_oscillator, oscillator_advance, oscillator_reset
+from .plant.rigid_body import (
+    attitude_control,
+    ground_contact,
+    hover_rotor_speed,
+    make_rigid_scratch,
+    step_rigid_rk4,
+    vehicle_params,
+)
 from .plant.translational import EULER, RK4, step_euler, step_rk4
 
 # Layout of the counters array filled in the loop.
@@ -47,7 +56,14 @@ C_MAX_SLACK = 9
 C_FOLLOWER_TICKS = 10
 C_MAX_ROWS = 11
 C_NONFINITE_T = 12
-N_COUNTERS = 13
+C_THRUST_SATURATED = 13
+C_TILT_SATURATED = 14
+C_MAX_TILT = 15
+C_ATTITUDE_TICKS = 16
+N_COUNTERS = 17
+
+TRANSLATIONAL = 0
+RIGID_BODY = 1
 
 OK = 0
 NONFINITE = 1
@@ -74,6 +90,13 @@ class SimState(NamedTuple):
     leader_p: np.ndarray  # (M, 3) leaders at the current control sample
     leader_q: np.ndarray
     leader_r: np.ndarray
+    R: np.ndarray  # (N, 3, 3) attitude, body to world (rigid body; identity otherwise)
+    omega: np.ndarray  # (N, 3) body rates, rad/s
+    rotors: np.ndarray  # (N, 4) rotor speeds, rad/s
+    rotor_cmd: np.ndarray  # (N, 4) held rotor speed commands
+    R_d: np.ndarray  # (N, 3, 3) desired attitude from (3)-(4)
+    thrust: np.ndarray  # (N,) collective thrust command, N
+    attitude_error: np.ndarray  # (3,) scratch
 
 
 class SimLog(NamedTuple):
@@ -89,6 +112,8 @@ class SimLog(NamedTuple):
     margin: np.ndarray  # (T, P) pairwise safety margins
     modified: np.ndarray  # (T, N) bool
     infeasible: np.ndarray  # (T, N) bool
+    R: np.ndarray  # (T, N, 3, 3)
+    thrust: np.ndarray  # (T, N)
 
 
 class Disturbance(NamedTuple):
@@ -116,6 +141,12 @@ def run_steps(
     scratch,
     pair_i,
     pair_j,
+    plant,
+    vehicle,
+    attitude_every,
+    yaw,
+    ground,
+    rigid_ws,
 ):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
 
@@ -128,6 +159,9 @@ def run_steps(
     dist : Disturbance; osc : Oscillator of it for the half step dt / 2, re-anchored here
     dist : Disturbance; osc : its Oscillator for the half step dt / 2, re-anchored here
     leaders : LeaderTable, evaluated at each control sample
+    plant : TRANSLATIONAL (2) or RIGID_BODY (1) with ``vehicle`` (VehicleParams), its
+        attitude loop every ``attitude_every`` steps tracking R_d of (3)-(4) at ``yaw``,
+        ``ground`` contact at z = 0, and ``rigid_ws`` (RigidScratch)
     state : SimState, log : SimLog, scratch : FollowerScratch
     pair_i, pair_j : (P,) follower pairs for the metrics
 
@@ -185,6 +219,12 @@ def run_steps(
                     state.qp_infeasible[i] += 1
                 c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
                 c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
+                if plant == RIGID_BODY:
+                    flags = desired_attitude(
+                        state.u[i], vehicle.mass, yaw, vehicle.tilt_max, state.R_d[i]
+                    )
+                    if flags & TILT_SATURATED:
+                        c[C_TILT_SATURATED] += 1
                 for d in range(3):
                     a = state.u[i, d] + (params.gravity[d] if shift else 0.0)
                     worst_violation = max(worst_violation, abs(a) - params.alpha[i])
@@ -221,14 +261,55 @@ def run_steps(
                     log.u_nominal[s, i, d] = state.u_nominal[i, d]
                     log.delta_hat[s, i, d] = state.eso[i, d, 2]
                     log.vhat[s, i, d] = state.vhat[i, d]
+                    for e in range(3):
+                        log.R[s, i, d, e] = state.R[i, d, e]
+                log.thrust[s, i] = state.thrust[i]
 
         if k >= steps:
             break
         # Delta at t is Delta at t + dt of the previous step: two new half-step points.
         oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[1])
         oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[2])
+        if plant == RIGID_BODY and k % attitude_every == 0:
+            for i in range(n):
+                thrust, saturated = collective_thrust(
+                    state.u[i], vehicle.mass, state.R[i], vehicle.thrust_min, vehicle.thrust_max
+                )
+                state.thrust[i] = thrust
+                c[C_ATTITUDE_TICKS] += 1
+                if saturated:
+                    c[C_THRUST_SATURATED] += 1
+                attitude_control(
+                    state.R[i],
+                    state.omega[i],
+                    state.R_d[i],
+                    thrust,
+                    vehicle,
+                    state.attitude_error,
+                    state.rotor_cmd[i],
+                )
         for i in range(n):
-            if integrator == RK4:
+            if plant == RIGID_BODY:
+                step_rigid_rk4(
+                    state.x[i],
+                    state.v[i],
+                    state.R[i],
+                    state.omega[i],
+                    state.rotors[i],
+                    state.rotor_cmd[i],
+                    vehicle,
+                    params.gravity,
+                    params.drag[i],
+                    state.delta[0, i],
+                    state.delta[1, i],
+                    state.delta[2, i],
+                    dt,
+                    rigid_ws,
+                )
+                if ground:
+                    ground_contact(state.x[i], state.v[i], state.R[i], state.omega[i])
+                c[C_MAX_TILT] = max(c[C_MAX_TILT], np.arccos(min(1.0, state.R[i, 2, 2])))
+            elif integrator == RK4:
                 step_rk4(
                     state.x[i],
                     state.v[i],
@@ -307,6 +388,22 @@ def initial_state(scenario) -> SimState:
     counters[C_MIN_MARGIN] = np.inf
     counters[C_FIRST_COLLISION_T] = -1.0
     counters[C_NONFINITE_T] = -1.0
+    vp = scenario.vehicle
+    yaw = np.radians(scenario.config.vehicle.yaw_deg) if vp is not None else 0.0
+    R = np.tile(
+        np.array(
+            [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
+        ),
+        (n, 1, 1),
+    )
+    rotors = np.zeros((n, 4))
+    thrust = np.zeros(n)
+    if vp is not None:
+        # Airborne vehicles start in hover, grounded ones at idle.
+        hover = hover_rotor_speed(vp, scenario.config.team.gravity)
+        grounded = scenario.initial_position[:, 2] <= 0.0
+        rotors[:] = np.where(grounded, vp.rotor_speed_min, hover)[:, None]
+        thrust[:] = np.where(grounded, vp.thrust_min, vp.mass * scenario.config.team.gravity)
     return SimState(
         x=scenario.initial_position.copy(),
         v=scenario.initial_velocity.copy(),
@@ -326,6 +423,13 @@ def initial_state(scenario) -> SimState:
         leader_p=np.zeros((m, 3)),
         leader_q=np.zeros((m, 3)),
         leader_r=np.zeros((m, 3)),
+        R=R,
+        omega=np.zeros((n, 3)),
+        rotors=rotors,
+        rotor_cmd=rotors.copy(),
+        R_d=R.copy(),
+        thrust=thrust,
+        attitude_error=np.zeros(3),
     )
 
 
@@ -342,6 +446,8 @@ def empty_log(n_samples: int, n: int, n_pairs: int) -> SimLog:
         margin=np.zeros((n_samples, max(n_pairs, 0))),
         modified=np.zeros((n_samples, n), dtype=np.bool_),
         infeasible=np.zeros((n_samples, n), dtype=np.bool_),
+        R=np.zeros((n_samples, n, 3, 3)),
+        thrust=np.zeros((n_samples, n)),
     )
 
 
@@ -400,22 +506,34 @@ def run_engine(
     if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
-    loop_args = (
-        steps,
-        dt,
-        ce,
-        le,
-        integrator,
-        params,
-        dist,
-        osc,
-        leaders,
-        state,
-        log,
-        scratch,
-        pair_i,
-        pair_j,
+    vp = scenario.vehicle
+    rigid = vp is not None
+    if not rigid:  # a placeholder of the right types; never read
+        vp = vehicle_params(
+            1.0,
+            [1, 1, 1],
+            [[1, 1], [1, -1], [-1, -1], [-1, 1]],
+            [1, -1, 1, -1],
+            1.0,
+            0.01,
+            0.0,
+            10.0,
+            0.0,
+            1.0,
+            1.0,
+            1.0,
+        )
+    vc = scenario.config.vehicle
+    plant = (
+        RIGID_BODY if rigid else TRANSLATIONAL,
+        vp,
+        scenario.attitude_every,
+        float(np.radians(vc.yaw_deg)) if rigid else 0.0,
+        bool(vc.ground) if rigid else False,
+        make_rigid_scratch(),
     )
+    loop_args = (steps, dt, ce, le, integrator, params, dist, osc, leaders, state, log, scratch,
+                 pair_i, pair_j, *plant)  # fmt: skip
     run_steps(0, 0, *loop_args)
     compile_time = time.perf_counter() - t0
 

@@ -144,6 +144,16 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["leader_accel_max"] = scenario.leader_accel_max
     out["r_bar"] = cfg.leaders.r_bar
 
+    # Rigid body: how often the vehicle's limits cut the command.
+    out["plant"] = cfg.plant
+    if scenario.vehicle is not None:
+        ticks = max(1.0, c[engine.C_ATTITUDE_TICKS])
+        out["thrust_saturated_fraction"] = float(c[engine.C_THRUST_SATURATED] / ticks)
+        out["tilt_saturated_fraction"] = float(
+            c[engine.C_TILT_SATURATED] / max(1.0, c[engine.C_FOLLOWER_TICKS])
+        )
+        out["max_tilt_deg"] = float(np.degrees(c[engine.C_MAX_TILT]))
+
     # Cost.
     simulated = run.steps_done * cfg.time.dt_s
     out["steps"] = int(run.steps_done)

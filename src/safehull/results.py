@@ -39,6 +39,8 @@ UNITS = {
     "pairs": "1 (1-based follower numbers)",
     "qp_modified": "1",
     "qp_infeasible": "1",
+    "attitude": "1 (rotation matrix, body to world)",
+    "thrust": "N",
 }
 
 DESCRIPTIONS = {
@@ -59,6 +61,8 @@ DESCRIPTIONS = {
     "pairs": "follower pairs of the margin columns (P, 2)",
     "qp_modified": "the filter changed u_bar_i at this sample (T, N)",
     "qp_infeasible": "the QP was infeasible at this sample (T, N)",
+    "attitude": "rigid body: attitude R_i (T, N, 3, 3)",
+    "thrust": "rigid body: collective thrust command f_i (T, N)",
 }
 
 
@@ -199,6 +203,9 @@ def simulate(
         "qp_modified": log.modified,
         "qp_infeasible": log.infeasible,
     }
+    if scenario.vehicle is not None:
+        arrays["attitude"] = log.R
+        arrays["thrust"] = log.thrust
     metrics = compute_metrics(scenario, run, arrays)
     cfg = scenario.config
     params = {
@@ -211,5 +218,6 @@ def simulate(
         "n_leaders": scenario.graph.n_leaders,
         "gravity": cfg.team.gravity,
         "ecbf_gains": scenario.ecbf_gains.tolist(),
+        "plant": scenario.config.plant,
     }
     return Result(scenario.name, scenario.text, arrays, metrics, params)

@@ -35,6 +35,7 @@ from .leaders import (
     max_leader_acceleration,
 )
 from .plant.disturbance import SinusoidSum, sinusoid_sum
+from .plant.rigid_body import VehicleParams, vehicle_params
 
 Vec3 = Annotated[list[float], Len(3, 3)]
 Positive = Annotated[float, Field(gt=0)]
@@ -193,6 +194,31 @@ class SafetyConfig(_Model):
     sensing_radius_m: Positive | None = None
 
 
+class VehicleConfig(_Model):
+    """Rigid-body vehicle (1) and its attitude loop, for ``plant = "rigid_body"``.
+
+    A symmetric X quadrotor: rotor r sits at (d/sqrt 2)(+-1, +-1) in the order (+,+), (+,-),
+    (-,-), (-,+) (body x forward, y left; RotorPy's order), d = ``arm_length_m``.
+    """
+
+    inertia: Annotated[list[Positive], Len(3, 3)]
+    arm_length_m: Positive
+    rotor_directions: Annotated[list[Literal[-1, 1]], Len(4, 4)] = Field(
+        default_factory=lambda: [1, -1, 1, -1]
+    )
+    k_thrust: Positive
+    k_moment: Positive
+    rotor_speed_min: NonNegative = 0.0
+    rotor_speed_max: Positive
+    motor_tau_s: NonNegative = 0.0
+    kp_att: Positive | Vec3 = 544.0
+    kd_att: Positive | Vec3 = 46.64
+    tilt_max_deg: Annotated[float, Field(gt=0, lt=90)] = 45.0
+    attitude_dt_s: Positive | None = None
+    yaw_deg: float = 0.0
+    ground: bool = False
+
+
 class MetricsConfig(_Model):
     transient_s: NonNegative | None = None
 
@@ -203,6 +229,8 @@ class ScenarioConfig(_Model):
     name: str
     description: str = ""
     seed: Annotated[int, Field(ge=0)] = 0
+    plant: Literal["translational", "rigid_body"] = "translational"
+    vehicle: VehicleConfig | None = None
     time: TimeConfig
     team: TeamConfig
     graph: GraphConfig
@@ -260,6 +288,8 @@ class Scenario:
     steps: int
     control_every: int
     log_every: int
+    vehicle: VehicleParams | None = None
+    attitude_every: int = 1
 
     @property
     def name(self) -> str:
@@ -530,6 +560,8 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     delta_rate_bar = disturbance.rate_bound()
     used_bound = delta_bar if sc.disturbance_bound is None else sc.disturbance_bound
 
+    vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
+
     if problems:
         raise ScenarioError(problems, source)
     assert graph is not None
@@ -559,7 +591,95 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         steps=int(steps),
         control_every=int(control_every),
         log_every=int(log_every),
+        vehicle=vehicle,
+        attitude_every=attitude_every,
     )
+
+
+def _vehicle(cfg, control_dt, problems) -> tuple[VehicleParams | None, int]:
+    """The rigid-body vehicle of a scenario, checked; (None, 1) for the translational plant."""
+    vc = cfg.vehicle
+    if cfg.plant != "rigid_body":
+        if vc is not None:
+            problems.append(("vehicle", "only used with plant = 'rigid_body'"))
+        return None, 1
+    if vc is None:
+        problems.append(("vehicle", "required with plant = 'rigid_body' (inertia, rotors...)"))
+        return None, 1
+    dt = cfg.time.dt_s
+    if cfg.time.integrator != "rk4":
+        problems.append(
+            ("time.integrator", "the rigid-body plant integrates with RK4 (RKMK4 on SO(3)) only")
+        )
+    attitude_dt = vc.attitude_dt_s if vc.attitude_dt_s is not None else dt
+    attitude_every = max(1, round(attitude_dt / dt))
+    if abs(attitude_every * dt - attitude_dt) > 1e-9 * attitude_dt:
+        problems.append(("vehicle.attitude_dt_s", f"must be a whole multiple of dt_s = {dt}"))
+    if attitude_dt > control_dt + 1e-12:
+        problems.append(
+            (
+                "vehicle.attitude_dt_s",
+                "the attitude loop must run at least as often as the position controller",
+            )
+        )
+    d = vc.arm_length_m / np.sqrt(2.0)
+    params = vehicle_params(
+        mass=cfg.team.mass_kg,
+        inertia=vc.inertia,
+        rotor_xy=[[d, d], [d, -d], [-d, -d], [-d, d]],
+        rotor_dir=vc.rotor_directions,
+        k_thrust=vc.k_thrust,
+        k_moment=vc.k_moment,
+        rotor_speed_min=vc.rotor_speed_min,
+        rotor_speed_max=vc.rotor_speed_max,
+        motor_tau=vc.motor_tau_s,
+        kp_att=vc.kp_att,
+        kd_att=vc.kd_att,
+        tilt_max=np.radians(vc.tilt_max_deg),
+    )
+    weight = cfg.team.mass_kg * cfg.team.gravity
+    if params.thrust_max <= 1.2 * weight:
+        problems.append(
+            (
+                "vehicle.rotor_speed_max",
+                (
+                    f"the rotors give at most {params.thrust_max:.2f} "
+                    f"N for a weight of {weight:.2f} "
+                    "N; a vehicle needs some 20 % or more above hover to be controllable"
+                ),
+            )
+        )
+    if vc.rotor_speed_min >= vc.rotor_speed_max:
+        problems.append(("vehicle.rotor_speed_min", "must be below rotor_speed_max"))
+    if params.thrust_min >= weight:
+        problems.append(("vehicle.rotor_speed_min", "the idle thrust alone lifts the vehicle"))
+    attitude_bandwidth = float(np.sqrt(min(params.kp_att[0], params.kp_att[1])))
+    omega_max = float(np.max(cfg.observers.eso_bandwidth))
+    if omega_max > 0.7 * attitude_bandwidth:
+        problems.append(
+            (
+                "observers.eso_bandwidth",
+                (
+                    f"= {omega_max:g} rad/s is not below the "
+                    "attitude loop's bandwidth sqrt(kp_att) = "
+                    f"{attitude_bandwidth:.1f} rad/s (limit "
+                    "0.7 x): the ESO would take the attitude "
+                    "lag for a disturbance and fight it; lower the ESO bandwidth or raise kp_att"
+                ),
+            )
+        )
+    if float(np.max(params.kd_att)) * attitude_dt >= 1.0:
+        problems.append(
+            (
+                "vehicle.kd_att",
+                (
+                    "kd_att * attitude_dt = "
+                    f"{float(np.max(params.kd_att)) * attitude_dt:.3g} >= 1: the "
+                    "sampled attitude loop would be unstable; run it faster or lower the gain"
+                ),
+            )
+        )
+    return params, int(attitude_every)
 
 
 def _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> None:
@@ -590,7 +710,8 @@ def _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> 
                     f"|e|^(a-1) dt = {gain * control_dt:.3g} "
                     ">= 1 with the initial observer error |e| "
                     f"<= {bound:.3g} m/s; explicit Euler of "
-                    "(24) would diverge (DESIGN erratum 10). Use a smaller control_dt_s, a smaller "
+                    "(24) would diverge (DESIGN erratum 10). "
+                    "Use a smaller control_dt_s, a smaller "
                     "fto_k1, or start observers.fto_initial "
                     "closer to the leaders' velocity"
                 ),

@@ -13,7 +13,8 @@ translation:
 The attitude loop is the geometric tracking law of Lee, Leok and McClamroch (2010) for a
 held R_d (Omega_d = 0), with the gains scaled by J (as RotorPy's ``cmd_ctatt``):
 M = J (-kp e_R - kd Omega) + Omega x J Omega, e_R = 1/2 vee(R_d^T R - R^T R_d). Thrust and
-moment go to rotor speeds through the allocation matrix, clipped to the rotor limits.
+moment go to rotor speeds through the allocation matrix with the priorities of a flight
+controller's mixer (roll/pitch, then thrust, then yaw; :func:`mix`).
 
 The attitude is advanced on SO(3) with the exponential map, so R stays a rotation.
 """
@@ -151,7 +152,7 @@ def attitude_error(R, R_d, out):
     out[2] = 0.5 * (s10 - s01)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, _nrt=False)
 def attitude_control(R, omega, R_d, thrust, vp, e_R, rotor_cmd):
     """Geometric attitude law and allocation: rotor speed commands for (thrust, R_d).
 
@@ -175,9 +176,54 @@ def attitude_control(R, omega, R_d, thrust, vp, e_R, rotor_cmd):
     m2 = J[2] * (-vp.kp_att[2] * e_R[2] - vp.kd_att[2] * omega[2]) + (
         omega[0] * jw1 - omega[1] * jw0
     )
+    mix(thrust, m0, m1, m2, vp, rotor_cmd)
+
+
+@nb.njit(cache=True, inline="always")
+def mix(thrust, m0, m1, m2, vp, rotor_cmd):
+    """Rotor speed commands for a thrust (N) and body moments (N m), with priorities.
+
+    Roll and pitch come first: the collective thrust is shifted (within the rotor limits)
+    to make room for them, and they are scaled down only if their spread alone exceeds
+    the range. Thrust comes next, yaw last: the yaw moment is scaled to what still fits.
+    Plain allocation with clipping would let a large yaw demand (yaw authority is a few
+    percent of the roll authority) take every rotor to a limit and lose the attitude.
+    """
     A = vp.allocation_inv
+    f_lo = vp.k_thrust * vp.rotor_speed_min**2
+    f_hi = vp.k_thrust * vp.rotor_speed_max**2
+    base_lo, base_hi = np.inf, -np.inf
+    rp_lo, rp_hi = np.inf, -np.inf
     for r in range(4):
-        f = A[r, 0] * thrust + A[r, 1] * m0 + A[r, 2] * m1 + A[r, 3] * m2
+        rp = A[r, 1] * m0 + A[r, 2] * m1
+        rp_lo, rp_hi = min(rp_lo, rp), max(rp_hi, rp)
+        b = A[r, 0] * thrust
+        base_lo, base_hi = min(base_lo, b + rp), max(base_hi, b + rp)
+    scale = 1.0
+    span = f_hi - f_lo
+    if base_hi - base_lo > span:  # even shifted, roll/pitch do not fit: scale them
+        scale = span / (base_hi - base_lo) * (1.0 - 1e-12)
+        base_lo, base_hi = np.inf, -np.inf
+        for r in range(4):
+            b = A[r, 0] * thrust + scale * (A[r, 1] * m0 + A[r, 2] * m1)
+            base_lo, base_hi = min(base_lo, b), max(base_hi, b)
+    # The smallest uniform thrust shift that brings every rotor into [f_lo, f_hi].
+    shift = 0.0
+    if base_lo < f_lo:
+        shift = f_lo - base_lo
+    elif base_hi > f_hi:
+        shift = f_hi - base_hi
+    yaw_scale = 1.0
+    for r in range(4):
+        f = A[r, 0] * thrust + scale * (A[r, 1] * m0 + A[r, 2] * m1) + shift
+        rotor_cmd[r] = f  # keep the force; speeds below
+        y = A[r, 3] * m2
+        if y > 0.0:
+            yaw_scale = min(yaw_scale, max(0.0, (f_hi - f) / y))
+        elif y < 0.0:
+            yaw_scale = min(yaw_scale, max(0.0, (f_lo - f) / y))
+    for r in range(4):
+        f = rotor_cmd[r] + yaw_scale * A[r, 3] * m2
         speed = np.sqrt(f / vp.k_thrust) if f > 0.0 else 0.0
         rotor_cmd[r] = min(max(speed, vp.rotor_speed_min), vp.rotor_speed_max)
 
@@ -232,7 +278,7 @@ def make_rigid_scratch() -> RigidScratch:
     )
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, _nrt=False)
 def step_rigid_rk4(
     x, v, R, omega, rotors, rotor_cmd, vp, gravity, drag, delta0, delta_mid, delta1, dt, ws
 ):
