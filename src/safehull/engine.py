@@ -20,7 +20,7 @@ import numba as nb
 import numpy as np
 
 from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
-from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES, safety_margin
+from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES
 from .control.eso import eso_discretization
 from .control.follower import (
     FAILED,
@@ -124,6 +124,141 @@ class Disturbance(NamedTuple):
 
 
 @nb.njit(cache=True, _nrt=False)
+def control_period(t, params, leaders, state, scratch, attitude, vehicle, yaw):
+    """One control period of the whole team: leaders, bus snapshot, each follower's law.
+
+    Compiled on its own (not inlined into the loop): inlining it saves ~10 % of the loop's
+    time but costs ~10 s more compilation (measured: 0.080 s / 30 s against 0.092 s / 20 s
+    for paper-ecbf).
+
+    Every follower reads the same snapshot of the broadcast bus (taken here), so the order
+    in which they are computed does not matter. With ``attitude`` the thrust direction and
+    desired attitude (3)-(4) follow from each command. Returns False on a non-finite command.
+    """
+    n = state.x.shape[0]
+    c = state.counters
+    shift = params.input_form == ACCELERATION
+    leaders_at(leaders, t, state.leader_p, state.leader_q, state.leader_r)
+    for i in range(n):
+        for d in range(3):
+            state.bus_x[i, d] = state.x[i, d]
+            state.bus_v[i, d] = state.v[i, d]
+            state.bus_vhat[i, d] = state.vhat[i, d]
+    worst_violation = 0.0
+    finite = True
+    for i in range(n):
+        status, modified, slack, rows = follower_step(
+            i, t, params, state.bus_x, state.bus_v, state.bus_vhat, state.leader_p,
+            state.leader_q, state.eso, state.vhat, scratch, state.u[i], state.u_nominal[i],
+        )  # fmt: skip
+        for d in range(3):
+            if not np.isfinite(state.u[i, d]):
+                c[C_NONFINITE_T] = t
+                finite = False
+        state.modified[i] = modified
+        state.infeasible[i] = status != 0
+        c[C_FOLLOWER_TICKS] += 1
+        if modified:
+            c[C_QP_MODIFIED] += 1
+            state.qp_modified[i] += 1
+        if status == RELAXED:
+            c[C_QP_INFEASIBLE] += 1
+            state.qp_infeasible[i] += 1
+        elif status == FAILED:
+            c[C_QP_FAILED] += 1
+            state.qp_infeasible[i] += 1
+        c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
+        c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
+        if attitude:
+            flags = desired_attitude(state.u[i], vehicle.mass, yaw, vehicle.tilt_max,
+                                     state.R_d[i])
+            if flags & TILT_SATURATED:
+                c[C_TILT_SATURATED] += 1
+        for d in range(3):
+            a = state.u[i, d] + (params.gravity[d] if shift else 0.0)
+            worst_violation = max(worst_violation, abs(a) - params.alpha[i])
+    c[C_MAX_INPUT_VIOLATION] = max(c[C_MAX_INPUT_VIOLATION], worst_violation)
+    return finite
+
+
+@nb.njit(cache=True, inline="always")
+def step_metrics(k, t, params, state, log, log_every, pair_i, pair_j):
+    """Safety margins and collisions of plant step k (every step), and the log sample."""
+    n = state.x.shape[0]
+    c = state.counters
+    collided = False
+    logged = k % log_every == 0
+    safe2 = params.safe_distance * params.safe_distance
+    # Squared distances: a square root only for logged samples and new minima.
+    best2 = (c[C_MIN_MARGIN] + params.safe_distance) ** 2  # inf before the first step
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        d2 = 0.0
+        for e in range(3):
+            d2 += params.metric[e] * (state.x[i, e] - state.x[j, e]) ** 2
+        if d2 < best2:
+            best2 = d2
+            c[C_MIN_MARGIN] = np.sqrt(d2) - params.safe_distance
+            c[C_MIN_MARGIN_T] = t
+            c[C_MIN_MARGIN_PAIR] = p
+        if d2 < safe2:
+            collided = True
+        if logged:
+            log.margin[k // log_every, p] = np.sqrt(d2) - params.safe_distance
+    if collided:
+        c[C_COLLISION_STEPS] += 1
+        if c[C_FIRST_COLLISION_T] < 0.0:
+            c[C_FIRST_COLLISION_T] = t
+    if logged:
+        s = k // log_every
+        log.t[s] = t
+        for i in range(n):
+            log.modified[s, i] = state.modified[i]
+            log.infeasible[s, i] = state.infeasible[i]
+            for d in range(3):
+                log.x[s, i, d] = state.x[i, d]
+                log.v[s, i, d] = state.v[i, d]
+                log.u[s, i, d] = state.u[i, d]
+                log.u_nominal[s, i, d] = state.u_nominal[i, d]
+                log.delta_hat[s, i, d] = state.eso[i, d, 2]
+                log.vhat[s, i, d] = state.vhat[i, d]
+                for e in range(3):
+                    log.R[s, i, d, e] = state.R[i, d, e]
+            log.thrust[s, i] = state.thrust[i]
+
+
+@nb.njit(cache=True, inline="always")
+def thrust_commands(vehicle, state):
+    """Collective thrust of each vehicle for its command u and its current attitude."""
+    c = state.counters
+    for i in range(state.x.shape[0]):
+        thrust, saturated = collective_thrust(state.u[i], vehicle.mass, state.R[i],
+                                              vehicle.thrust_min, vehicle.thrust_max)
+        state.thrust[i] = thrust
+        c[C_ATTITUDE_TICKS] += 1
+        if saturated:
+            c[C_THRUST_SATURATED] += 1
+
+
+@nb.njit(cache=True, _nrt=False)
+def peer_step(k, t, control_every, log_every, params, leaders, state, log, scratch, pair_i,
+              pair_j, vehicle, yaw):
+    """For a plant stepped outside (a peer simulator): the controller's part of step k.
+
+    The caller has written the measured x, v and attitude R into ``state``; this runs the
+    control period when due, the metrics and the log, and the thrust commands. The caller
+    then sends ``state.thrust`` and ``state.R_d`` to the vehicles. Returns False on a
+    non-finite command.
+    """
+    if k % control_every == 0:
+        if not control_period(t, params, leaders, state, scratch, True, vehicle, yaw):
+            return False
+    step_metrics(k, t, params, state, log, log_every, pair_i, pair_j)
+    thrust_commands(vehicle, state)
+    return True
+
+
+@nb.njit(cache=True, _nrt=False)
 def run_steps(
     k_start,
     k_end,
@@ -156,7 +291,6 @@ def run_steps(
 
     Parameters
     ----------
-    dist : Disturbance; osc : Oscillator of it for the half step dt / 2, re-anchored here
     dist : Disturbance; osc : its Oscillator for the half step dt / 2, re-anchored here
     leaders : LeaderTable, evaluated at each control sample
     plant : TRANSLATIONAL (2) or RIGID_BODY (1) with ``vehicle`` (VehicleParams), its
@@ -172,98 +306,14 @@ def run_steps(
     """
     n = state.x.shape[0]
     c = state.counters
-    npairs = pair_i.shape[0]
-    shift = params.input_form == ACCELERATION
     oscillator_reset(dist.frequency, dist.phase, osc, k_start * dt)
     for k in range(k_start, k_end):
         t = k * dt
         if k % control_every == 0:
-            leaders_at(leaders, t, state.leader_p, state.leader_q, state.leader_r)
-            for i in range(n):
-                for d in range(3):
-                    state.bus_x[i, d] = state.x[i, d]
-                    state.bus_v[i, d] = state.v[i, d]
-                    state.bus_vhat[i, d] = state.vhat[i, d]
-            worst_violation = 0.0
-            for i in range(n):
-                status, modified, slack, rows = follower_step(
-                    i,
-                    t,
-                    params,
-                    state.bus_x,
-                    state.bus_v,
-                    state.bus_vhat,
-                    state.leader_p,
-                    state.leader_q,
-                    state.eso,
-                    state.vhat,
-                    scratch,
-                    state.u[i],
-                    state.u_nominal[i],
-                )
-                for d in range(3):
-                    if not np.isfinite(state.u[i, d]):
-                        c[C_NONFINITE_T] = t
-                        return NONFINITE, k
-                state.modified[i] = modified
-                state.infeasible[i] = status != 0
-                c[C_FOLLOWER_TICKS] += 1
-                if modified:
-                    c[C_QP_MODIFIED] += 1
-                    state.qp_modified[i] += 1
-                if status == RELAXED:
-                    c[C_QP_INFEASIBLE] += 1
-                    state.qp_infeasible[i] += 1
-                elif status == FAILED:
-                    c[C_QP_FAILED] += 1
-                    state.qp_infeasible[i] += 1
-                c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
-                c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
-                if plant == RIGID_BODY:
-                    flags = desired_attitude(
-                        state.u[i], vehicle.mass, yaw, vehicle.tilt_max, state.R_d[i]
-                    )
-                    if flags & TILT_SATURATED:
-                        c[C_TILT_SATURATED] += 1
-                for d in range(3):
-                    a = state.u[i, d] + (params.gravity[d] if shift else 0.0)
-                    worst_violation = max(worst_violation, abs(a) - params.alpha[i])
-            c[C_MAX_INPUT_VIOLATION] = max(c[C_MAX_INPUT_VIOLATION], worst_violation)
-
-        collided = False
-        for p in range(npairs):
-            margin = safety_margin(
-                state.x[pair_i[p]], state.x[pair_j[p]], params.metric, params.safe_distance
-            )
-            if margin < c[C_MIN_MARGIN]:
-                c[C_MIN_MARGIN] = margin
-                c[C_MIN_MARGIN_T] = t
-                c[C_MIN_MARGIN_PAIR] = p
-            if margin < 0.0:
-                collided = True
-            if k % log_every == 0:
-                log.margin[k // log_every, p] = margin
-        if collided:
-            c[C_COLLISION_STEPS] += 1
-            if c[C_FIRST_COLLISION_T] < 0.0:
-                c[C_FIRST_COLLISION_T] = t
-
-        if k % log_every == 0:
-            s = k // log_every
-            log.t[s] = t
-            for i in range(n):
-                log.modified[s, i] = state.modified[i]
-                log.infeasible[s, i] = state.infeasible[i]
-                for d in range(3):
-                    log.x[s, i, d] = state.x[i, d]
-                    log.v[s, i, d] = state.v[i, d]
-                    log.u[s, i, d] = state.u[i, d]
-                    log.u_nominal[s, i, d] = state.u_nominal[i, d]
-                    log.delta_hat[s, i, d] = state.eso[i, d, 2]
-                    log.vhat[s, i, d] = state.vhat[i, d]
-                    for e in range(3):
-                        log.R[s, i, d, e] = state.R[i, d, e]
-                log.thrust[s, i] = state.thrust[i]
+            if not control_period(t, params, leaders, state, scratch, plant != TRANSLATIONAL,
+                                  vehicle, yaw):
+                return NONFINITE, k
+        step_metrics(k, t, params, state, log, log_every, pair_i, pair_j)
 
         if k >= steps:
             break
@@ -271,23 +321,10 @@ def run_steps(
         oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[1])
         oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[2])
         if plant == RIGID_BODY and k % attitude_every == 0:
+            thrust_commands(vehicle, state)
             for i in range(n):
-                thrust, saturated = collective_thrust(
-                    state.u[i], vehicle.mass, state.R[i], vehicle.thrust_min, vehicle.thrust_max
-                )
-                state.thrust[i] = thrust
-                c[C_ATTITUDE_TICKS] += 1
-                if saturated:
-                    c[C_THRUST_SATURATED] += 1
-                attitude_control(
-                    state.R[i],
-                    state.omega[i],
-                    state.R_d[i],
-                    thrust,
-                    vehicle,
-                    state.attitude_error,
-                    state.rotor_cmd[i],
-                )
+                attitude_control(state.R[i], state.omega[i], state.R_d[i], state.thrust[i],
+                                 vehicle, state.attitude_error, state.rotor_cmd[i])
         for i in range(n):
             if plant == RIGID_BODY:
                 step_rigid_rk4(

@@ -1,0 +1,57 @@
+"""safehull's rigid body against RotorPy, a simulator nobody on this project wrote.
+
+Skipped with a reason when the optional extra is missing; CI installs it."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rotorpy", reason="RotorPy not installed: pip install 'safehull[rotorpy]'")
+
+from safehull.plant.rigid_body import (  # noqa: E402
+    attitude_control,
+    make_rigid_scratch,
+    step_rigid_rk4,
+)
+from safehull.plant.rotorpy_plant import (  # noqa: E402
+    ROTORPY_GRAVITY,
+    RotorPyFleet,
+    rotorpy_parameter_set,
+    vehicle_from_rotorpy,
+)
+
+
+def _command(t, mass):
+    """A thrust and attitude sequence that keeps the vehicle busy on every axis."""
+    roll = np.radians(10) * np.sin(1.3 * t)
+    pitch = np.radians(8) * np.sin(0.9 * t + 1.0)
+    yaw = 0.4 * np.sin(0.5 * t)
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), \
+        np.cos(yaw), np.sin(yaw)
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    thrust = mass * ROTORPY_GRAVITY * (1.02 + 0.08 * np.sin(2.0 * t))
+    return thrust, Rz @ Ry @ Rx
+
+
+def test_rigid_body_agrees_with_rotorpy_within_1cm_over_10s():
+    quad = rotorpy_parameter_set("hummingbird")
+    vp = vehicle_from_rotorpy(quad)
+    dt, steps = 0.002, 5000
+    start = np.array([0.0, 0.0, 5.0])
+    fleet = RotorPyFleet(quad, start[None, :], aero=False)  # RotorPy's default integrator
+    x, v, R, omega = start.copy(), np.zeros(3), np.eye(3), np.zeros(3)
+    rotors = np.full(4, fleet.states[0]["rotor_speeds"][0])
+    cmd, e_R, ws = np.zeros(4), np.zeros(3), make_rigid_scratch()
+    gravity, zero = np.array([0.0, 0.0, -ROTORPY_GRAVITY]), np.zeros(3)
+    worst = 0.0
+    for k in range(steps):
+        thrust, R_d = _command(k * dt, vp.mass)
+        attitude_control(R, omega, R_d, thrust, vp, e_R, cmd)
+        step_rigid_rk4(x, v, R, omega, rotors, cmd, vp, gravity, zero, zero, zero, zero, dt, ws)
+        fleet.step([thrust], R_d[None], dt)
+        worst = max(worst, float(np.linalg.norm(fleet.positions()[0] - x)))
+    travelled = np.linalg.norm(x - start)
+    assert travelled > 5.0  # the sequence really moves the vehicle
+    assert worst < 1e-3  # measured: 9 um; the issue asks for 1 cm
+    np.testing.assert_allclose(fleet.attitudes()[0], R, atol=1e-4)
