@@ -25,8 +25,14 @@ def _command(t, mass):
     roll = np.radians(10) * np.sin(1.3 * t)
     pitch = np.radians(8) * np.sin(0.9 * t + 1.0)
     yaw = 0.4 * np.sin(0.5 * t)
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), \
-        np.cos(yaw), np.sin(yaw)
+    cr, sr, cp, sp, cy, sy = (
+        np.cos(roll),
+        np.sin(roll),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(yaw),
+        np.sin(yaw),
+    )
     Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
     Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
@@ -55,3 +61,81 @@ def test_rigid_body_agrees_with_rotorpy_within_1cm_over_10s():
     assert travelled > 5.0  # the sequence really moves the vehicle
     assert worst < 1e-3  # measured: 9 um; the issue asks for 1 cm
     np.testing.assert_allclose(fleet.attitudes()[0], R, atol=1e-4)
+
+
+HUMMINGBIRD_AS_VEHICLE = {
+    "plant": "rigid_body",
+    "rotorpy": None,
+    "vehicle": {
+        "inertia": [3.65e-3, 3.68e-3, 7.03e-3],
+        "arm_length_m": 0.17,
+        "rotor_directions": [1, -1, 1, -1],
+        "k_thrust": 5.57e-06,
+        "k_moment": 1.36e-07,
+        "rotor_speed_min": 0.0,
+        "rotor_speed_max": 1500.0,
+        "motor_tau_s": 0.005,
+        "kp_att": 544.0,
+        "kd_att": 46.64,
+        "tilt_max_deg": 35.0,
+    },
+}
+
+
+def _without_none(overrides):
+    return {k: v for k, v in overrides.items() if v is not None}
+
+
+def test_case2_on_rotorpy_matches_the_rigid_body_in_closed_loop():
+    """The same controller on RotorPy and on safehull's rigid body with RotorPy's
+    Hummingbird parameters: safe on both, and the closed-loop trajectories agree."""
+    import safehull
+
+    horizon = {"time.horizon_s": 20.0}
+    on_rotorpy = safehull.simulate(safehull.load_scenario("paper-ecbf-rotorpy", horizon))
+    text = (
+        safehull.load_scenario("paper-ecbf-rotorpy")
+        .text.replace('plant = "rotorpy"', 'plant = "rigid_body"')
+        .split("[rotorpy]")
+    )
+    rigid_text = text[0] + text[1][text[1].index("[graph]") :]
+    scenario = safehull.scenario.parse_scenario(
+        rigid_text,
+        "hummingbird-rigid",
+        {
+            **horizon,
+            **_without_none(
+                {f"vehicle.{k}": v for k, v in HUMMINGBIRD_AS_VEHICLE["vehicle"].items()}
+            ),
+        },
+    )
+    on_rigid = safehull.simulate(scenario)
+    for res in (on_rotorpy, on_rigid):
+        assert res.metrics["collision_steps"] == 0
+        assert res.metrics["max_input_violation"] == 0.0
+    assert on_rotorpy.metrics["plant"] == "rotorpy"
+    gap = np.abs(on_rotorpy["x"] - on_rigid["x"]).max(axis=(1, 2))
+    # The opening transient saturates rotors, where the mixers differ (ours keeps roll and
+    # pitch first, RotorPy clips each rotor): a few cm. Elsewhere they agree to ~0.1 mm.
+    assert gap.max() < 0.05
+    calm = (on_rotorpy["t"] > 2.0) & (on_rotorpy["t"] < 15.0)
+    assert gap[calm].max() < 1e-3, gap[calm].max()
+
+
+def test_rotorpy_scenario_errors():
+    import safehull
+    from safehull.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="team.mass_kg"):
+        safehull.load_scenario("paper-ecbf-rotorpy", {"team.mass_kg": 1.0})
+    with pytest.raises(ScenarioError, match="rotorpy.aero"):
+        safehull.load_scenario(
+            "paper-ecbf-rotorpy",
+            {"rotorpy.wind": {"kind": "ConstantWind", "args": {"wx": 1.0, "wy": 0.0, "wz": 0.0}}},
+        )
+    with pytest.raises(ScenarioError, match="no wind model"):
+        safehull.load_scenario(
+            "paper-ecbf-rotorpy", {"rotorpy.aero": True, "rotorpy.wind": {"kind": "Tornado"}}
+        )
+    with pytest.raises(ScenarioError, match="parameter set"):
+        safehull.load_scenario("paper-ecbf-rotorpy", {"rotorpy.parameter_set": "no-such-quad"})

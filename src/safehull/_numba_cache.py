@@ -40,7 +40,7 @@ def configure() -> None:
         sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
-def has_cached_engine() -> bool:
-    """Whether the simulation loop has compiled code on disk already."""
+def has_cached_engine(function: str = "run_steps") -> bool:
+    """Whether an engine function (the simulation loop by default) is compiled on disk."""
     root = cache_dir()
-    return root.is_dir() and any(root.rglob("engine.run_steps-*.nbi"))
+    return root.is_dir() and any(root.rglob(f"engine.{function}-*.nbi"))

@@ -170,8 +170,7 @@ def control_period(t, params, leaders, state, scratch, attitude, vehicle, yaw):
         c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
         c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
         if attitude:
-            flags = desired_attitude(state.u[i], vehicle.mass, yaw, vehicle.tilt_max,
-                                     state.R_d[i])
+            flags = desired_attitude(state.u[i], vehicle.mass, yaw, vehicle.tilt_max, state.R_d[i])
             if flags & TILT_SATURATED:
                 c[C_TILT_SATURATED] += 1
         for d in range(3):
@@ -232,8 +231,9 @@ def thrust_commands(vehicle, state):
     """Collective thrust of each vehicle for its command u and its current attitude."""
     c = state.counters
     for i in range(state.x.shape[0]):
-        thrust, saturated = collective_thrust(state.u[i], vehicle.mass, state.R[i],
-                                              vehicle.thrust_min, vehicle.thrust_max)
+        thrust, saturated = collective_thrust(
+            state.u[i], vehicle.mass, state.R[i], vehicle.thrust_min, vehicle.thrust_max
+        )
         state.thrust[i] = thrust
         c[C_ATTITUDE_TICKS] += 1
         if saturated:
@@ -241,8 +241,21 @@ def thrust_commands(vehicle, state):
 
 
 @nb.njit(cache=True, _nrt=False)
-def peer_step(k, t, control_every, log_every, params, leaders, state, log, scratch, pair_i,
-              pair_j, vehicle, yaw):
+def peer_step(
+    k,
+    t,
+    control_every,
+    log_every,
+    params,
+    leaders,
+    state,
+    log,
+    scratch,
+    pair_i,
+    pair_j,
+    vehicle,
+    yaw,
+):
     """For a plant stepped outside (a peer simulator): the controller's part of step k.
 
     The caller has written the measured x, v and attitude R into ``state``; this runs the
@@ -310,8 +323,9 @@ def run_steps(
     for k in range(k_start, k_end):
         t = k * dt
         if k % control_every == 0:
-            if not control_period(t, params, leaders, state, scratch, plant != TRANSLATIONAL,
-                                  vehicle, yaw):
+            if not control_period(
+                t, params, leaders, state, scratch, plant != TRANSLATIONAL, vehicle, yaw
+            ):
                 return NONFINITE, k
         step_metrics(k, t, params, state, log, log_every, pair_i, pair_j)
 
@@ -323,8 +337,15 @@ def run_steps(
         if plant == RIGID_BODY and k % attitude_every == 0:
             thrust_commands(vehicle, state)
             for i in range(n):
-                attitude_control(state.R[i], state.omega[i], state.R_d[i], state.thrust[i],
-                                 vehicle, state.attitude_error, state.rotor_cmd[i])
+                attitude_control(
+                    state.R[i],
+                    state.omega[i],
+                    state.R_d[i],
+                    state.thrust[i],
+                    vehicle,
+                    state.attitude_error,
+                    state.rotor_cmd[i],
+                )
         for i in range(n):
             if plant == RIGID_BODY:
                 step_rigid_rk4(
@@ -426,7 +447,7 @@ def initial_state(scenario) -> SimState:
     counters[C_FIRST_COLLISION_T] = -1.0
     counters[C_NONFINITE_T] = -1.0
     vp = scenario.vehicle
-    yaw = np.radians(scenario.config.vehicle.yaw_deg) if vp is not None else 0.0
+    yaw = scenario.yaw
     R = np.tile(
         np.array(
             [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
@@ -523,6 +544,8 @@ def run_engine(
     """
     from ._numba_cache import has_cached_engine
 
+    if scenario.config.plant == "rotorpy":
+        return run_peer(scenario, progress=progress, on_compile=on_compile)
     n = scenario.n_followers
     steps = scenario.steps
     ce, le = scenario.control_every, scenario.log_every
@@ -561,14 +584,8 @@ def run_engine(
             1.0,
         )
     vc = scenario.config.vehicle
-    plant = (
-        RIGID_BODY if rigid else TRANSLATIONAL,
-        vp,
-        scenario.attitude_every,
-        float(np.radians(vc.yaw_deg)) if rigid else 0.0,
-        bool(vc.ground) if rigid else False,
-        make_rigid_scratch(),
-    )
+    plant = (RIGID_BODY if rigid else TRANSLATIONAL, vp, scenario.attitude_every, scenario.yaw,
+             bool(vc.ground) if rigid else False, make_rigid_scratch())  # fmt: skip
     loop_args = (steps, dt, ce, le, integrator, params, dist, osc, leaders, state, log, scratch,
                  pair_i, pair_j, *plant)  # fmt: skip
     run_steps(0, 0, *loop_args)
@@ -591,3 +608,84 @@ def run_engine(
         kept = min(log.t.shape[0], (k_reached - 1) // le + 1 if k_reached > 0 else 0)
         log = SimLog(*(arr[:kept] for arr in log))
     return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time, pairs)
+
+
+def run_peer(
+    scenario,
+    progress: Callable[[float], None] | None = None,
+    on_compile: Callable[[], None] | None = None,
+) -> EngineRun:
+    """Run a scenario on RotorPy, one ``Multirotor`` per follower, in lock-step.
+
+    Each plant step: the vehicles' positions, velocities and attitudes go into the
+    controller's state, :func:`peer_step` (the same compiled control period, metrics and
+    log as the simulator's loop) computes the commands, and RotorPy advances with the
+    thrust and R_d (``cmd_ctatt``) and, as an external force, the scenario's drag rho v and
+    disturbance Delta(t). The loop is Python, as fast as RotorPy.
+    """
+    from ._numba_cache import has_cached_engine
+    from .plant.rotorpy_plant import RotorPyFleet, rotorpy_parameter_set, rotorpy_wind
+    from .scenario import RotorPyConfig
+
+    rc = scenario.config.rotorpy or RotorPyConfig()
+    n = scenario.n_followers
+    steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
+    dt = scenario.config.time.dt_s
+    params = controller_params(scenario)
+    state = initial_state(scenario)
+    log = empty_log(steps // le + 1, n, n * (n - 1) // 2)
+    scratch = make_scratch(n - 1)
+    leaders = leader_table(scenario.maneuver)
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
+    pairs = pairs.reshape(-1, 2)
+    pair_i, pair_j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    vp, yaw = scenario.vehicle, scenario.yaw
+    wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
+    fleet = RotorPyFleet(
+        rotorpy_parameter_set(rc.parameter_set), scenario.initial_position, aero=rc.aero, wind=wind
+    )
+    for s, v0 in zip(fleet.states, scenario.initial_velocity, strict=True):
+        s["v"] = v0.copy()
+
+    if on_compile is not None and not has_cached_engine("peer_step"):
+        on_compile()
+    t0 = time.perf_counter()
+    dry_state = SimState(*(a.copy() for a in state))
+    dry_log = SimLog(*(a[:1].copy() for a in log))
+    peer_step(
+        0, 0.0, ce, 1 << 62, params, leaders, dry_state, dry_log, scratch, pair_i, pair_j, vp, yaw
+    )
+    compile_time = time.perf_counter() - t0
+
+    code, k_done = OK, 0
+    c = state.counters
+    report = max(1, steps // 50)
+    t0 = time.perf_counter()
+    for k in range(steps + 1):
+        t = k * dt
+        state.x[:] = fleet.positions()
+        state.v[:] = fleet.velocities()
+        state.R[:] = fleet.attitudes()
+        if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.v))):
+            c[C_NONFINITE_T] = t
+            code = NONFINITE
+            break
+        tilt = np.arccos(np.clip(state.R[:, 2, 2], -1.0, 1.0)).max()
+        c[C_MAX_TILT] = max(c[C_MAX_TILT], float(tilt))
+        if not peer_step(
+            k, t, ce, le, params, leaders, state, log, scratch, pair_i, pair_j, vp, yaw
+        ):
+            code = NONFINITE
+            break
+        k_done = k
+        if k == steps:
+            break
+        delta = scenario.disturbance.evaluate(np.array([t]))[0]
+        fleet.step(state.thrust, state.R_d, dt, vp.mass * (scenario.drag * state.v + delta))
+        if progress is not None and k % report == 0:
+            progress(k / steps)
+    wall = time.perf_counter() - t0
+    if code != OK:
+        kept = min(log.t.shape[0], k_done // le + 1 if k_done > 0 else 0)
+        log = SimLog(*(arr[:kept] for arr in log))
+    return EngineRun(log, state, int(code), int(k_done), wall, compile_time, pairs)

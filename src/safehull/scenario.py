@@ -219,6 +219,21 @@ class VehicleConfig(_Model):
     ground: bool = False
 
 
+class RotorPyWindConfig(_Model):
+    kind: str
+    args: dict[str, float | list[float]] = Field(default_factory=dict)
+
+
+class RotorPyConfig(_Model):
+    """RotorPy as the plant (``plant = "rotorpy"``): a parameter set shipped with RotorPy."""
+
+    parameter_set: str = "hummingbird"
+    aero: bool = False
+    wind: RotorPyWindConfig | None = None
+    tilt_max_deg: Annotated[float, Field(gt=0, lt=90)] = 45.0
+    yaw_deg: float = 0.0
+
+
 class MetricsConfig(_Model):
     transient_s: NonNegative | None = None
 
@@ -229,8 +244,9 @@ class ScenarioConfig(_Model):
     name: str
     description: str = ""
     seed: Annotated[int, Field(ge=0)] = 0
-    plant: Literal["translational", "rigid_body"] = "translational"
+    plant: Literal["translational", "rigid_body", "rotorpy"] = "translational"
     vehicle: VehicleConfig | None = None
+    rotorpy: RotorPyConfig | None = None
     time: TimeConfig
     team: TeamConfig
     graph: GraphConfig
@@ -294,6 +310,16 @@ class Scenario:
     @property
     def name(self) -> str:
         return self.config.name
+
+    @property
+    def yaw(self) -> float:
+        """Commanded yaw of the vehicles, rad (rigid-body and peer plants)."""
+        cfg = self.config
+        if cfg.plant == "rigid_body" and cfg.vehicle is not None:
+            return float(np.radians(cfg.vehicle.yaw_deg))
+        if cfg.plant == "rotorpy" and cfg.rotorpy is not None:
+            return float(np.radians(cfg.rotorpy.yaw_deg))
+        return 0.0
 
     @property
     def n_followers(self) -> int:
@@ -598,6 +624,10 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
 
 def _vehicle(cfg, control_dt, problems) -> tuple[VehicleParams | None, int]:
     """The rigid-body vehicle of a scenario, checked; (None, 1) for the translational plant."""
+    if cfg.plant == "rotorpy":
+        return _rotorpy_vehicle(cfg, control_dt, problems), 1
+    if cfg.rotorpy is not None:
+        problems.append(("rotorpy", "only used with plant = 'rotorpy'"))
     vc = cfg.vehicle
     if cfg.plant != "rigid_body":
         if vc is not None:
@@ -680,6 +710,67 @@ def _vehicle(cfg, control_dt, problems) -> tuple[VehicleParams | None, int]:
             )
         )
     return params, int(attitude_every)
+
+
+def _rotorpy_vehicle(cfg, control_dt, problems) -> VehicleParams | None:
+    """The vehicle of a RotorPy parameter set, checked against the scenario."""
+    from .plant.rotorpy_plant import (
+        ROTORPY_GRAVITY,
+        RotorPyMissingError,
+        rotorpy_parameter_set,
+        vehicle_from_rotorpy,
+    )
+
+    rc = cfg.rotorpy or RotorPyConfig()
+    if cfg.vehicle is not None:
+        problems.append(
+            ("vehicle", "the rotorpy plant takes its vehicle from rotorpy.parameter_set")
+        )
+    try:
+        quad = rotorpy_parameter_set(rc.parameter_set)
+    except RotorPyMissingError as exc:
+        problems.append(("plant", str(exc)))
+        return None
+    except ValueError as exc:
+        problems.append(("rotorpy.parameter_set", str(exc)))
+        return None
+    if abs(cfg.team.gravity - ROTORPY_GRAVITY) > 1e-12:
+        problems.append(("team.gravity", f"RotorPy's gravity is fixed at {ROTORPY_GRAVITY}"))
+    if abs(cfg.team.mass_kg - quad["mass"]) > 1e-12:
+        problems.append(
+            (
+                "team.mass_kg",
+                f"= {cfg.team.mass_kg} but RotorPy's '{rc.parameter_set}' weighs {quad['mass']} kg",
+            )
+        )
+    if rc.wind is not None:
+        from .plant.rotorpy_plant import rotorpy_wind
+
+        try:
+            rotorpy_wind(rc.wind.kind, rc.wind.args, 1)
+        except (ValueError, TypeError) as exc:
+            problems.append(("rotorpy.wind", str(exc)))
+        if not rc.aero:
+            problems.append(
+                (
+                    "rotorpy.wind",
+                    "RotorPy's wind acts through its aerodynamics: set rotorpy.aero = true",
+                )
+            )
+    params = vehicle_from_rotorpy(quad, np.radians(rc.tilt_max_deg))
+    attitude_bandwidth = float(np.sqrt(min(params.kp_att[0], params.kp_att[1])))
+    omega_max = float(np.max(cfg.observers.eso_bandwidth))
+    if omega_max > 0.7 * attitude_bandwidth:
+        problems.append(
+            (
+                "observers.eso_bandwidth",
+                (
+                    f"= {omega_max:g} rad/s is not below RotorPy's attitude loop bandwidth "
+                    f"sqrt(kp_att) = {attitude_bandwidth:.1f} rad/s (limit 0.7 x)"
+                ),
+            )
+        )
+    return params
 
 
 def _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> None:

@@ -27,8 +27,25 @@ def _import_rotorpy():
         from rotorpy.vehicles.multirotor import Multirotor
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise RotorPyMissingError(
-            "the 'rotorpy' plant needs RotorPy: pip install \"safehull[rotorpy]\"") from exc
-    return Multirotor
+            "the 'rotorpy' plant needs RotorPy: pip install \"safehull[rotorpy]\""
+        ) from exc
+
+    class ForcedMultirotor(Multirotor):
+        """RotorPy's Multirotor with an extra world-frame force held over each step.
+
+        RotorPy has no input for external forces; safehull's drag rho v and disturbance
+        Delta(t) of (2) enter here so that every plant sees the same translational effects.
+        The force is added to RotorPy's velocity derivative (state vector entries 3:6).
+        """
+
+        external_force = np.zeros(3)
+
+        def _s_dot_fn(self, t, s, cmd_rotor_speeds):
+            s_dot = super()._s_dot_fn(t, s, cmd_rotor_speeds)
+            s_dot[3:6] += self.external_force / self.mass
+            return s_dot
+
+    return ForcedMultirotor
 
 
 def rotorpy_parameter_set(name: str) -> dict:
@@ -81,11 +98,19 @@ class RotorPyFleet:
     aero : bool, RotorPy's aerodynamic effects (drag, rotor drag, translational lift)
     rotor_speeds : float or None, initial rotor speed (default: hover)
     integrator_kwargs : dict for scipy's solve_ivp inside RotorPy
-    wind : callable(t, positions) -> (N, 3) wind velocity, m/s (aero only), optional
+    wind : list of RotorPy wind objects (one per vehicle, ``update(t, position)``), optional;
+        wind acts through RotorPy's aerodynamics only (``aero=True``)
     """
 
-    def __init__(self, quad_params, positions, aero=False, rotor_speeds=None,
-                 integrator_kwargs=None, wind=None):
+    def __init__(
+        self,
+        quad_params,
+        positions,
+        aero=False,
+        rotor_speeds=None,
+        integrator_kwargs=None,
+        wind=None,
+    ):
         multirotor = _import_rotorpy()
         self.params = quad_params
         positions = np.asarray(positions, dtype=float)
@@ -94,11 +119,23 @@ class RotorPyFleet:
         self.vehicles = []
         self.states = []
         for p in positions:
-            state = {"x": p.copy(), "v": np.zeros(3), "q": np.array([0.0, 0.0, 0.0, 1.0]),
-                     "w": np.zeros(3), "wind": np.zeros(3), "rotor_speeds": np.full(4, speed)}
-            self.vehicles.append(multirotor(quad_params, initial_state=state,
-                                            control_abstraction="cmd_ctatt", aero=aero,
-                                            integrator_kwargs=integrator_kwargs))
+            state = {
+                "x": p.copy(),
+                "v": np.zeros(3),
+                "q": np.array([0.0, 0.0, 0.0, 1.0]),
+                "w": np.zeros(3),
+                "wind": np.zeros(3),
+                "rotor_speeds": np.full(4, speed),
+            }
+            self.vehicles.append(
+                multirotor(
+                    quad_params,
+                    initial_state=state,
+                    control_abstraction="cmd_ctatt",
+                    aero=aero,
+                    integrator_kwargs=integrator_kwargs,
+                )
+            )
             self.states.append(state)
         self.wind = wind
         self.t = 0.0
@@ -117,20 +154,45 @@ class RotorPyFleet:
         """(N, 3, 3) body-to-world rotation matrices."""
         return np.array([matrix_from_quat_xyzw(s["q"]) for s in self.states])
 
-    def step(self, thrust, attitude, dt: float) -> None:
+    def step(self, thrust, attitude, dt: float, external_force=None) -> None:
         """Advance every vehicle by dt with the held commands.
 
         Parameters
         ----------
         thrust : (N,) collective thrust, N
         attitude : (N, 3, 3) desired attitudes R_d
+        external_force : (N, 3) world-frame force held over the step, N (optional)
         """
+        if external_force is not None:
+            for vehicle, force in zip(self.vehicles, external_force, strict=True):
+                vehicle.external_force = np.asarray(force, dtype=float).copy()
         if self.wind is not None:
-            wind = self.wind(self.t, self.positions())
-            for state, w in zip(self.states, wind, strict=True):
-                state["wind"] = np.asarray(w, dtype=float)
+            for state, wind in zip(self.states, self.wind, strict=True):
+                state["wind"] = np.asarray(wind.update(self.t, state["x"]), dtype=float)
         for i, vehicle in enumerate(self.vehicles):
-            control = {"cmd_thrust": float(thrust[i]),
-                       "cmd_q": quat_xyzw_from_matrix(attitude[i])}
+            control = {"cmd_thrust": float(thrust[i]), "cmd_q": quat_xyzw_from_matrix(attitude[i])}
             self.states[i] = vehicle.step(self.states[i], control, dt)
         self.t += dt
+
+
+def rotorpy_wind(kind: str, args: dict, count: int) -> list:
+    """``count`` instances of a RotorPy wind model by class name (e.g. 'ConstantWind',
+    'SinusoidWind', 'LadderWind', 'DrydenWind'), list arguments turned into arrays."""
+    _import_rotorpy()
+    import rotorpy.wind.default_winds as default_winds
+
+    modules = [default_winds]
+    try:
+        import rotorpy.wind.dryden_winds as dryden_winds
+
+        modules.append(dryden_winds)
+    except ImportError:  # pragma: no cover - optional in RotorPy
+        pass
+    for module in modules:
+        cls = getattr(module, kind, None)
+        if isinstance(cls, type):
+            kwargs = {
+                k: np.asarray(v, dtype=float) if isinstance(v, list) else v for k, v in args.items()
+            }
+            return [cls(**kwargs) for _ in range(count)]
+    raise ValueError(f"RotorPy has no wind model '{kind}'")
