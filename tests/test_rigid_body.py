@@ -258,3 +258,24 @@ def test_eso_faster_than_the_attitude_loop_is_rejected():
         safehull.load_scenario("paper-ecbf", {"plant": "rigid_body"})
     with pytest.raises(ScenarioError, match="rotor_speed_max"):
         safehull.load_scenario("paper-ecbf-rigid", {"vehicle.rotor_speed_max": 400.0})
+
+
+def test_experiment_takes_off_flies_the_patterns_and_lands():
+    """Sec. 5 on the rigid body: take-off from the floor, line -> triangle -> line in the
+    8 m x 8 m arena with D_s = 0.8 m and alpha = 1.5, gusts, landing."""
+    import safehull
+
+    res = safehull.simulate(safehull.load_scenario("experiment"))
+    m = res.metrics
+    assert m["status"] == "ok" and m["collision_steps"] == 0
+    assert m["max_input_violation"] == 0.0
+    assert np.abs(res["a"]).max() <= 1.5 + 1e-9
+    x, t = res["x"], res["t"]
+    assert np.abs(x[..., :2]).max() <= 4.0  # inside the arena
+    assert np.all(x[t < 1.0, :, 2] < 0.05)  # still on the floor before take-off
+    cruise = (t > 12.0) & (t < 30.0)
+    np.testing.assert_allclose(x[cruise, :, 2], 1.5, atol=0.05)
+    assert np.all(x[-1, :, 2] < 0.01)  # landed
+    assert np.all(x[..., 2] >= 0.0)  # never below the floor
+    err = np.linalg.norm(x - res["x_desired"], axis=-1)
+    assert err[(t > 18) & (t < 22)].max() < 0.05  # in the triangle
