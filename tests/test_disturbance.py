@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from safehull.plant.disturbance import disturbance_at, sinusoid_sum
+from safehull.plant.disturbance import sinusoid_sum
 from safehull.scenario import load_scenario
 
 
@@ -22,15 +22,6 @@ def test_paper_disturbance_bounds():
         + np.array([0.08, 0.08, 0.05]) * np.sin(np.array([3.1, 2.3, 2.7]) * 3.0 + 2 * phi)
     )
     np.testing.assert_allclose(d.evaluate(np.array([3.0]))[0, 1], expect, atol=1e-15)
-
-
-def test_compiled_matches_vectorized():
-    d = load_scenario("paper-ecbf").disturbance
-    out = np.zeros(3)
-    for t in (0.0, 1.234, 77.7):
-        for i in range(3):
-            disturbance_at(d.constant, d.amplitude, d.frequency, d.phase, i, t, out)
-            np.testing.assert_allclose(out, d.evaluate(np.array([t]))[0, i], atol=1e-14)
 
 
 def test_random_process_seeded_rms_and_bounds():

@@ -20,7 +20,7 @@ import numba as nb
 import numpy as np
 
 from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
-from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES
+from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES, barrier
 from .control.eso import eso_discretization
 from .control.follower import (
     FAILED,
@@ -187,23 +187,20 @@ def step_metrics(k, t, params, state, log, log_every, pair_i, pair_j):
     c = state.counters
     collided = False
     logged = k % log_every == 0
-    safe2 = params.safe_distance * params.safe_distance
-    # Squared distances: a square root only for logged samples and new minima.
-    best2 = (c[C_MIN_MARGIN] + params.safe_distance) ** 2  # inf before the first step
+    ds = params.safe_distance
+    # Compare h of (48) (a squared distance); square roots only for logs and new minima.
+    best_h = (c[C_MIN_MARGIN] + ds) ** 2 - ds * ds  # inf before the first step
     for p in range(pair_i.shape[0]):
-        i, j = pair_i[p], pair_j[p]
-        d2 = 0.0
-        for e in range(3):
-            d2 += params.metric[e] * (state.x[i, e] - state.x[j, e]) ** 2
-        if d2 < best2:
-            best2 = d2
-            c[C_MIN_MARGIN] = np.sqrt(d2) - params.safe_distance
+        h = barrier(state.x[pair_i[p]], state.x[pair_j[p]], params.metric, ds)
+        if h < best_h:
+            best_h = h
+            c[C_MIN_MARGIN] = np.sqrt(h + ds * ds) - ds
             c[C_MIN_MARGIN_T] = t
             c[C_MIN_MARGIN_PAIR] = p
-        if d2 < safe2:
+        if h < 0.0:
             collided = True
         if logged:
-            log.margin[k // log_every, p] = np.sqrt(d2) - params.safe_distance
+            log.margin[k // log_every, p] = np.sqrt(h + ds * ds) - ds
     if collided:
         c[C_COLLISION_STEPS] += 1
         if c[C_FIRST_COLLISION_T] < 0.0:

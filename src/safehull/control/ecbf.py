@@ -71,15 +71,6 @@ def barrier_curvature(v_i, v_j, metric):
 
 
 @nb.njit(cache=True, inline="always")
-def safety_margin(x_i, x_j, metric, safe_distance):
-    """||Lambda^-1 (x_i - x_j)|| - D_s of (7), m (< 0 is a collision)."""
-    s = 0.0
-    for k in range(3):
-        s += metric[k] * (x_i[k] - x_j[k]) ** 2
-    return np.sqrt(s) - safe_distance
-
-
-@nb.njit(cache=True, inline="always")
 def ecbf_row(
     x_i,
     v_i,

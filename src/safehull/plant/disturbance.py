@@ -119,16 +119,6 @@ def sinusoid_sum(
     )
 
 
-@nb.njit(cache=True, inline="always")
-def disturbance_at(constant, amplitude, frequency, phase, i, t, out):
-    """Write Delta_i(t) (3,) into ``out``; the compiled twin of :meth:`SinusoidSum.evaluate`."""
-    for k in range(3):
-        acc = constant[i, k]
-        for ell in range(amplitude.shape[1]):
-            acc += amplitude[i, ell, k] * np.sin(frequency[i, ell, k] * t + phase[i, ell, k])
-        out[k] = acc
-
-
 class Oscillator(NamedTuple):
     """Phasors of a :class:`SinusoidSum` for stepping on a fixed half-step grid.
 
