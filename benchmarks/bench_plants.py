@@ -29,15 +29,17 @@ def main() -> None:
     for name in ("paper-ecbf-smooth", "paper-ecbf-rigid"):
         scenario = safehull.load_scenario(name)
         run_engine(scenario, chunks=1)
-        times[name] = statistics.median(run_engine(scenario, chunks=1).wall_time_s
-                                        for _ in range(args.repeats))
+        times[name] = statistics.median(
+            run_engine(scenario, chunks=1).wall_time_s for _ in range(args.repeats)
+        )
     rigid, point = times["paper-ecbf-rigid"], times["paper-ecbf-smooth"]
-    print("1. Case 2, 100 s at 1 kHz, 3 followers, engine time (median of "
-          f"{args.repeats})")
+    print(f"1. Case 2, 100 s at 1 kHz, 3 followers, engine time (median of {args.repeats})")
     print(f"   translational  {point * 1e3:7.1f} ms  ({100 / point:5.0f} x real time)")
-    print(f"   rigid body     {rigid * 1e3:7.1f} ms  ({100 / rigid:5.0f} x real time)  "
-          f"{rigid / point:.2f} x the translational; target <= 500 ms: "
-          f"{'meets' if rigid <= 0.5 else 'misses'}")
+    print(
+        f"   rigid body     {rigid * 1e3:7.1f} ms  ({100 / rigid:5.0f} x real time)  "
+        f"{rigid / point:.2f} x the translational; target <= 500 ms: "
+        f"{'meets' if rigid <= 0.5 else 'misses'}"
+    )
 
     try:
         from safehull.plant.rotorpy_plant import RotorPyFleet, rotorpy_parameter_set
@@ -58,12 +60,18 @@ def main() -> None:
         fleet.step(thrust, attitude, scenario.config.time.dt_s)
     alone = time.perf_counter() - t0
     print(f"2. paper-ecbf-rotorpy, {horizon:.0f} s at 100 Hz, {n} RotorPy vehicles")
-    print(f"   with safehull's controller  {wall:6.2f} s  real-time factor "
-          f"{horizon / wall:5.2f}   {steps * n / wall:6.0f} steps/s per vehicle")
-    print(f"   RotorPy alone, hovering     {alone:6.2f} s  real-time factor "
-          f"{horizon / alone:5.2f}   {steps * n / alone:6.0f} steps/s per vehicle")
-    print(f"   ratio {wall / alone:.2f}: the run costs what RotorPy costs (its adaptive "
-          "solve_ivp makes the per-step cost depend on the motion)")
+    print(
+        f"   with safehull's controller  {wall:6.2f} s  real-time factor "
+        f"{horizon / wall:5.2f}   {steps * n / wall:6.0f} steps/s per vehicle"
+    )
+    print(
+        f"   RotorPy alone, hovering     {alone:6.2f} s  real-time factor "
+        f"{horizon / alone:5.2f}   {steps * n / alone:6.0f} steps/s per vehicle"
+    )
+    print(
+        f"   ratio {wall / alone:.2f}: the run costs what RotorPy costs (its adaptive "
+        "solve_ivp makes the per-step cost depend on the motion)"
+    )
 
 
 if __name__ == "__main__":

@@ -57,3 +57,51 @@ def test_oscillator_tracks_the_exact_disturbance_over_a_long_run():
         oscillator_advance(d.constant, d.amplitude, osc, out)
         if k % 50_000 == 0:
             np.testing.assert_allclose(out, d.evaluate(np.array([3.0 + k * half]))[0], atol=1e-10)
+
+
+FAN = {
+    "position": [2.0, 20.0, 10.5],
+    "direction": [-1.0, 0.2, 0.0],
+    "strength": 0.5,
+    "radius_m": 1.5,
+    "onset_m": 0.7,
+    "speed_bound_mps": 4.0,
+    "gusts": [{"amplitude": 0.3, "frequency": 1.1}, {"amplitude": 0.1, "frequency": 3.3}],
+}
+
+
+def test_fan_bounds_along_random_paths(rng):
+    from safehull.plant.disturbance import fan_bounds, total_disturbance
+
+    scenario = load_scenario("paper-ecbf", {"disturbance": {"fan": FAN}})
+    fan = scenario.fan
+    bound, rate = fan_bounds(fan, 4.0)
+    assert bound == pytest.approx(0.5 * 1.4)
+    zero = load_scenario("paper-ecbf", {"disturbance": {}}).disturbance
+    t = np.linspace(0, 20, 20001)
+    worst_value, worst_rate = 0.0, 0.0
+    for _ in range(30):
+        start = np.array([2.0, 20.0, 10.5]) + rng.normal(size=3) * 2
+        velocity = rng.normal(size=3)
+        velocity *= rng.uniform(0, 4.0) / np.linalg.norm(velocity)
+        path = start + t[:, None] * velocity
+        values = total_disturbance(zero, fan, t, np.repeat(path[:, None, :], 3, axis=1))[:, 0]
+        worst_value = max(worst_value, np.linalg.norm(values, axis=1).max())
+        worst_rate = max(worst_rate, np.linalg.norm(np.gradient(values, t, axis=0), axis=1).max())
+    assert worst_value <= bound
+    assert worst_rate <= rate
+    assert worst_value > 0.5 * bound  # the paths do go through the jet
+
+
+def test_fan_in_closed_loop_keeps_the_eso_within_zeta1():
+    """The compiled loop evaluates the fan where each follower is; the ESO's error bound
+    zeta1 = 3 Delta-dot-bar / omega, with the fan's rate bound, must hold after T1."""
+    import safehull
+
+    res = safehull.simulate(
+        load_scenario("paper-ecbf-smooth", {"disturbance.fan": FAN, "time.horizon_s": 40.0})
+    )
+    m = res.metrics
+    assert np.abs(res["delta"][..., 0]).max() > 0.3  # the team flew through the jet
+    assert m["eso_error_max_after_settle"] <= m["eso_error_bound"]
+    assert m["collision_steps"] == 0

@@ -31,7 +31,14 @@ from .control.follower import (
 )
 from .control.fto import FTO_MODES
 from .leaders import leader_table, leaders_at
-from .plant.disturbance import make_oscillator, oscillator_advance, oscillator_reset
+from .plant.disturbance import (
+    fan_gust,
+    fan_profile,
+    make_oscillator,
+    oscillator_advance,
+    oscillator_reset,
+    total_disturbance,
+)
 from .plant.rigid_body import (
     attitude_control,
     ground_contact,
@@ -121,6 +128,7 @@ class Disturbance(NamedTuple):
     amplitude: np.ndarray
     frequency: np.ndarray
     phase: np.ndarray
+    fan: tuple  # plant.disturbance.Fan
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -331,6 +339,15 @@ def run_steps(
         # Delta at t is Delta at t + dt of the previous step: two new half-step points.
         oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[1])
         oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[2])
+        if dist.fan.enabled:
+            # The fan's field at the step's start position, its gusts at the stage times.
+            fan = dist.fan
+            gust_mid, gust_end = fan_gust(fan, t + 0.5 * dt), fan_gust(fan, t + dt)
+            for i in range(n):
+                w = fan.strength * fan_profile(fan, state.x[i])
+                for e in range(3):
+                    state.delta[1, i, e] += w * gust_mid * fan.direction[e]
+                    state.delta[2, i, e] += w * gust_end * fan.direction[e]
         if plant == RIGID_BODY and k % attitude_every == 0:
             thrust_commands(vehicle, state)
             for i in range(n):
@@ -438,7 +455,9 @@ def initial_state(scenario) -> SimState:
     eso = np.zeros((n, 3, 3))
     eso[:, :, 0] = scenario.initial_position
     delta = np.zeros((3, n, 3))
-    delta[0] = scenario.disturbance.evaluate(np.array([0.0]))[0]
+    delta[0] = total_disturbance(
+        scenario.disturbance, scenario.fan, np.array([0.0]), scenario.initial_position[None]
+    )[0]
     counters = np.zeros(N_COUNTERS)
     counters[C_MIN_MARGIN] = np.inf
     counters[C_FIRST_COLLISION_T] = -1.0
@@ -550,7 +569,7 @@ def run_engine(
     integrator = RK4 if scenario.config.time.integrator == "rk4" else EULER
     params = controller_params(scenario)
     d = scenario.disturbance
-    dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase)
+    dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan)
     osc = make_oscillator(d, 0.5 * dt)
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
     pairs = pairs.reshape(-1, 2)
@@ -677,7 +696,9 @@ def run_peer(
         k_done = k
         if k == steps:
             break
-        delta = scenario.disturbance.evaluate(np.array([t]))[0]
+        delta = total_disturbance(scenario.disturbance, scenario.fan, np.array([t]), state.x[None])[
+            0
+        ]
         fleet.step(state.thrust, state.R_d, dt, vp.mass * (scenario.drag * state.v + delta))
         if progress is not None and k % report == 0:
             progress(k / steps)

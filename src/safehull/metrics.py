@@ -138,7 +138,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["qp_max_slack"] = float(c[engine.C_MAX_SLACK])
 
     # Bounds and constants the run relied on.
-    out["disturbance_bound"] = scenario.disturbance.bound()
+    out["disturbance_bound"] = scenario.disturbance_model_bound
     out["disturbance_bound_used"] = scenario.disturbance_bound
     out["disturbance_rate_bound"] = scenario.disturbance_rate_bound
     out["leader_accel_max"] = scenario.leader_accel_max

@@ -16,6 +16,7 @@ import numpy as np
 from .engine import run_engine
 from .leaders import evaluate_leaders
 from .metrics import compute_metrics
+from .plant.disturbance import total_disturbance
 
 RESULT_FILE = "result.h5"
 METRICS_FILE = "metrics.json"
@@ -195,7 +196,7 @@ def simulate(
         "v_desired": np.einsum("nm,tmk->tnk", weights, q),
         "leader_p": p,
         "leader_q": q,
-        "delta": scenario.disturbance.evaluate(t),
+        "delta": total_disturbance(scenario.disturbance, scenario.fan, t, log.x),
         "delta_hat": log.delta_hat,
         "vhat_desired": log.vhat,
         "margin": log.margin,

@@ -34,7 +34,7 @@ from .leaders import (
     maneuver_conflicts,
     max_leader_acceleration,
 )
-from .plant.disturbance import SinusoidSum, sinusoid_sum
+from .plant.disturbance import Fan, SinusoidSum, fan_bounds, no_fan, sinusoid_sum
 from .plant.rigid_body import VehicleParams, vehicle_params
 
 Vec3 = Annotated[list[float], Len(3, 3)]
@@ -146,14 +146,33 @@ class RandomDisturbanceConfig(_Model):
     components: Annotated[int, Field(ge=1, le=512)] = 16
 
 
+class GustConfig(_Model):
+    amplitude: NonNegative
+    frequency: NonNegative
+    phase: float = 0.0
+
+
+class FanConfig(_Model):
+    """A localized gusty horizontal jet (see plant.disturbance.Fan)."""
+
+    position: Vec3
+    direction: Vec3
+    strength: NonNegative
+    radius_m: Positive = 1.0
+    onset_m: Positive = 0.5
+    gusts: list[GustConfig] = Field(default_factory=list)
+    speed_bound_mps: Positive = 3.0
+
+
 class DisturbanceConfig(_Model):
-    """Lumped disturbance Delta_i (2): constant + sinusoids + band-limited random."""
+    """Lumped disturbance Delta_i (2): constant + sinusoids + band-limited random + fan."""
 
     constant: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     follower_phase_step: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     follower_phase_offset: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     sinusoids: list[SinusoidConfig] = Field(default_factory=list)
     random: RandomDisturbanceConfig | None = None
+    fan: FanConfig | None = None
 
 
 class ObserversConfig(_Model):
@@ -274,7 +293,8 @@ class Scenario:
     eso_bandwidth : (N, 3) rad/s
     ecbf_gains : (2,) K of (51)
     metric : (3,) diag (Lambda^-1)^2
-    disturbance_bound : Delta_bar used by the filter, m/s^2
+    disturbance_bound : Delta_bar used by the filter, m/s^2 (the model's unless overridden)
+    disturbance_model_bound : Delta_bar of the disturbance model (fan included), m/s^2
     disturbance_rate_bound : Delta-dot-bar, m/s^3
     eso_error_bound : zeta_1 (20), m/s^2;  eso_settle_time : T_1 (20), s
     fto_bound : fixed-time bound T_2 (34), corrected, per axis, s
@@ -287,6 +307,7 @@ class Scenario:
     graph: ContainmentGraph
     maneuver: LeaderManeuver
     disturbance: SinusoidSum
+    fan: Fan
     drag: np.ndarray
     alpha: np.ndarray
     eso_bandwidth: np.ndarray
@@ -296,6 +317,7 @@ class Scenario:
     ecbf_gains: np.ndarray
     metric: np.ndarray
     disturbance_bound: float
+    disturbance_model_bound: float
     disturbance_rate_bound: float
     eso_error_bound: float
     eso_settle_time: float
@@ -582,8 +604,27 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     )
     if dc.random is not None and dc.random.band[1] <= dc.random.band[0]:
         problems.append(("disturbance.random.band", "needs [low, high] with low < high"))
-    delta_bar = disturbance.bound()
-    delta_rate_bar = disturbance.rate_bound()
+    fan = no_fan()
+    if dc.fan is not None:
+        fc = dc.fan
+        direction = np.asarray(fc.direction, float)
+        if np.linalg.norm(direction) == 0.0:
+            problems.append(("disturbance.fan.direction", "must not be zero"))
+            direction = np.array([1.0, 0.0, 0.0])
+        fan = Fan(
+            True,
+            np.asarray(fc.position, float),
+            direction / np.linalg.norm(direction),
+            float(fc.strength),
+            float(fc.radius_m),
+            float(fc.onset_m),
+            np.array([g.amplitude for g in fc.gusts] or [0.0]),
+            np.array([g.frequency for g in fc.gusts] or [0.0]),
+            np.array([g.phase for g in fc.gusts] or [0.0]),
+        )
+    fan_bar, fan_rate_bar = fan_bounds(fan, dc.fan.speed_bound_mps if dc.fan else 0.0)
+    delta_bar = disturbance.bound() + fan_bar
+    delta_rate_bar = disturbance.rate_bound() + fan_rate_bar
     used_bound = delta_bar if sc.disturbance_bound is None else sc.disturbance_bound
 
     vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
@@ -598,6 +639,7 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         graph=graph,
         maneuver=maneuver,
         disturbance=disturbance,
+        fan=fan,
         drag=drag,
         alpha=alpha,
         eso_bandwidth=omega,
@@ -607,6 +649,7 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         ecbf_gains=gains,
         metric=metric,
         disturbance_bound=float(used_bound),
+        disturbance_model_bound=float(delta_bar),
         disturbance_rate_bound=delta_rate_bar,
         eso_error_bound=eso_error_bound(delta_rate_bar, omega_min),
         eso_settle_time=eso_settling_time(omega_min),

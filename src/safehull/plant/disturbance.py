@@ -172,3 +172,92 @@ def oscillator_advance(constant, amplitude, osc, out):
                 osc.cos[i, ell, k] = c_new
                 acc += amplitude[i, ell, k] * s_new
             out[i, k] = acc
+
+
+class Fan(NamedTuple):
+    """A localized, gusty horizontal jet (the experiment's room fan, Sec. 5).
+
+    At a point x, with d = x - position, s = d . direction along the jet and r its distance
+    from the jet's axis:
+
+        Delta_fan(x, t) = strength * exp(-r^2 / (2 radius^2)) * (1 + tanh(s / onset)) / 2
+                          * (1 + sum_k a_k sin(w_k t + phi_k)) * direction.
+
+    Attributes
+    ----------
+    enabled : bool
+    position : (3,) m; direction : (3,) unit vector; strength : m/s^2 on the axis
+    radius : m, width of the jet; onset : m, length over which it builds up at the fan
+    gust_amplitude, gust_frequency, gust_phase : (K,) relative amplitudes, rad/s, rad
+    """
+
+    enabled: bool
+    position: np.ndarray
+    direction: np.ndarray
+    strength: float
+    radius: float
+    onset: float
+    gust_amplitude: np.ndarray
+    gust_frequency: np.ndarray
+    gust_phase: np.ndarray
+
+
+def no_fan() -> Fan:
+    z = np.zeros(1)
+    return Fan(False, np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.0, 1.0, 1.0, z, z, z)
+
+
+def fan_bounds(fan: Fan, speed_bound: float) -> tuple[float, float]:
+    """Bounds (16) of the fan's field: ||Delta_fan|| and ||d/dt Delta_fan|| along a path
+    at speed at most ``speed_bound`` (m/s), from the field's largest gradient
+    1/(radius sqrt e) + 1/(2 onset)."""
+    if not fan.enabled:
+        return 0.0, 0.0
+    gust = 1.0 + float(np.abs(fan.gust_amplitude).sum())
+    gradient = 1.0 / (fan.radius * np.sqrt(np.e)) + 1.0 / (2.0 * fan.onset)
+    rate = fan.strength * (
+        gust * gradient * speed_bound + float(np.abs(fan.gust_amplitude * fan.gust_frequency).sum())
+    )
+    return fan.strength * gust, rate
+
+
+@nb.njit(cache=True, inline="always")
+def fan_profile(fan, x):
+    """The jet's spatial profile at x, in [0, 1]."""
+    s = 0.0
+    dd = 0.0
+    for k in range(3):
+        d = x[k] - fan.position[k]
+        s += d * fan.direction[k]
+        dd += d * d
+    r2 = max(0.0, dd - s * s)
+    return np.exp(-r2 / (2.0 * fan.radius * fan.radius)) * 0.5 * (1.0 + np.tanh(s / fan.onset))
+
+
+@nb.njit(cache=True, inline="always")
+def fan_gust(fan, t):
+    """The gust factor 1 + sum_k a_k sin(w_k t + phi_k)."""
+    g = 1.0
+    for k in range(fan.gust_amplitude.shape[0]):
+        g += fan.gust_amplitude[k] * np.sin(fan.gust_frequency[k] * t + fan.gust_phase[k])
+    return g
+
+
+@nb.njit(cache=True)
+def add_fan_series(fan, t, x, out):
+    """out[s, i] += Delta_fan(x[s, i], t[s]) for samples (T,) and positions (T, N, 3)."""
+    if not fan.enabled:
+        return
+    for s in range(t.shape[0]):
+        gust = fan_gust(fan, t[s])
+        for i in range(x.shape[1]):
+            w = fan.strength * fan_profile(fan, x[s, i]) * gust
+            for k in range(3):
+                out[s, i, k] += w * fan.direction[k]
+
+
+def total_disturbance(model: SinusoidSum, fan: Fan, t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Delta_i at times t (T,) for positions x (T, N, 3): the time model plus the fan."""
+    out = model.evaluate(t)
+    add_fan_series(fan, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(x), out)
+    return out
