@@ -139,3 +139,35 @@ def test_rotorpy_scenario_errors():
         )
     with pytest.raises(ScenarioError, match="parameter set"):
         safehull.load_scenario("paper-ecbf-rotorpy", {"rotorpy.parameter_set": "no-such-quad"})
+
+
+def test_rotorpy_wind_acts_and_parameters_can_be_overridden():
+    import safehull
+    from safehull.scenario import ScenarioError
+
+    base = {"time.horizon_s": 8.0, "rotorpy.aero": True}
+    calm = safehull.simulate(safehull.load_scenario("paper-ecbf-rotorpy", base))
+    windy = safehull.simulate(
+        safehull.load_scenario(
+            "paper-ecbf-rotorpy",
+            {
+                **base,
+                "rotorpy.wind": {"kind": "ConstantWind", "args": {"wx": 4.0, "wy": 0.0, "wz": 0.0}},
+            },
+        )
+    )
+    late = calm["t"] > 4.0
+    # RotorPy's drag in a +x wind: the ESO sees a +x disturbance the calm run does not.
+    push = windy["delta_hat"][late, :, 0].mean() - calm["delta_hat"][late, :, 0].mean()
+    assert push > 0.05
+    assert windy.metrics["collision_steps"] == 0
+    heavier = safehull.load_scenario(
+        "paper-ecbf-rotorpy",
+        {"rotorpy.overrides": {"mass": 0.6}, "team.mass_kg": 0.6, "time.horizon_s": 3.0},
+    )
+    assert heavier.vehicle.mass == 0.6
+    res = safehull.simulate(heavier)
+    # The fleet flies the heavier vehicle: hover thrust is m g.
+    assert res["thrust"][-1].mean() == pytest.approx(0.6 * 9.81, rel=0.05)
+    with pytest.raises(ScenarioError, match="rotorpy.overrides"):
+        safehull.load_scenario("paper-ecbf-rotorpy", {"rotorpy.overrides": {"colour": 1.0}})

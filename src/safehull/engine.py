@@ -657,9 +657,8 @@ def run_peer(
     pair_i, pair_j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
     vp, yaw = scenario.vehicle, scenario.yaw
     wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
-    fleet = RotorPyFleet(
-        rotorpy_parameter_set(rc.parameter_set), scenario.initial_position, aero=rc.aero, wind=wind
-    )
+    quad = rotorpy_parameter_set(rc.parameter_set, rc.overrides)
+    fleet = RotorPyFleet(quad, scenario.initial_position, aero=rc.aero, wind=wind)
     for s, v0 in zip(fleet.states, scenario.initial_velocity, strict=True):
         s["v"] = v0.copy()
 

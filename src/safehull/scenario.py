@@ -247,6 +247,7 @@ class RotorPyConfig(_Model):
     """RotorPy as the plant (``plant = "rotorpy"``): a parameter set shipped with RotorPy."""
 
     parameter_set: str = "hummingbird"
+    overrides: dict[str, float] = Field(default_factory=dict)
     aero: bool = False
     wind: RotorPyWindConfig | None = None
     tilt_max_deg: Annotated[float, Field(gt=0, lt=90)] = 45.0
@@ -770,9 +771,12 @@ def _rotorpy_vehicle(cfg, control_dt, problems) -> VehicleParams | None:
             ("vehicle", "the rotorpy plant takes its vehicle from rotorpy.parameter_set")
         )
     try:
-        quad = rotorpy_parameter_set(rc.parameter_set)
+        quad = rotorpy_parameter_set(rc.parameter_set, rc.overrides)
     except RotorPyMissingError as exc:
         problems.append(("plant", str(exc)))
+        return None
+    except KeyError as exc:
+        problems.append(("rotorpy.overrides", str(exc.args[0])))
         return None
     except ValueError as exc:
         problems.append(("rotorpy.parameter_set", str(exc)))

@@ -48,8 +48,14 @@ def _import_rotorpy():
     return ForcedMultirotor
 
 
-def rotorpy_parameter_set(name: str) -> dict:
-    """A parameter set shipped with RotorPy: 'hummingbird', 'crazyflie', ..."""
+def rotorpy_parameter_set(name: str, overrides: dict | None = None) -> dict:
+    """A parameter set shipped with RotorPy ('hummingbird', 'crazyflie', ...), with
+    scalar entries replaced by ``overrides`` (e.g. ``{"mass": 0.6, "kp_att": 400.0}``).
+
+    Raises
+    ------
+    ValueError if there is no such set; KeyError if an override names no scalar entry.
+    """
     _import_rotorpy()
     import importlib
 
@@ -57,7 +63,15 @@ def rotorpy_parameter_set(name: str) -> dict:
         module = importlib.import_module(f"rotorpy.vehicles.{name}_params")
     except ImportError as exc:
         raise ValueError(f"RotorPy has no parameter set '{name}'") from exc
-    return dict(module.quad_params)
+    params = dict(module.quad_params)
+    for key, value in (overrides or {}).items():
+        if key not in params or not np.isscalar(params[key]):
+            scalars = sorted(k for k, v in params.items() if np.isscalar(v))
+            raise KeyError(
+                f"'{key}' is not a scalar entry of RotorPy's '{name}' (one of {', '.join(scalars)})"
+            )
+        params[key] = float(value)
+    return params
 
 
 def vehicle_from_rotorpy(quad_params: dict, tilt_max: float = np.radians(45)) -> VehicleParams:
