@@ -727,21 +727,7 @@ def _vehicle(cfg, control_dt, problems) -> tuple[VehicleParams | None, int]:
         problems.append(("vehicle.rotor_speed_min", "must be below rotor_speed_max"))
     if params.thrust_min >= weight:
         problems.append(("vehicle.rotor_speed_min", "the idle thrust alone lifts the vehicle"))
-    attitude_bandwidth = float(np.sqrt(min(params.kp_att[0], params.kp_att[1])))
-    omega_max = float(np.max(cfg.observers.eso_bandwidth))
-    if omega_max > 0.7 * attitude_bandwidth:
-        problems.append(
-            (
-                "observers.eso_bandwidth",
-                (
-                    f"= {omega_max:g} rad/s is not below the "
-                    "attitude loop's bandwidth sqrt(kp_att) = "
-                    f"{attitude_bandwidth:.1f} rad/s (limit "
-                    "0.7 x): the ESO would take the attitude "
-                    "lag for a disturbance and fight it; lower the ESO bandwidth or raise kp_att"
-                ),
-            )
-        )
+    _check_eso_below_attitude_loop(cfg, params, problems)
     if float(np.max(params.kd_att)) * attitude_dt >= 1.0:
         problems.append(
             (
@@ -754,6 +740,28 @@ def _vehicle(cfg, control_dt, problems) -> tuple[VehicleParams | None, int]:
             )
         )
     return params, int(attitude_every)
+
+
+def _check_eso_below_attitude_loop(cfg, params: VehicleParams, problems) -> None:
+    """An ESO faster than the attitude loop takes its lag for a disturbance and fights it
+    (docs/plants.md: with omega = 20 rad/s against sqrt(kp_att) = 17 rad/s the rigid-body
+    Case 2 drifts by tens of metres). Refuse omega > 0.7 sqrt(kp_att)."""
+    attitude_bandwidth = float(np.sqrt(min(params.kp_att[0], params.kp_att[1])))
+    omega_max = float(np.max(cfg.observers.eso_bandwidth))
+    if omega_max > 0.7 * attitude_bandwidth:
+        problems.append(
+            (
+                "observers.eso_bandwidth",
+                (
+                    f"= {omega_max:g} rad/s is not below the "
+                    "attitude loop's bandwidth sqrt(kp_att) "
+                    f"= {attitude_bandwidth:.1f} rad/s (limit 0.7 x): the ESO would take the "
+                    "attitude lag for a disturbance and fight "
+                    "it; lower the ESO bandwidth or raise "
+                    "kp_att"
+                ),
+            )
+        )
 
 
 def _rotorpy_vehicle(cfg, control_dt, problems) -> VehicleParams | None:
@@ -805,18 +813,7 @@ def _rotorpy_vehicle(cfg, control_dt, problems) -> VehicleParams | None:
                 )
             )
     params = vehicle_from_rotorpy(quad, np.radians(rc.tilt_max_deg))
-    attitude_bandwidth = float(np.sqrt(min(params.kp_att[0], params.kp_att[1])))
-    omega_max = float(np.max(cfg.observers.eso_bandwidth))
-    if omega_max > 0.7 * attitude_bandwidth:
-        problems.append(
-            (
-                "observers.eso_bandwidth",
-                (
-                    f"= {omega_max:g} rad/s is not below RotorPy's attitude loop bandwidth "
-                    f"sqrt(kp_att) = {attitude_bandwidth:.1f} rad/s (limit 0.7 x)"
-                ),
-            )
-        )
+    _check_eso_below_attitude_loop(cfg, params, problems)
     return params
 
 
