@@ -584,7 +584,7 @@ def run_engine(
     t0 = time.perf_counter()
     vp = scenario.vehicle
     rigid = vp is not None
-    if not rigid:  # a placeholder of the right types; never read
+    if not rigid:  # numba needs a typed VehicleParams; the translational loop never reads it
         vp = vehicle_params(
             1.0,
             [1, 1, 1],
