@@ -76,18 +76,20 @@ def _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows):
     return m
 
 
+@nb.njit(cache=True, inline="always")
+def _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out):
+    """Follower 0's rows against its 8 neighbours in case c, and the QP (62)."""
+    m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
+    solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
+    return out[0]
+
+
 @nb.njit(cache=True, _nrt=False)
 def _filter_loop(xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out):
-    """Build the 8 ECBF rows of follower 0 against 8 neighbours and solve (62), per case.
-
-    ``y0s[c, 1]`` is a zero vector (the worst-case margin mode uses no own estimate).
-    """
-    cases = xs.shape[0]
+    """Every case once (``y0s[c, 1]`` is a zero vector: no own estimate in the margin)."""
     acc = 0.0
-    for c in range(cases):
-        m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-        solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
-        acc += out[0]
+    for c in range(xs.shape[0]):
+        acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
     return acc
 
 
@@ -96,9 +98,7 @@ def _filter_repeat(c, reps, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, row
     """One case ``reps`` times: per-case timing from Python with the call overhead amortized."""
     acc = 0.0
     for _ in range(reps):
-        m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-        solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
-        acc += out[0]
+        acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
     return acc
 
 

@@ -65,7 +65,7 @@ C_MAX_ROWS = 11
 C_NONFINITE_T = 12
 C_THRUST_SATURATED = 13
 C_TILT_SATURATED = 14
-C_MAX_TILT = 15
+C_MIN_BODY_Z = 15  # smallest R[2, 2] seen: the cosine of the largest tilt
 C_ATTITUDE_TICKS = 16
 N_COUNTERS = 17
 
@@ -380,7 +380,7 @@ def run_steps(
                 )
                 if ground:
                     ground_contact(state.x[i], state.v[i], state.R[i], state.omega[i])
-                c[C_MAX_TILT] = max(c[C_MAX_TILT], np.arccos(min(1.0, state.R[i, 2, 2])))
+                c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], state.R[i, 2, 2])
             elif integrator == RK4:
                 step_rk4(
                     state.x[i],
@@ -462,6 +462,7 @@ def initial_state(scenario) -> SimState:
     counters[C_MIN_MARGIN] = np.inf
     counters[C_FIRST_COLLISION_T] = -1.0
     counters[C_NONFINITE_T] = -1.0
+    counters[C_MIN_BODY_Z] = 1.0
     vp = scenario.vehicle
     yaw = scenario.yaw
     R = np.tile(
@@ -685,8 +686,7 @@ def run_peer(
             c[C_NONFINITE_T] = t
             code = NONFINITE
             break
-        tilt = np.arccos(np.clip(state.R[:, 2, 2], -1.0, 1.0)).max()
-        c[C_MAX_TILT] = max(c[C_MAX_TILT], float(tilt))
+        c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(state.R[:, 2, 2].min()))
         if not peer_step(
             k, t, ce, le, params, leaders, state, log, scratch, pair_i, pair_j, vp, yaw
         ):

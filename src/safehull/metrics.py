@@ -152,7 +152,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
         out["tilt_saturated_fraction"] = float(
             c[engine.C_TILT_SATURATED] / max(1.0, c[engine.C_FOLLOWER_TICKS])
         )
-        out["max_tilt_deg"] = float(np.degrees(c[engine.C_MAX_TILT]))
+        out["max_tilt_deg"] = float(np.degrees(np.arccos(np.clip(c[engine.C_MIN_BODY_Z], -1, 1))))
 
     # Cost.
     simulated = run.steps_done * cfg.time.dt_s
