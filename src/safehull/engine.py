@@ -538,6 +538,31 @@ class EngineRun(NamedTuple):
     pairs: np.ndarray  # (P, 2) 0-based follower pairs
 
 
+class _Setup(NamedTuple):
+    params: ControllerParams
+    state: SimState
+    log: SimLog
+    scratch: tuple
+    leaders: tuple
+    pairs: np.ndarray
+    pair_i: np.ndarray
+    pair_j: np.ndarray
+
+
+def _setup(scenario) -> _Setup:
+    """What every loop needs: controller parameters, initial state, empty log, scratch,
+    the leaders' table and the follower pairs of the metrics."""
+    n = scenario.n_followers
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
+    pairs = pairs.reshape(-1, 2)
+    return _Setup(
+        controller_params(scenario), initial_state(scenario),
+        empty_log(scenario.steps // scenario.log_every + 1, n, len(pairs)),
+        make_scratch(n - 1), leader_table(scenario.maneuver), pairs,
+        np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1]),
+    )  # fmt: skip
+
+
 def run_engine(
     scenario,
     chunks: int = 50,
@@ -563,22 +588,14 @@ def run_engine(
 
     if scenario.config.plant == "rotorpy":
         return run_peer(scenario, progress=progress, on_compile=on_compile)
-    n = scenario.n_followers
     steps = scenario.steps
     ce, le = scenario.control_every, scenario.log_every
     dt = scenario.config.time.dt_s
     integrator = RK4 if scenario.config.time.integrator == "rk4" else EULER
-    params = controller_params(scenario)
     d = scenario.disturbance
     dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan)
     osc = make_oscillator(d, 0.5 * dt)
-    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
-    pairs = pairs.reshape(-1, 2)
-    pair_i, pair_j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
-    state = initial_state(scenario)
-    log = empty_log(steps // le + 1, n, len(pairs))
-    scratch = make_scratch(n - 1)
-    leaders = leader_table(scenario.maneuver)
+    params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
 
     if on_compile is not None and not has_cached_engine():
         on_compile()
@@ -648,14 +665,7 @@ def run_peer(
     n = scenario.n_followers
     steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
     dt = scenario.config.time.dt_s
-    params = controller_params(scenario)
-    state = initial_state(scenario)
-    log = empty_log(steps // le + 1, n, n * (n - 1) // 2)
-    scratch = make_scratch(n - 1)
-    leaders = leader_table(scenario.maneuver)
-    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
-    pairs = pairs.reshape(-1, 2)
-    pair_i, pair_j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
     vp, yaw = scenario.vehicle, scenario.yaw
     wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
     quad = rotorpy_parameter_set(rc.parameter_set, rc.overrides)

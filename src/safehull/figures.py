@@ -129,46 +129,47 @@ def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: s
     return None
 
 
-def plot_tracking_error(result: Result):
-    """Figs. 5-6: containment tracking error x_i - x_id per follower and axis."""
-    t = result["t"]
-    err = result["x"] - result["x_desired"]
-    n = err.shape[1]
+def _per_follower_axes(t, series, unit, title):
+    """One subplot per follower with its x, y, z components of ``series`` (T, N, 3)."""
+    n = series.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         for k, name in enumerate("xyz"):
-            ax.plot(t, err[:, i, k], lw=1.0, label=f"{name}")
-        ax.set_ylabel(f"follower {i + 1} (m)")
+            ax.plot(t, series[:, i, k], lw=0.9, label=name)
+        ax.set_ylabel(f"follower {i + 1} ({unit})")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=3, loc="upper right")
     axes[-1, 0].set_xlabel("t (s)")
-    axes[0, 0].set_title(f"{result.scenario_name}: tracking error x_i − x_id")
+    axes[0, 0].set_title(title)
+    return fig, axes[:, 0]
+
+
+def plot_tracking_error(result: Result):
+    """Figs. 5-6: containment tracking error x_i - x_id per follower and axis."""
+    fig, _ = _per_follower_axes(
+        result["t"],
+        result["x"] - result["x_desired"],
+        "m",
+        f"{result.scenario_name}: tracking error x_i − x_id",
+    )
     return fig
 
 
 def plot_control_input(result: Result):
     """Fig. 7: commanded input per follower against the bound ±alpha."""
-    t = result["t"]
     series, name = _input_series(result)
     alpha = np.asarray(result.params.get("alpha", [np.nan] * series.shape[1]))
-    n = series.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), sharex=True, squeeze=False)
-    for i in range(n):
-        ax = axes[i, 0]
-        for k, axis in enumerate("xyz"):
-            ax.plot(t, series[:, i, k], lw=0.8, label=axis)
+    fig, axes = _per_follower_axes(
+        result["t"], series, "m/s²", f"{result.scenario_name}: commanded {name} against ±α"
+    )
+    for i, ax in enumerate(axes):
         ax.axhline(alpha[i], color="k", ls="--", lw=1.0)
         ax.axhline(-alpha[i], color="k", ls="--", lw=1.0)
         limit = 1.6 * alpha[i] if np.isfinite(alpha[i]) else None
         if limit is not None and np.abs(series[:, i]).max() > limit:
             ax.set_ylim(-limit, limit)
             ax.text(0.01, 0.9, "clipped view", transform=ax.transAxes, fontsize=7)
-        ax.set_ylabel(f"follower {i + 1} (m/s²)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=3, loc="upper right")
-    axes[-1, 0].set_xlabel("t (s)")
-    axes[0, 0].set_title(f"{result.scenario_name}: commanded {name} against ±α")
     return fig
 
 
