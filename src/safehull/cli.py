@@ -110,6 +110,10 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
             f"{100 * m['qp_modified_fraction']:.1f} % / {m['qp_infeasible_steps']} samples",
         ),
         (
+            "QP certificate failed (exact path used)",
+            f"{m.get('qp_fallback_steps', 0)} samples",
+        ),
+        (
             "engine time",
             f"{m['wall_time_s']:.3f} s for {m['simulated_time_s']:.1f} s simulated "
             f"({_fmt(m['realtime_factor'], 'x real time', 4)})",

@@ -67,7 +67,8 @@ C_THRUST_SATURATED = 13
 C_TILT_SATURATED = 14
 C_MIN_BODY_Z = 15  # smallest R[2, 2] seen: the cosine of the largest tilt
 C_ATTITUDE_TICKS = 16
-N_COUNTERS = 17
+C_QP_FALLBACK = 17  # the QP's certificate failed and its exact path gave the command
+N_COUNTERS = 18
 
 TRANSLATIONAL = 0
 RIGID_BODY = 1
@@ -155,7 +156,7 @@ def control_period(t, params, leaders, state, scratch, attitude, vehicle, yaw):
     worst_violation = 0.0
     finite = True
     for i in range(n):
-        status, modified, slack, rows = follower_step(
+        status, modified, slack, rows, fallback = follower_step(
             i, t, params, state.bus_x, state.bus_v, state.bus_vhat, state.leader_p,
             state.leader_q, state.eso, state.vhat, scratch, state.u[i], state.u_nominal[i],
         )  # fmt: skip
@@ -175,6 +176,8 @@ def control_period(t, params, leaders, state, scratch, attitude, vehicle, yaw):
         elif status == FAILED:
             c[C_QP_FAILED] += 1
             state.qp_infeasible[i] += 1
+        if fallback:
+            c[C_QP_FALLBACK] += 1
         c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
         c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
         if attitude:

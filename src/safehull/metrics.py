@@ -135,6 +135,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     ]
     out["qp_infeasible_steps"] = int(c[engine.C_QP_INFEASIBLE] + c[engine.C_QP_FAILED])
     out["qp_failed_steps"] = int(c[engine.C_QP_FAILED])
+    out["qp_fallback_steps"] = int(c[engine.C_QP_FALLBACK])
     out["qp_max_slack"] = float(c[engine.C_MAX_SLACK])
 
     # Bounds and constants the run relied on.

@@ -148,6 +148,8 @@ def follower_step(
         Largest safety-row violation accepted when RELAXED (m/s^2), else 0.
     rows : int
         Number of safety rows.
+    fallback : bool
+        The QP's fast path failed its certificate and the exact path gave the command.
     """
     p = params
     e, rate, delta_hat = scratch.vec[0], scratch.vec[1], scratch.vec[2]
@@ -180,6 +182,7 @@ def follower_step(
 
     status = OPTIMAL
     modified = False
+    fallback = False
     slack = 0.0
     m = 0
     if p.safety_enabled:
@@ -222,7 +225,9 @@ def follower_step(
             y0[k] = u_nominal_out[k] + offset
             lo[k] = -p.alpha[i]
             hi[k] = p.alpha[i]
-        status, slack = solve_safety_qp(scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp)
+        status, slack, fallback = solve_safety_qp(
+            scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp
+        )
         for k in range(3):
             offset = p.gravity[k] if shift else 0.0
             u_out[k] = y[k] - offset
@@ -236,4 +241,4 @@ def follower_step(
         vhat[i, k] += p.dt * rate[k]
         w[k] = u_out[k] + p.gravity[k] + p.drag[i, k] * v_bus[i, k]
     eso_update(eso_state[i], p.eso_phi[i], p.eso_gamma[i], x_bus[i], w)
-    return status, modified, slack, m
+    return status, modified, slack, m, fallback

@@ -1,26 +1,42 @@
-"""Exact solver for the per-follower safety QP (62).
+"""Certified solver for the per-follower safety QP (62).
 
     minimize   1/2 ||y - y0||^2
     subject to G y <= h          (ECBF rows, (61))
                lo <= y <= hi     (input box, (8))
 
 The Hessian is the identity, so the solution is the Euclidean projection of y0 onto a
-polytope of R^3. We solve it with the dual active-set method of Goldfarb and Idnani
-(Math. Programming 27, 1983) specialised to H = I: it starts at the unconstrained
-minimum y0 (dual feasible), adds the most violated constraint, and drops constraints
-whose multiplier would turn negative, so it ends in a finite number of steps at the
-exact optimum. With at most n = 3 active constraints the small Gram systems are solved
-directly by Cholesky; no factorization is carried between iterations.
+polytope of R^3. Two paths, and a certificate between them:
 
-When the rows contradict each other or the box (erratum 8), the method detects it (a
-violated constraint that is a non-negative combination of active ones) and the
-minimal-violation command is returned instead: the safety rows, scaled to unit normals,
-get one shared slack s, ``G_c y / ||G_c|| <= h_c / ||G_c|| + s``, the box is kept (it is
-physical), and s is as small as possible; among the commands achieving it, the closest
-to y0. This is the limit of a slack weighted ever more heavily in the cost, computed
-exactly (bisection on s with the exact feasibility test of the same routine) rather than
-with a large finite weight, whose multipliers grow like the weight and lose all accuracy
-on nearly dependent rows.
+1. **Fast path.** The dual active-set method of Goldfarb and Idnani (Math. Programming 27,
+   1983) specialised to H = I: it starts at the unconstrained minimum y0 (dual feasible),
+   adds the most violated constraint and drops constraints whose multiplier would turn
+   negative. With at most n = 3 active constraints the Gram systems are solved directly.
+2. **Certificate.** Its answer is accepted only if it is a KKT point of (62) within the
+   stated tolerance ``CERT_TOL * S`` (S the problem's scale, the largest of |y0|, |lo|,
+   |hi|): every row satisfied, the command inside the box (it is clipped to the box, so a
+   command outside the box is impossible by construction), multipliers non-negative,
+   rows with a positive multiplier tight, and y0 - y equal to the multipliers' combination
+   of the normals. A few dot products per solve. On nearly dependent rows the dual method
+   can drive its multipliers to 1e8 and end far from the optimum while thinking it is
+   optimal; the certificate catches it.
+3. **Robust path** (certificate failed, iteration limit, or the rows contradict each
+   other). With three variables everything can be enumerated exactly:
+
+   - the minimal violation ``s* = min over the box of max_c (g_c . y - h_c)`` (unit normals
+     g_c) is a linear program whose optimum lies at a vertex of {(y, s)}: each axis free or
+     at a bound, and one more active row than free axes. Every candidate vertex is clipped
+     to the box and its true max violation evaluated, so every candidate is an upper
+     bound and their minimum is s*, with no feasibility tolerance at all;
+   - the projection onto ``{g_c . y <= h_c + max(s*, 0)} x box`` is the closest feasible
+     point among the projections of y0 onto the affine hulls of at most three linearly
+     independent constraints (Caratheodory: the optimum is one of them), computed by
+     Gram-Schmidt (twice, for near-parallel rows) and checked against every row; the LP's
+     minimizer is a feasible incumbent, so an answer always exists.
+
+   When s* > 0 the rows contradict the box (erratum 8): the minimal-violation command is
+   returned, status RELAXED with slack s*: the box kept (it is physical), every unit row
+   violated by at most s*, and among such commands the closest to y0 (the limit of a
+   slack weighted ever more heavily in the cost).
 
 Everything is allocation-free: callers pass a :class:`QPWorkspace` made once.
 """
@@ -36,8 +52,17 @@ OPTIMAL = 0
 RELAXED = 1
 FAILED = 2
 
+#: Relative tolerance (times the problem scale S) of a certified command: row violation,
+#: box, stationarity and complementarity of the KKT conditions.
+CERT_TOL = 1e-9
+#: Relative tolerance of the fast path's own termination.
 _FEAS_TOL = 1e-12
+#: Relative tolerance of the exact enumeration's feasibility test: near round-off, since a
+#: thin wedge (rows 1e-9 from parallel) turns a violation of 1e-13 S into an error of S / 10.
+_ENUM_TOL = 1e-14
 _DEP_TOL = 1e-14
+#: Unit normals whose Gram-Schmidt residual is below this are treated as dependent.
+_GS_DEP = 1e-13
 MAX_DIM = 3
 
 
@@ -58,6 +83,11 @@ class QPWorkspace(NamedTuple):
     y0: np.ndarray  # (MAX_DIM,)
     is_active: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,) bool
     all_mult: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,) multipliers of every row
+    comb: np.ndarray  # (MAX_DIM + 1,) int64, a subset of rows being enumerated
+    cand: np.ndarray  # (MAX_DIM,) candidate of the enumeration
+    best: np.ndarray  # (MAX_DIM,) best candidate so far
+    basis: np.ndarray  # (2, MAX_DIM, MAX_DIM) Gram-Schmidt basis Q and triangle N Q
+    small: np.ndarray  # (MAX_DIM, MAX_DIM + 1) augmented matrix of a small linear solve
 
 
 def make_workspace(max_rows: int) -> QPWorkspace:
@@ -75,6 +105,11 @@ def make_workspace(max_rows: int) -> QPWorkspace:
         y0=np.zeros(MAX_DIM),
         is_active=np.zeros(size, dtype=np.bool_),
         all_mult=np.zeros(size),
+        comb=np.zeros(MAX_DIM + 1, dtype=np.int64),
+        cand=np.zeros(MAX_DIM),
+        best=np.zeros(MAX_DIM),
+        basis=np.zeros((2, MAX_DIM, MAX_DIM)),
+        small=np.zeros((MAX_DIM, MAX_DIM + 1)),
     )
 
 
@@ -134,8 +169,10 @@ def _gram_solve(ws, q, n, p):
 
 
 @nb.njit(cache=True, inline="always")
-def solve_projection(ws, m, n, max_iter):
+def solve_projection(ws, m, n, max_iter, tol):
     """Project ``ws.y0[:n]`` onto ``{y : rows[c] . y <= rhs[c], c < m}`` (dual active set).
+
+    ``tol`` is the absolute violation (in distance) below which a row counts as met.
 
     The solution is left in ``ws.y``; the multipliers in ``ws.all_mult`` (zero for
     inactive rows).
@@ -165,7 +202,7 @@ def solve_projection(ws, m, n, max_iter):
         worst = 0.0
         for c in range(m):
             if ws.is_active[c] or norms[c] == 0.0:
-                if norms[c] == 0.0 and rhs[c] < -_FEAS_TOL:
+                if norms[c] == 0.0 and rhs[c] < -tol:
                     return RELAXED
                 continue
             s = -rhs[c]
@@ -175,10 +212,7 @@ def solve_projection(ws, m, n, max_iter):
             if s > worst:
                 worst = s
                 p = c
-        scale = 1.0
-        for k in range(n):
-            scale = max(scale, abs(y[k]))
-        if p < 0 or worst <= _FEAS_TOL * scale:
+        if p < 0 or worst <= tol:
             for a in range(q):
                 ws.all_mult[act[a]] = lam[a]
             return OPTIMAL
@@ -247,23 +281,265 @@ def _load_box(ws, start, n, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
-def _row_violation(ws, m, y):
+def _clip_to_box(y, lo, hi, out):
+    for k in range(3):
+        out[k] = min(max(y[k], lo[k]), hi[k])
+
+
+@nb.njit(cache=True, inline="always")
+def _certified(ws, m, out, tol):
+    """Whether ``out`` (inside the box) with the fast path's multipliers is a KKT point.
+
+    Primal feasibility of the m safety rows, non-negative multipliers, tight rows where a
+    multiplier is positive, and stationarity y0 - y = sum lambda_c g_c, all within ``tol``.
+    """
+    r0 = ws.y0[0] - out[0]
+    r1 = ws.y0[1] - out[1]
+    r2 = ws.y0[2] - out[2]
+    rows = ws.rows
+    for c in range(m + 6):
+        res = rows[c, 0] * out[0] + rows[c, 1] * out[1] + rows[c, 2] * out[2] - ws.rhs[c]
+        if c < m and not res <= tol:  # also refuses NaN
+            return False
+        lam = ws.all_mult[c]
+        if lam != 0.0:
+            if lam < 0.0 or res < -tol:
+                return False
+            r0 -= lam * rows[c, 0]
+            r1 -= lam * rows[c, 1]
+            r2 -= lam * rows[c, 2]
+    return abs(r0) <= tol and abs(r1) <= tol and abs(r2) <= tol
+
+
+@nb.njit(cache=True, inline="always")
+def _next_combination(comb, k, total):
+    """Advance ``comb[:k]`` (increasing indices below ``total``); False after the last."""
+    i = k - 1
+    while i >= 0 and comb[i] == total - k + i:
+        i -= 1
+    if i < 0:
+        return False
+    comb[i] += 1
+    for j in range(i + 1, k):
+        comb[j] = comb[j - 1] + 1
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _violation(ws, m, y, bound):
+    """max_c (g_c . y - h_c) over the m unit safety rows; stops early once above ``bound``."""
     worst = -np.inf
     for c in range(m):
         v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - ws.rhs[c]
-        worst = max(worst, v)
+        if v > worst:
+            worst = v
+            if worst > bound:
+                return worst
     return worst
 
 
 @nb.njit(cache=True, inline="always")
-def _set_rhs(ws, h, m, shift):
-    for c in range(m):
-        ws.rhs[c] = h[c] * ws.norms[m + 2 * 3 + 1 + c] + shift
+def _solve_small(a, f, x):
+    """Solve the f x f system in the augmented matrix ``a`` (partial pivoting) into x.
+
+    False if a pivot is zero or the solution is not finite (the candidate is skipped).
+    """
+    for col in range(f):
+        piv = col
+        for r in range(col + 1, f):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if a[piv, col] == 0.0:
+            return False
+        if piv != col:
+            for c in range(f + 1):
+                a[col, c], a[piv, c] = a[piv, c], a[col, c]
+        for r in range(col + 1, f):
+            factor = a[r, col] / a[col, col]
+            for c in range(col, f + 1):
+                a[r, c] -= factor * a[col, c]
+    for r in range(f - 1, -1, -1):
+        s = a[r, f]
+        for c in range(r + 1, f):
+            s -= a[r, c] * x[c]
+        x[r] = s / a[r, r]
+        if not np.isfinite(x[r]):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def minimal_violation(ws, m, lo, hi):
+    """s* = min over the box of max_c (g_c . y - h_c), exactly, for the m unit rows in ws.
+
+    Linear program in (y, s) solved by enumerating its candidate vertices: every pattern
+    of free axes and axes at a bound, with one more active row than free axes (the
+    differences of the active rows fix the free coordinates). Each candidate is clipped to
+    the box and its true violation evaluated, so each is an upper bound on s*, and the
+    optimal vertex is among them. ``ws.y0`` must hold the nominal command.
+
+    Returns s* (-inf when m = 0); ``ws.best`` holds a minimizer inside the box.
+    """
+    cand, best, a, comb = ws.cand, ws.best, ws.small, ws.comb
+    rows, rhs = ws.rows, ws.rhs
+    _clip_to_box(ws.y0, lo, hi, best)
+    s_best = _violation(ws, m, best, np.inf)
+    free_x = ws.vec[2]
+    for mask in range(8):
+        f = (mask & 1) + ((mask >> 1) & 1) + ((mask >> 2) & 1)
+        k = f + 1
+        if f > 0 and m < k:
+            continue
+        for assign in range(1 << (3 - f)):
+            bit = 0
+            for d in range(3):
+                if not (mask >> d) & 1:
+                    cand[d] = hi[d] if (assign >> bit) & 1 else lo[d]
+                    bit += 1
+            if f == 0:
+                s = _violation(ws, m, cand, s_best)
+                if s < s_best:
+                    s_best = s
+                    for d in range(3):
+                        best[d] = cand[d]
+                continue
+            for j in range(k):
+                comb[j] = j
+            while True:
+                c0 = comb[0]
+                for r in range(f):
+                    c = comb[r + 1]
+                    col = 0
+                    b = rhs[c] - rhs[c0]
+                    for d in range(3):
+                        diff = rows[c, d] - rows[c0, d]
+                        if (mask >> d) & 1:
+                            a[r, col] = diff
+                            col += 1
+                        else:
+                            b -= diff * cand[d]
+                    a[r, f] = b
+                if _solve_small(a, f, free_x):
+                    col = 0
+                    for d in range(3):
+                        if (mask >> d) & 1:
+                            cand[d] = min(max(free_x[col], lo[d]), hi[d])
+                            col += 1
+                    s = _violation(ws, m, cand, s_best)
+                    if s < s_best:
+                        s_best = s
+                        for d in range(3):
+                            best[d] = cand[d]
+                if not _next_combination(comb, k, m):
+                    break
+    return s_best
+
+
+@nb.njit(cache=True, inline="always")
+def _feasible(ws, m, y, shift, tol):
+    """Every safety row within ``shift`` (+ tol, + the round-off of the shift) and the box."""
+    for c in range(m + 6):
+        b = ws.rhs[c]
+        slack = tol
+        if c < m:
+            slack += 4e-16 * (abs(b) + abs(shift))
+            b += shift
+        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
+        if v > slack:
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def enumerate_projection(ws, m, shift, tol, best_d2):
+    """Projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by enumeration.
+
+    Candidates: y0 itself and its projections onto the affine hulls of every set of one
+    to three linearly independent constraints (safety rows and box faces); the answer is
+    the closest candidate that satisfies every constraint within ``tol``. ``ws.best``
+    must hold a feasible incumbent at squared distance ``best_d2``; it receives the
+    answer. Gram-Schmidt is applied twice so that near-parallel rows keep small residuals.
+
+    Returns the squared distance of the answer to y0.
+    """
+    total = m + 6
+    y0, cand, best, comb = ws.y0, ws.cand, ws.best, ws.comb
+    q, tri = ws.basis[0], ws.basis[1]
+    t = ws.vec[2]
+    rows, rhs = ws.rows, ws.rhs
+    if _feasible(ws, m, y0, shift, tol):
+        for d in range(3):
+            best[d] = y0[d]
+        return 0.0
+    for size in range(1, 4):
+        if total < size:
+            break
+        for j in range(size):
+            comb[j] = j
+        while True:
+            independent = True
+            for r in range(size):
+                c = comb[r]
+                for d in range(3):
+                    cand[d] = rows[c, d]
+                for j in range(r):
+                    tri[r, j] = 0.0
+                for _ in range(2):
+                    for j in range(r):
+                        coef = q[j, 0] * cand[0] + q[j, 1] * cand[1] + q[j, 2] * cand[2]
+                        tri[r, j] += coef
+                        for d in range(3):
+                            cand[d] -= coef * q[j, d]
+                norm = np.sqrt(cand[0] ** 2 + cand[1] ** 2 + cand[2] ** 2)
+                if norm <= _GS_DEP:
+                    independent = False
+                    break
+                tri[r, r] = norm
+                for d in range(3):
+                    q[r, d] = cand[d] / norm
+            if independent:
+                for r in range(size):
+                    c = comb[r]
+                    b = rhs[c] + (shift if c < m else 0.0)
+                    s = rows[c, 0] * y0[0] + rows[c, 1] * y0[1] + rows[c, 2] * y0[2] - b
+                    for j in range(r):
+                        s -= tri[r, j] * t[j]
+                    t[r] = s / tri[r, r]
+                d2 = 0.0
+                for d in range(3):
+                    step = 0.0
+                    for r in range(size):
+                        step += t[r] * q[r, d]
+                    cand[d] = y0[d] - step
+                    d2 += step * step
+                if d2 < best_d2 and _feasible(ws, m, cand, shift, tol):
+                    best_d2 = d2
+                    for d in range(3):
+                        best[d] = cand[d]
+            if not _next_combination(comb, size, total):
+                break
+    return best_d2
+
+
+@nb.njit(cache=True)
+def _robust_solve(ws, m, lo, hi, tol):
+    """The exact path: s* by the vertex enumeration, then the projection at max(s*, 0).
+
+    Returns (s*, squared distance); ``ws.best`` holds the command.
+    """
+    s_star = minimal_violation(ws, m, lo, hi)
+    shift = s_star if s_star > 0.0 else 0.0
+    d2 = 0.0
+    for d in range(3):
+        d2 += (ws.best[d] - ws.y0[d]) ** 2
+    # The LP's minimizer meets every row within s* by construction: a feasible incumbent.
+    d2 = enumerate_projection(ws, m, shift, tol, d2)
+    return s_star, d2
 
 
 @nb.njit(cache=True, inline="always")
 def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
-    """Solve (62) exactly; return the minimal-violation command if it is infeasible.
+    """Solve (62) with a certified answer; the minimal-violation command if infeasible.
 
     Parameters
     ----------
@@ -272,67 +548,57 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     m : int, number of safety rows
     lo, hi : (3,) input box, ``lo < hi``
     y0 : (3,) nominal command
-    out : (3,) receives the solution
+    out : (3,) receives the solution (always inside the box)
     ws : QPWorkspace with room for m rows
 
     Returns
     -------
     status : int
-        OPTIMAL; RELAXED when the rows contradict each other or the box: ``out`` is then
-        the minimal-violation command (erratum 8), i.e. with unit row normals
-        ``s* = min over the box of max_c (G_c y - h_c)`` and ``out`` the projection of y0
-        onto ``{G_c y <= h_c + s*} x box``, the limit of a slack weighted ever more heavily;
-        FAILED if the iteration limit was hit (y0 clipped to the box is returned).
+        OPTIMAL: ``out`` is the projection of y0 onto the rows and the box, every unit row
+        met within ``CERT_TOL * S`` (S = max |y0|, |lo|, |hi|). RELAXED: the rows contradict
+        the box; ``out`` is the minimal-violation command (erratum 8): with unit normals
+        ``s* = min over the box of max_c (g_c . y - h_c) > 0`` and ``out`` the projection
+        of y0 onto ``{g_c . y <= h_c + s*} x box``. FAILED: a non-finite input (a NaN or an
+        infinity in the rows or the nominal command); ``out`` is y0 clipped to the box.
     slack : float
-        s*, the largest distance by which a safety row is violated (0 when OPTIMAL).
+        s*, the largest distance by which a unit safety row is violated (0 when OPTIMAL).
+    fallback : bool
+        The fast path's answer failed its certificate (or its verdict was refuted) and the
+        exact enumeration gave the command: counted by the caller (``qp_fallback_steps``).
     """
     n = 3
-    max_iter = 8 * (m + 2 * n + 1) + 32
-    scales = m + 2 * n + 1  # ws.norms[scales + c] keeps 1/||G_c|| for the rhs updates
+    scale = 0.0
+    finite = True
+    for k in range(n):
+        scale = max(scale, abs(lo[k]), abs(hi[k]), abs(y0[k]))
+        finite = finite and np.isfinite(y0[k]) and np.isfinite(lo[k]) and np.isfinite(hi[k])
+    scales = m + 2 * n + 1  # ws.norms[scales + c] keeps 1/||G_c||
     for c in range(m):
         # Unit normals: the slack is then a distance, the same for every row.
         norm = np.sqrt(G[c, 0] ** 2 + G[c, 1] ** 2 + G[c, 2] ** 2)
-        scale = 1.0 / norm if norm > 0.0 else 1.0
-        ws.norms[scales + c] = scale
+        finite = finite and np.isfinite(norm) and np.isfinite(h[c])
+        inv = 1.0 / norm if norm > 0.0 else 1.0
+        ws.norms[scales + c] = inv
         for k in range(n):
-            ws.rows[c, k] = G[c, k] * scale
-        ws.rhs[c] = h[c] * scale
+            ws.rows[c, k] = G[c, k] * inv
+        ws.rhs[c] = h[c] * inv
+    if not finite:
+        _clip_to_box(y0, lo, hi, out)
+        return FAILED, 0.0, False
+    scale = max(scale, 1e-300)
     _load_box(ws, m, n, lo, hi)
     for k in range(n):
         ws.y0[k] = y0[k]
-    # Phase 0 solves the QP. If it is infeasible: feasibility of {G y <= h + s} x box is
-    # monotone in s and decided exactly by the dual method, so phase 1 bisects s between 0
-    # (infeasible) and the violation of the clipped nominal command (feasible), and phase 2
-    # projects at the smallest feasible s found. One call site keeps the compiled code small.
-    phase = 0
-    s_lo = s_hi = mid = 0.0
-    for _ in range(256):
-        status = solve_projection(ws, m + 2 * n, n, max_iter)
-        if phase == 0:
-            if status == OPTIMAL:
-                for k in range(n):
-                    out[k] = ws.y[k]
-                return OPTIMAL, 0.0
-            for k in range(n):
-                out[k] = min(max(y0[k], lo[k]), hi[k])
-            if status == FAILED:
-                return FAILED, 0.0
-            s_hi = max(0.0, _row_violation(ws, m, out))
-            phase = 1
-        elif phase == 1:
-            if status == OPTIMAL:
-                s_hi = mid
-            else:
-                s_lo = mid
-        else:
-            if status == OPTIMAL:
-                for k in range(n):
-                    out[k] = ws.y[k]
-            return RELAXED, s_hi
-        if s_hi - s_lo <= 1e-12 * (1.0 + s_hi):
-            phase = 2
-            _set_rhs(ws, h, m, s_hi)
-        else:
-            mid = 0.5 * (s_lo + s_hi)
-            _set_rhs(ws, h, m, mid)
-    return RELAXED, s_hi
+    max_iter = 8 * (m + 2 * n + 1) + 32
+    status = solve_projection(ws, m + 2 * n, n, max_iter, _FEAS_TOL * scale)
+    if status == OPTIMAL:
+        _clip_to_box(ws.y, lo, hi, out)
+        if _certified(ws, m, out, CERT_TOL * scale):
+            return OPTIMAL, 0.0, False
+    s_star, _ = _robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
+    _clip_to_box(ws.best, lo, hi, out)
+    if s_star > _FEAS_TOL * scale:
+        # Infeasible: a fallback only if the fast path had claimed an optimum.
+        return RELAXED, s_star, status != RELAXED
+    # Feasible after all: the fast path's answer was refuted (or it gave up).
+    return OPTIMAL, 0.0, True
