@@ -51,9 +51,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     chunk = 5000
-    jobs = [
-        (args.seed, s, min(chunk, args.instances - s)) for s in range(0, args.instances, chunk)
-    ]
+    jobs = [(args.seed, s, min(chunk, args.instances - s)) for s in range(0, args.instances, chunk)]
     t0 = time.perf_counter()
     tally, statuses, wrong = Counter(), Counter(), []
     with ProcessPoolExecutor(args.workers) as pool:

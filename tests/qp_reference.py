@@ -227,7 +227,9 @@ def exact_projection(g, b, lo, hi, y0, digits: int = 60):
                     y = Y0 - N.T * lam
                 else:
                     y = Y0
-                if all(sum(A[c][k] * y[k] for k in range(3)) - rhs[c] <= tol for c in range(len(A))):
+                if all(
+                    sum(A[c][k] * y[k] for k in range(3)) - rhs[c] <= tol for c in range(len(A))
+                ):
                     d = mp.norm(y - Y0)
                     if best is None or d < best[0]:
                         best = (d, y)

@@ -1,21 +1,33 @@
 """Command line: ``safehull run | list | validate | schema | compare``.
 
-Exit status: 0 success, 2 bad input (scenario, paths, options), 3 the run diverged
-(non-finite state), 1 an internal error (set SAFEHULL_DEBUG=1 for the traceback).
+Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
+output pipe), 3 the run diverged (non-finite state), 130 interrupted (Ctrl-C; the samples
+so far are written, status "interrupted"), 143 terminated (SIGTERM), 1 an internal error
+or a failed write (set SAFEHULL_DEBUG=1 for the traceback).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import re
+import signal
 import sys
 import time
 import tomllib
 from datetime import datetime
 from pathlib import Path
 
+from ._textio import shorten, strict_json
+
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C (partial run kept, nothing half-written left)."""
 
 
 class UsageError(Exception):
@@ -129,17 +141,99 @@ def print_table(rows: list[tuple[str, str]], stream=None) -> None:
         stream.write(f"  {key:<{width}}  {value}\n")
 
 
+def safe_run_name(name: str) -> str:
+    """A folder name from a scenario name: letters, digits, '.', '_' and '-' only, never
+    '..' or hidden, at most 80 characters."""
+    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip(".-")
+    cleaned = re.sub(r"\.{2,}", ".", cleaned)[:80].strip(".-")
+    return cleaned or "run"
+
+
+class _OutputLock:
+    """An exclusive lock on a run folder (a hidden lock file beside it), held while the
+    run simulates and writes: a second run on the same folder is refused at once."""
+
+    def __init__(self, out: Path):
+        self.path = out.parent / f".{out.name}.lock"
+        self.fd = None
+
+    def acquire(self) -> None:
+        import fcntl
+
+        self.fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self.fd)
+            self.fd = None
+            target = self.path.parent / self.path.name[1 : -len(".lock")]
+            raise UsageError(f"{target}: another run is writing there") from None
+
+    def release(self) -> None:
+        if self.fd is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self.path)
+            os.close(self.fd)
+            self.fd = None
+
+
+def _prepare_output(out: Path, force: bool) -> _OutputLock:
+    """Check, before simulating, that ``out`` can take this run; lock it. Exit 2 if not."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise UsageError(f"{out}: holds another run or other files; --force replaces it whole")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe = out.parent / f".{out.name}.probe-{os.getpid()}"
+        os.mkdir(probe)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise UsageError(f"{out}: cannot write there ({exc.strerror})") from None
+    lock = _OutputLock(out)
+    lock.acquire()
+    return lock
+
+
+def _write_run(result, out: Path, figures: bool, force: bool) -> float:
+    """Write the run; on Ctrl-C during the write, write it again without figures, marked
+    interrupted, with Ctrl-C ignored (the samples are kept). Returns seconds taken."""
+    t0 = time.perf_counter()
+    try:
+        result.save(out, figures=figures, replace=force or out.exists())
+    except KeyboardInterrupt:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            result.metrics["status"] = "interrupted"
+            result.metrics.setdefault("status_reason", "interrupted while writing; no figures")
+            result.save(out, figures=False, replace=True)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        raise
+    return time.perf_counter() - t0
+
+
 def cmd_run(args) -> int:
-    from .results import simulate
     from .scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, _parse_overrides(args.set))
-    out = (
-        Path(args.out)
-        if args.out
-        else Path("runs") / (f"{scenario.name}-{datetime.now().strftime('%Y%m%d-%H%M%S')}")
+    scenario = load_scenario(
+        args.scenario, _parse_overrides(args.set), allow_unsafe_start=args.allow_unsafe_start
     )
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / f"{safe_run_name(scenario.name)}-{stamp}"
     chatty = not (args.quiet or args.json)
+    if scenario.unsafe_start:
+        for line in scenario.unsafe_start[:10]:
+            sys.stderr.write(f"warning: outside the guarantee: {line}\n")
+    lock = _prepare_output(out, args.force)
+    try:
+        return _run_and_write(scenario, out, args, chatty)
+    finally:
+        lock.release()
+
+
+def _run_and_write(scenario, out: Path, args, chatty: bool) -> int:
+    from .results import simulate
 
     def on_compile():
         if chatty:
@@ -149,11 +243,15 @@ def cmd_run(args) -> int:
     progress = _Progress(chatty and sys.stderr.isatty())
     result = simulate(scenario, progress=progress, on_compile=on_compile)
     progress.close()
-    t0 = time.perf_counter()
-    result.save(out, figures=not args.no_figures)
-    saved = time.perf_counter() - t0
+    try:
+        saved = _write_run(result, out, figures=not args.no_figures, force=args.force)
+    except OSError as exc:
+        what = exc.strerror or str(exc)
+        sys.stderr.write(f"error: cannot write the run to {out}/: {what}; nothing was kept\n")
+        return EXIT_INTERNAL
+    status = result.metrics["status"]
     if args.json:
-        json.dump({"out": str(out), "metrics": result.metrics}, sys.stdout, indent=2)
+        sys.stdout.write(strict_json({"out": str(out), "metrics": result.metrics}, indent=2))
         sys.stdout.write("\n")
     elif not args.quiet:
         print(f"{scenario.name}: {scenario.config.description}")
@@ -163,7 +261,15 @@ def cmd_run(args) -> int:
             + ("" if args.no_figures else ", figures")
             + f") in {saved:.2f} s"
         )
-    if result.metrics["status"] != "ok":
+    if status == "interrupted":
+        what = "terminated" if args.received_signals else "interrupted"
+        when = result.metrics.get("interrupted_at_s", 0.0)
+        sys.stderr.write(
+            f"{what} at t = {when:.3f} s; the samples until then are in {out}/ "
+            "(status = interrupted)\n"
+        )
+        return EXIT_TERMINATED if args.received_signals else EXIT_INTERRUPTED
+    if status != "ok":
         sys.stderr.write(
             f"error: the run diverged (non-finite state) at t = "
             f"{result.metrics['diverged_at_s']:.3f} s; results up to then are in "
@@ -190,7 +296,9 @@ def cmd_list(args) -> int:
 def cmd_validate(args) -> int:
     from .scenario import load_scenario
 
-    scenario = load_scenario(args.file, _parse_overrides(args.set))
+    scenario = load_scenario(
+        args.file, _parse_overrides(args.set), allow_unsafe_start=args.allow_unsafe_start
+    )
     facts = {
         "name": scenario.name,
         "followers": scenario.n_followers,
@@ -206,9 +314,10 @@ def cmd_validate(args) -> int:
         "eso_error_bound": scenario.eso_error_bound,
         "ecbf_gains": scenario.ecbf_gains.tolist(),
     }
+    if scenario.unsafe_start:
+        facts["unsafe_start"] = list(scenario.unsafe_start)
     if args.json:
-        json.dump({"valid": True, **facts}, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        sys.stdout.write(strict_json({"valid": True, **facts}, indent=2) + "\n")
     else:
         print(f"{args.file}: valid")
         print_table(
@@ -235,17 +344,23 @@ def cmd_schema(args) -> int:
 
 def cmd_compare(args) -> int:
     from .figures import save_comparison
-    from .results import load_result
+    from .results import ResultFileError, load_result
 
     results = []
     for directory in (args.dir_a, args.dir_b):
         try:
             results.append(load_result(directory))
-        except (FileNotFoundError, OSError, KeyError) as exc:
-            raise UsageError(f"{directory}: cannot read a run ({exc})") from None
+        except ResultFileError as exc:
+            raise UsageError(f"cannot read a run: {shorten(exc, 300)}") from None
     a, b = results
     out = Path(args.out) if args.out else Path(args.dir_b)
-    save_comparison(a, b, out)
+    try:
+        save_comparison(a, b, out)
+    except (ResultFileError, KeyError, IndexError, ValueError) as exc:
+        raise UsageError(f"{args.dir_a}, {args.dir_b}: not comparable runs ({exc})") from None
+    except OSError as exc:
+        sys.stderr.write(f"error: cannot write the figures to {out}/: {exc.strerror}\n")
+        return EXIT_INTERNAL
     keys = [
         "min_safety_margin_m",
         "collision_steps",
@@ -257,16 +372,12 @@ def cmd_compare(args) -> int:
         "qp_infeasible_steps",
     ]
     if args.json:
-        json.dump(
-            {
-                "out": str(out),
-                a.scenario_name: {k: a.metrics.get(k) for k in keys},
-                b.scenario_name: {k: b.metrics.get(k) for k in keys},
-            },
-            sys.stdout,
-            indent=2,
-        )
-        sys.stdout.write("\n")
+        table = {
+            "out": str(out),
+            a.scenario_name: {k: a.metrics.get(k) for k in keys},
+            b.scenario_name: {k: b.metrics.get(k) for k in keys},
+        }
+        sys.stdout.write(strict_json(table, indent=2) + "\n")
     else:
         width = max(len(k) for k in keys)
         print(f"  {'metric':<{width}}  {a.scenario_name:>18}  {b.scenario_name:>18}")
@@ -281,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="safehull",
         description="Safety-critical containment control of quadrotor teams (ECBF-QP).",
     )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"safehull {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="simulate a scenario; write result.h5, metrics, figures")
@@ -294,6 +408,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a scenario key, e.g. --set time.horizon_s=20",
     )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
+    run.add_argument(
+        "--force", action="store_true", help="replace an existing run folder (whole) at --out"
+    )
+    run.add_argument(
+        "--allow-unsafe-start",
+        action="store_true",
+        help="run a start outside Lemma 2.5's invariant set (reported: outside the guarantee)",
+    )
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
     run.set_defaults(func=cmd_run)
@@ -306,6 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("file")
     val.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     val.add_argument("--json", action="store_true")
+    val.add_argument("--allow-unsafe-start", action="store_true")
     val.set_defaults(func=cmd_validate)
 
     sch = sub.add_parser("schema", help="print the JSON schema of scenario files")
@@ -321,29 +444,53 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The ``safehull`` command. Returns the exit status (see the module docstring)."""
     from .scenario import ScenarioError
 
-    args = build_parser().parse_args(argv)
+    received: list[int] = []
+
+    def terminate(signum, frame):
+        received.append(signum)
+        raise Terminated()
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
+        signal.signal(signal.SIGTERM, terminate)
     try:
+        args = build_parser().parse_args(argv)
+        args.received_signals = received
         return args.func(args)
+    except SystemExit as exc:  # argparse: --help, --version, bad options (code 2)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_INPUT
     except ScenarioError as exc:
         for line in str(exc).splitlines():
             sys.stderr.write(f"error: {line}\n")
         return EXIT_INPUT
     except UsageError as exc:
-        sys.stderr.write(f"error: {exc}\n")
+        sys.stderr.write(f"error: {shorten(exc, 500)}\n")
         return EXIT_INPUT
+    except BrokenPipeError:
+        # The reader went away (e.g. '| head -1'): stop quietly.
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_INPUT
+    except Terminated:
+        sys.stderr.write("terminated\n")
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - the last line of defence of a CLI
         if os.environ.get("SAFEHULL_DEBUG"):
             raise
         sys.stderr.write(
-            f"internal error: {type(exc).__name__}: {exc} "
+            f"internal error: {type(exc).__name__}: {shorten(exc, 300)} "
             "(set SAFEHULL_DEBUG=1 for the traceback; please report it)\n"
         )
         return EXIT_INTERNAL
+    finally:
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -75,6 +75,7 @@ RIGID_BODY = 1
 
 OK = 0
 NONFINITE = 1
+INTERRUPTED = 2  # Ctrl-C (or SIGTERM) between two chunks: the samples so far are kept
 
 
 class SimState(NamedTuple):
@@ -452,11 +453,14 @@ def controller_params(scenario) -> ControllerParams:
 
 
 def initial_state(scenario) -> SimState:
-    """State at t = 0: ESO x_hat(0) = x(0), v_hat(0) = 0, Delta_hat(0) = 0 (DESIGN)."""
+    """State at t = 0. The ESO starts at the measurement: x_hat(0) = x(0), v_hat(0) = v(0),
+    Delta_hat(0) = 0 (DESIGN erratum 15; from v_hat(0) = 0 a moving start breaks zeta_1
+    after T_1)."""
     n = scenario.n_followers
     m = scenario.graph.n_leaders
     eso = np.zeros((n, 3, 3))
     eso[:, :, 0] = scenario.initial_position
+    eso[:, :, 1] = scenario.initial_velocity
     delta = np.zeros((3, n, 3))
     delta[0] = total_disturbance(
         scenario.disturbance, scenario.fan, np.array([0.0]), scenario.initial_position[None]
@@ -628,19 +632,26 @@ def run_engine(
     run_steps(0, 0, *loop_args)
     compile_time = time.perf_counter() - t0
 
-    bounds = np.linspace(0, steps + 1, max(1, chunks) + 1).round().astype(np.int64)
+    # Chunks of at most ~20 000 steps: Ctrl-C is seen between two of them.
+    chunks = max(1, chunks, steps // 20000)
+    bounds = np.linspace(0, steps + 1, chunks + 1).round().astype(np.int64)
     code, k_reached = OK, 0
     wall = 0.0
-    for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
-        if k1 <= k0:
-            continue
-        t0 = time.perf_counter()
-        code, k_reached = run_steps(int(k0), int(k1), *loop_args)
-        wall += time.perf_counter() - t0
-        if progress is not None:
-            progress(min(1.0, k1 / (steps + 1)))
-        if code != OK:
-            break
+    try:
+        for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
+            if k1 <= k0:
+                continue
+            t0 = time.perf_counter()
+            code, k_reached = run_steps(int(k0), int(k1), *loop_args)
+            wall += time.perf_counter() - t0
+            if progress is not None:
+                progress(min(1.0, k1 / (steps + 1)))
+            if code != OK:
+                break
+    except KeyboardInterrupt:
+        # Raised between chunks (compiled code does not see signals): the chunk before
+        # it finished, so the state and the log up to k_reached are consistent.
+        code = INTERRUPTED
     if code != OK:
         kept = min(log.t.shape[0], (k_reached - 1) // le + 1 if k_reached > 0 else 0)
         log = SimLog(*(arr[:kept] for arr in log))
@@ -667,7 +678,6 @@ def run_peer(
     rc = scenario.config.rotorpy or RotorPyConfig()
     n = scenario.n_followers
     steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
-    dt = scenario.config.time.dt_s
     params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
     vp, yaw = scenario.vehicle, scenario.yaw
     wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
@@ -686,36 +696,53 @@ def run_peer(
     )
     compile_time = time.perf_counter() - t0
 
-    code, k_done = OK, 0
-    c = state.counters
-    report = max(1, steps // 50)
+    code, k_done = OK, steps
     t0 = time.perf_counter()
-    for k in range(steps + 1):
-        t = k * dt
-        state.x[:] = fleet.positions()
-        state.v[:] = fleet.velocities()
-        state.R[:] = fleet.attitudes()
-        if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.v))):
-            c[C_NONFINITE_T] = t
-            code = NONFINITE
-            break
-        c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(state.R[:, 2, 2].min()))
-        if not peer_step(
-            k, t, ce, le, params, leaders, state, log, scratch, pair_i, pair_j, vp, yaw
-        ):
-            code = NONFINITE
-            break
-        k_done = k
-        if k == steps:
-            break
-        delta = total_disturbance(scenario.disturbance, scenario.fan, np.array([t]), state.x[None])[
-            0
-        ]
-        fleet.step(state.thrust, state.R_d, dt, vp.mass * (scenario.drag * state.v + delta))
-        if progress is not None and k % report == 0:
-            progress(k / steps)
+    try:
+        _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress)
+    except _PeerStop as stop:
+        code, k_done = stop.code, stop.k_done
     wall = time.perf_counter() - t0
     if code != OK:
         kept = min(log.t.shape[0], k_done // le + 1 if k_done > 0 else 0)
         log = SimLog(*(arr[:kept] for arr in log))
     return EngineRun(log, state, int(code), int(k_done), wall, compile_time, pairs)
+
+
+class _PeerStop(Exception):  # noqa: N818 - a control-flow signal, not an error
+    def __init__(self, code: int, k_done: int):
+        self.code, self.k_done = code, k_done
+
+
+def _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress):
+    """The lock-step loop of :func:`run_peer`; raises _PeerStop unless every step ran."""
+    steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
+    dt = scenario.config.time.dt_s
+    vp, yaw = scenario.vehicle, scenario.yaw
+    c = state.counters
+    report = max(1, steps // 50)
+    k_done = 0
+    try:
+        for k in range(steps + 1):
+            t = k * dt
+            state.x[:] = fleet.positions()
+            state.v[:] = fleet.velocities()
+            state.R[:] = fleet.attitudes()
+            if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.v))):
+                c[C_NONFINITE_T] = t
+                raise _PeerStop(NONFINITE, k_done)
+            c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(state.R[:, 2, 2].min()))
+            if not peer_step(
+                k, t, ce, le, params, leaders, state, log, scratch, pair_i, pair_j, vp, yaw
+            ):
+                raise _PeerStop(NONFINITE, k_done)
+            k_done = k
+            if k == steps:
+                break
+            x_now = state.x[None]
+            delta = total_disturbance(scenario.disturbance, scenario.fan, np.array([t]), x_now)
+            fleet.step(state.thrust, state.R_d, dt, vp.mass * (scenario.drag * state.v + delta[0]))
+            if progress is not None and k % report == 0:
+                progress(k / steps)
+    except KeyboardInterrupt:
+        raise _PeerStop(INTERRUPTED, k_done) from None

@@ -34,6 +34,11 @@ FOLLOWER_COLORS = (
 )
 
 
+def _plain(text: str) -> str:
+    """Text shown as written: a '$' in a scenario name must not start mathtext."""
+    return str(text).replace("$", r"\$")
+
+
 def _color(i: int) -> str:
     return FOLLOWER_COLORS[i % len(FOLLOWER_COLORS)]
 
@@ -101,7 +106,7 @@ def plot_trajectories(result: Result, ax=None, label_suffix: str = "", style: st
             )
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_title(f"{result.scenario_name}: trajectories in the x-y plane")
+        ax.set_title(f"{_plain(result.scenario_name)}: trajectories in the x-y plane")
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(fontsize=8, loc="best")
         ax.grid(alpha=0.3)
@@ -122,7 +127,7 @@ def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: s
         ax.axhline(safe, color="k", lw=1.2, ls="--", label=f"D_s = {safe:g} m")
         ax.set_xlabel("t (s)")
         ax.set_ylabel("||Λ⁻¹ (x_i − x_j)|| (m)")
-        ax.set_title(f"{result.scenario_name}: inter-agent distance (ellipsoidal)")
+        ax.set_title(f"{_plain(result.scenario_name)}: inter-agent distance (ellipsoidal)")
         ax.legend(fontsize=8, ncol=2)
         ax.grid(alpha=0.3)
         return fig
@@ -151,7 +156,7 @@ def plot_tracking_error(result: Result):
         result["t"],
         result["x"] - result["x_desired"],
         "m",
-        f"{result.scenario_name}: tracking error x_i − x_id",
+        f"{_plain(result.scenario_name)}: tracking error x_i − x_id",
     )
     return fig
 
@@ -161,7 +166,7 @@ def plot_control_input(result: Result):
     series, name = _input_series(result)
     alpha = np.asarray(result.params.get("alpha", [np.nan] * series.shape[1]))
     fig, axes = _per_follower_axes(
-        result["t"], series, "m/s²", f"{result.scenario_name}: commanded {name} against ±α"
+        result["t"], series, "m/s²", f"{_plain(result.scenario_name)}: commanded {name} against ±α"
     )
     for i, ax in enumerate(axes):
         ax.axhline(alpha[i], color="k", ls="--", lw=1.0)
@@ -208,7 +213,7 @@ def save_comparison(
 ) -> list[Path]:
     """Overlay two runs (e.g. nominal against ECBF-QP) and write ``compare_*`` figures."""
     directory = Path(directory)
-    la, lb = labels or (a.scenario_name, b.scenario_name)
+    la, lb = (_plain(x) for x in (labels or (a.scenario_name, b.scenario_name)))
     paths = []
 
     runs = ((a, la, "--"), (b, lb, "-"))

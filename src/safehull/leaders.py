@@ -302,21 +302,31 @@ def max_leader_acceleration(
 ) -> tuple[float, float, int]:
     """Largest ``||r_j(t)||_inf`` over a fine grid on [0, horizon].
 
+    The leaders accelerate only inside the primitives' windows (the quintic blends and the
+    weave's envelope are flat outside them), so only the windows are sampled, each at
+    ``grid_dt_s`` or, for a window longer than 1000 s, at 10^6 points: the cost is bounded
+    by the number of primitives, not by the horizon.
+
     Returns
     -------
     value : float, m/s^2
     time : float, s, where it occurs
     leader : int, 0-based leader index
     """
-    n = int(np.ceil(horizon_s / grid_dt_s)) + 1
-    t = np.linspace(0.0, horizon_s, n)
     best, best_t, best_j = 0.0, 0.0, 0
-    for chunk in np.array_split(np.arange(n), max(1, n // 20000)):
-        _, _, r = evaluate_leaders(maneuver, t[chunk])
-        norm = np.abs(r).max(axis=2)
-        k, j = np.unravel_index(np.argmax(norm), norm.shape)
-        if norm[k, j] > best:
-            best, best_t, best_j = float(norm[k, j]), float(t[chunk][k]), int(j)
+    for prim in maneuver.primitives:
+        start, end = max(0.0, prim.start), min(horizon_s, prim.end)
+        if not end > start:
+            continue
+        n = min(10**6, int(np.ceil((end - start) / grid_dt_s))) + 1
+        step = (end - start) / (n - 1)
+        for first in range(0, n, 20000):  # bounded memory
+            t = start + step * np.arange(first, min(n, first + 20000))
+            _, _, r = evaluate_leaders(maneuver, t)
+            norm = np.abs(r).max(axis=2)
+            k, j = np.unravel_index(np.argmax(norm), norm.shape)
+            if norm[k, j] > best:
+                best, best_t, best_j = float(norm[k, j]), float(t[k]), int(j)
     return best, best_t, best_j
 
 

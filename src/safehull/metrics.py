@@ -69,9 +69,16 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     c = run.state.counters
     t = series["t"]
     n = scenario.n_followers
-    out: dict = {"scenario": scenario.name, "status": "ok" if run.code == engine.OK else "diverged"}
-    if run.code != engine.OK:
+    status = {engine.OK: "ok", engine.NONFINITE: "diverged", engine.INTERRUPTED: "interrupted"}
+    out: dict = {"scenario": scenario.name, "status": status[run.code]}
+    if run.code == engine.NONFINITE:
         out["diverged_at_s"] = float(c[engine.C_NONFINITE_T])
+    elif run.code == engine.INTERRUPTED:
+        out["interrupted_at_s"] = float(t[-1]) if len(t) else 0.0
+    if scenario.unsafe_start:
+        # Run with --allow-unsafe-start: Lemma 2.5's precondition does not hold.
+        out["guarantee"] = "outside: unsafe start"
+        out["unsafe_start"] = list(scenario.unsafe_start)
 
     # Safety (7).
     min_margin = _finite(c[engine.C_MIN_MARGIN])
@@ -162,4 +169,22 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["wall_time_s"] = run.wall_time_s
     out["compile_time_s"] = run.compile_time_s
     out["realtime_factor"] = simulated / run.wall_time_s if run.wall_time_s > 0 else None
+    nulls = sorted(_non_finite_keys(out))
+    if nulls:
+        # Strict JSON: such numbers are written as null, and the run says why.
+        out["null_metrics"] = nulls
+        out["status_reason"] = (
+            "non-finite values (the run diverged or too few samples): "
+            + ", ".join(nulls)
+            + " are null"
+        )
     return out
+
+
+def _non_finite_keys(metrics: dict) -> list[str]:
+    bad = []
+    for key, value in metrics.items():
+        values = value if isinstance(value, list) else [value]
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            bad.append(key)
+    return bad

@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
-import tempfile
-from collections.abc import Callable, Iterator
+import shutil
+import uuid
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from ._textio import strict_json
 from .engine import run_engine
 from .leaders import evaluate_leaders
 from .metrics import compute_metrics
@@ -56,8 +59,8 @@ DESCRIPTIONS = {
     "leader_p": "leader positions (T, M, 3)",
     "leader_q": "leader velocities (T, M, 3)",
     "delta": "true lumped disturbance Delta_i",
-    "delta_hat": "ESO estimate Delta_hat_i (17)",
-    "vhat_desired": "FTO estimate v_hat_id (24)",
+    "delta_hat": "ESO estimate Delta_hat_i (17) at t_k, after that period's update",
+    "vhat_desired": "FTO estimate v_hat_id (24) at t_k, after that period's update",
     "margin": "||Lambda^-1 x_ij|| - D_s per follower pair (T, P)",
     "pairs": "follower pairs of the margin columns (P, 2)",
     "qp_modified": "the filter changed u_bar_i at this sample (T, N)",
@@ -67,18 +70,31 @@ DESCRIPTIONS = {
 }
 
 
+class ResultFileError(ValueError):
+    """A result file that is missing, not HDF5, or not what its header says."""
+
+
+#: A stored run is refused if its datasets would take more memory than this.
+MAX_RESULT_BYTES = 16 * 2**30
+
+
+def _unique_sibling(target: Path, tag: str) -> Path:
+    return target.parent / f".{target.name}.{tag}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
 @contextlib.contextmanager
 def atomic_path(target: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; move it over ``target`` on success.
 
-    Readers never see a half-written file and a crash leaves any old file intact.
+    Readers never see a half-written file and a failure (or Ctrl-C) leaves any old file
+    intact and no temporary behind. The file is created with the process's umask.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
+    tmp = _unique_sibling(target, "tmp")
+    os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
     try:
-        yield Path(tmp)
+        yield tmp
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -86,9 +102,69 @@ def atomic_path(target: Path) -> Iterator[Path]:
         raise
 
 
+def write_bytes_atomic(target: Path, data: bytes) -> None:
+    with atomic_path(target) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def write_text_atomic(target: Path, text: str) -> None:
-    with atomic_path(target) as tmp:
-        Path(tmp).write_text(text)
+    write_bytes_atomic(target, text.encode("utf-8"))
+
+
+@contextlib.contextmanager
+def staged_directory(target: Path, replace: bool = False) -> Iterator[Path]:
+    """Yield an empty hidden folder beside ``target``; on success it becomes ``target``.
+
+    Everything of a run is written there first, so a failure, Ctrl-C or SIGTERM leaves
+    nothing under the final name (and any earlier run there intact). With ``replace`` an
+    existing ``target`` is replaced whole, never merged.
+
+    Raises
+    ------
+    FileExistsError
+        ``target`` exists, is not empty, and ``replace`` is False.
+    """
+    target = Path(target)
+    if target.exists() and not replace and (not target.is_dir() or any(target.iterdir())):
+        raise FileExistsError(f"{target} exists and is not empty")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    stage = _unique_sibling(target, "partial")
+    os.mkdir(stage)  # umask applies (mkdtemp would make it 0700)
+    try:
+        yield stage
+        if target.exists():
+            old = _unique_sibling(target, "old")
+            os.rename(target, old)
+            os.rename(stage, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(stage, target)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+
+
+def _hdf5_image(result: Result) -> bytes:
+    """The whole result.h5 in memory: HDF5 never writes to a disk that may fill up (a
+    full disk then fails in one ordinary ``write`` instead of inside the HDF5 library)."""
+    from . import __version__
+
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as f:
+        f.attrs["scenario_name"] = result.scenario_name
+        f.attrs["scenario_toml"] = result.scenario_text
+        f.attrs["metrics_json"] = strict_json(result.metrics)
+        f.attrs["params_json"] = strict_json(result.params)
+        f.attrs["safehull_version"] = __version__
+        for name, arr in result.arrays.items():
+            ds = f.create_dataset(
+                name, data=arr, compression="gzip", compression_opts=4, shuffle=True
+            )
+            ds.attrs["units"] = UNITS.get(name, "")
+            ds.attrs["description"] = DESCRIPTIONS.get(name, "")
+    return buffer.getvalue()
 
 
 @dataclass
@@ -99,63 +175,169 @@ class Result:
     ----------
     scenario_name : str
     scenario_text : str, the TOML it ran
-    arrays : dict of name -> ndarray (see ``UNITS`` / ``DESCRIPTIONS``)
+    arrays : mapping of name -> ndarray (see ``UNITS`` / ``DESCRIPTIONS``); read lazily
+        when loaded from a file
     metrics : dict, as in metrics.json
     """
 
     scenario_name: str
     scenario_text: str
-    arrays: dict[str, np.ndarray]
+    arrays: Mapping[str, np.ndarray]
     metrics: dict
     params: dict = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
 
-    def save(self, directory: str | Path, figures: bool = True) -> Path:
+    def save(self, directory: str | Path, figures: bool = True, replace: bool = False) -> Path:
         """Write result.h5, metrics.json and (optionally) the figures into ``directory``.
+
+        All files are written into a hidden folder beside ``directory`` that then takes its
+        name: on any failure nothing is left under ``directory``.
+
+        Parameters
+        ----------
+        directory : the run's folder; it must not exist or be empty, unless ``replace``
+        figures : also write the PNG and PDF figures
+        replace : replace an existing ``directory`` whole
 
         Returns
         -------
         Path of the directory.
         """
         directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        with atomic_path(directory / RESULT_FILE) as tmp, h5py.File(tmp, "w") as f:
-            f.attrs["scenario_name"] = self.scenario_name
-            f.attrs["scenario_toml"] = self.scenario_text
-            f.attrs["metrics_json"] = json.dumps(self.metrics)
-            f.attrs["params_json"] = json.dumps(self.params)
-            from . import __version__
+        with staged_directory(directory, replace=replace) as stage:
+            self.write_files(stage, figures=figures)
+        return directory
 
-            f.attrs["safehull_version"] = __version__
-            for name, arr in self.arrays.items():
-                ds = f.create_dataset(
-                    name, data=arr, compression="gzip", compression_opts=4, shuffle=True
-                )
-                ds.attrs["units"] = UNITS.get(name, "")
-                ds.attrs["description"] = DESCRIPTIONS.get(name, "")
-        write_text_atomic(directory / METRICS_FILE, json.dumps(self.metrics, indent=2) + "\n")
+    def write_files(self, directory: str | Path, figures: bool = True) -> None:
+        """Write the run's files into an existing folder (each file atomically)."""
+        directory = Path(directory)
+        write_bytes_atomic(directory / RESULT_FILE, _hdf5_image(self))
+        write_text_atomic(directory / METRICS_FILE, strict_json(self.metrics, indent=2) + "\n")
         if figures:
             from .figures import save_figures
 
             save_figures(self, directory)
-        return directory
+
+
+class _LazyArrays(Mapping):
+    """The datasets of a result.h5, read on first access (shapes were checked at load)."""
+
+    def __init__(self, path: Path, shapes: dict[str, tuple]):
+        self._path = path
+        self._shapes = shapes
+        self._cache: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._shapes:
+            raise KeyError(name)
+        if name not in self._cache:
+            try:
+                with h5py.File(self._path, "r") as f:
+                    self._cache[name] = f[name][()]
+            except (OSError, ValueError) as exc:
+                why = f"{self._path}: dataset '{name}' unreadable ({exc})"
+                raise ResultFileError(why) from None
+        return self._cache[name]
+
+    def __iter__(self):
+        return iter(self._shapes)
+
+    def __len__(self) -> int:
+        return len(self._shapes)
+
+
+#: Expected dataset shapes by their axes: T samples, N followers, M leaders, P pairs.
+_AXES = {
+    "t": ("T",),
+    "x": ("T", "N", 3),
+    "v": ("T", "N", 3),
+    "u": ("T", "N", 3),
+    "u_nominal": ("T", "N", 3),
+    "a": ("T", "N", 3),
+    "x_desired": ("T", "N", 3),
+    "v_desired": ("T", "N", 3),
+    "leader_p": ("T", "M", 3),
+    "leader_q": ("T", "M", 3),
+    "delta": ("T", "N", 3),
+    "delta_hat": ("T", "N", 3),
+    "vhat_desired": ("T", "N", 3),
+    "margin": ("T", "P"),
+    "pairs": ("P", 2),
+    "qp_modified": ("T", "N"),
+    "qp_infeasible": ("T", "N"),
+    "attitude": ("T", "N", 3, 3),
+    "thrust": ("T", "N"),
+}
 
 
 def load_result(directory: str | Path) -> Result:
-    """Read a result directory written by :meth:`Result.save`."""
+    """Read a result directory written by :meth:`Result.save`.
+
+    The header (scenario, metrics, parameters) is read at once; every dataset's shape and
+    size are checked against it before anything is allocated, and the arrays are read on
+    first access.
+
+    Raises
+    ------
+    ResultFileError
+        No result.h5, not an HDF5 file, a missing or malformed header, or a dataset whose
+        shape or size does not match the header.
+    """
     directory = Path(directory)
     path = directory / RESULT_FILE
     if not path.is_file():
-        raise FileNotFoundError(f"{directory}: no {RESULT_FILE} (not a safehull run directory)")
-    with h5py.File(path, "r") as f:
-        arrays = {name: f[name][()] for name in f}
-        name = str(f.attrs["scenario_name"])
-        text = str(f.attrs["scenario_toml"])
-        metrics = json.loads(f.attrs["metrics_json"])
-        params = json.loads(f.attrs.get("params_json", "{}"))
+        raise ResultFileError(f"{directory}: no {RESULT_FILE} (not a safehull run directory)")
+    try:
+        with h5py.File(path, "r") as f:
+            try:
+                name = str(f.attrs["scenario_name"])
+                text = str(f.attrs["scenario_toml"])
+                metrics = json.loads(f.attrs["metrics_json"])
+                params = json.loads(f.attrs.get("params_json", "{}"))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ResultFileError(f"{path}: malformed header ({exc})") from None
+            if not isinstance(metrics, dict) or not isinstance(params, dict):
+                raise ResultFileError(f"{path}: malformed header (metrics, params)")
+            shapes = {}
+            for key in f:
+                if not isinstance(f[key], h5py.Dataset):
+                    raise ResultFileError(f"{path}: '{key}' is not a dataset")
+                shapes[key] = (tuple(f[key].shape), f[key].dtype.itemsize)
+    except ResultFileError:
+        raise
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise ResultFileError(f"{path}: not a readable HDF5 result ({exc})") from None
+    _check_shapes(path, shapes, params)
+    arrays = _LazyArrays(path, {k: v[0] for k, v in shapes.items()})
     return Result(name, text, arrays, metrics, params)
+
+
+def _check_shapes(path: Path, shapes: dict, params: dict) -> None:
+    if "t" not in shapes or len(shapes["t"][0]) != 1:
+        raise ResultFileError(f"{path}: no time axis 't'")
+    sizes = {"T": shapes["t"][0][0]}
+    for key, axis in (("n_followers", "N"), ("n_leaders", "M")):
+        value = params.get(key)
+        if not isinstance(value, int) or value < 0:
+            raise ResultFileError(f"{path}: header lacks {key}")
+        sizes[axis] = value
+    if "pairs" in shapes:
+        sizes["P"] = shapes["pairs"][0][0]
+    total = 0
+    for key, (shape, itemsize) in shapes.items():
+        axes = _AXES.get(key)
+        if axes is None:
+            raise ResultFileError(f"{path}: unexpected dataset '{key}'")
+        expected = tuple(sizes.get(a, a) if isinstance(a, str) else a for a in axes)
+        if shape != expected:
+            raise ResultFileError(
+                f"{path}: dataset '{key}' has shape {shape}, the header implies {expected}"
+            )
+        total += int(np.prod(shape, dtype=np.float64)) * itemsize
+    if total > MAX_RESULT_BYTES:
+        raise ResultFileError(f"{path}: datasets would take {total / 2**30:.3g} GiB")
 
 
 def simulate(

@@ -21,6 +21,7 @@ import numpy as np
 from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ._textio import shorten
 from .control.ecbf import downwash_metric, pole_placement_gains
 from .control.eso import eso_error_bound, eso_settling_time
 from .graph import ContainmentGraph, GraphError, containment_graph, fixed_time_bound
@@ -46,13 +47,40 @@ NonNegative = Annotated[float, Field(ge=0)]
 MAX_ESO_OMEGA_DT = 0.2
 
 
+#: At most this many problems are printed; the rest are counted ("and K more").
+MAX_PROBLEM_LINES = 30
+#: Values quoted in messages are cut to this many characters.
+MAX_SHOWN_CHARS = 80
+#: Budgets checked before anything costly: plant steps, follower-steps, logged bytes.
+MAX_STEPS = 10**8
+MAX_FOLLOWER_STEPS = 10**10
+MAX_LOG_BYTES = 8 * 2**30
+#: Largest scenario file read.
+MAX_FILE_BYTES = 4 * 2**20
+#: Magnitudes a float of the scenario may have (or be exactly 0): beyond them squares,
+#: products and reciprocals in the formulas leave float64's range or lose all precision.
+FLOAT_RANGE = (1e-15, 1e15)
+#: Integers beyond 2**53 are not carried exactly by float64.
+MAX_INT = 2**53
+
+
 class ScenarioError(ValueError):
-    """A scenario file is wrong. ``problems`` holds ``(key, reason)`` pairs."""
+    """A scenario file is wrong. ``problems`` holds ``(key, reason)`` pairs.
+
+    Its message has one line per problem, at most ``MAX_PROBLEM_LINES`` of them (then a
+    line "and K more problems"); keys and reasons are cut to a bounded length.
+    """
 
     def __init__(self, problems: list[tuple[str, str]], source: str = "scenario"):
         self.problems = problems
-        self.source = source
-        super().__init__("\n".join(f"{source}: {key}: {reason}" for key, reason in problems))
+        self.source = source = shorten(source, 200)
+        lines = [
+            f"{source}: {shorten(key, 120)}: {shorten(reason, 400)}"
+            for key, reason in problems[:MAX_PROBLEM_LINES]
+        ]
+        if len(problems) > MAX_PROBLEM_LINES:
+            lines.append(f"{source}: and {len(problems) - MAX_PROBLEM_LINES} more problems")
+        super().__init__("\n".join(lines))
 
 
 class _Model(BaseModel):
@@ -72,7 +100,7 @@ class TimeConfig(_Model):
 class TeamConfig(_Model):
     """The followers and their translational model (2)."""
 
-    n_followers: Annotated[int, Field(ge=1)]
+    n_followers: Annotated[int, Field(ge=1, le=100_000)]
     mass_kg: Positive = 0.3
     gravity: Positive = 9.8
     drag: Vec3 | list[Vec3] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -261,8 +289,8 @@ class MetricsConfig(_Model):
 class ScenarioConfig(_Model):
     """A whole scenario file."""
 
-    name: str
-    description: str = ""
+    name: Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]*$")]
+    description: Annotated[str, Field(max_length=10_000)] = ""
     seed: Annotated[int, Field(ge=0)] = 0
     plant: Literal["translational", "rigid_body", "rotorpy"] = "translational"
     vehicle: VehicleConfig | None = None
@@ -301,6 +329,8 @@ class Scenario:
     fto_bound : fixed-time bound T_2 (34), corrected, per axis, s
     leader_accel_max : max ||r_j||_inf on a 1 ms grid, m/s^2
     steps, control_every, log_every : int
+    unsafe_start : the pairs that start outside Lemma 2.5's invariant set, accepted with
+        ``allow_unsafe_start`` (empty otherwise: such a start is refused)
     """
 
     config: ScenarioConfig
@@ -329,6 +359,7 @@ class Scenario:
     log_every: int
     vehicle: VehicleParams | None = None
     attitude_every: int = 1
+    unsafe_start: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -384,7 +415,12 @@ def _pydantic_problems(err: ValidationError) -> list[tuple[str, str]]:
             reason = "required key is missing"
         else:
             value = item.get("input")
-            shown = json.dumps(value) if isinstance(value, int | float | str | bool) else None
+            shown = None
+            if isinstance(value, int | float | str | bool):
+                try:
+                    shown = shorten(json.dumps(value))
+                except ValueError:  # an integer too long to print
+                    shown = "a very long integer"
             if isinstance(value, float) and not math.isfinite(value):
                 shown = str(value)
             reason = item["msg"] + (f" (got {shown})" if shown is not None else "")
@@ -427,8 +463,16 @@ def _maneuver(cfg: LeadersConfig) -> LeaderManeuver:
     return LeaderManeuver(tuple(cfg.center), tuple(tuple(o) for o in cfg.shape), tuple(prims))
 
 
-def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenario") -> Scenario:
+def build_scenario(
+    config: ScenarioConfig,
+    text: str = "",
+    source: str = "scenario",
+    allow_unsafe_start: bool = False,
+) -> Scenario:
     """Check a parsed config as a whole and derive everything the engine needs.
+
+    With ``allow_unsafe_start`` a start outside Lemma 2.5's invariant set is accepted and
+    recorded in ``Scenario.unsafe_start`` (the run is then outside the guarantee).
 
     Raises
     ------
@@ -441,8 +485,17 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     m = len(cfg.leaders.shape)
     if m < 1:
         problems.append(("leaders.shape", "at least one leader offset is needed"))
+
+    # Time grid and budgets first: every later check may cost up to O(steps) or O(N log N).
+    tc = cfg.time
+    grid = _time_grid(tc, n, problems)
+    if grid is None:
+        raise ScenarioError(problems, source)
+    steps, control_dt, control_every, log_every = grid
+
     positions = np.asarray(cfg.team.initial_position, float)
-    if positions.shape != (n, 3):
+    positions_ok = positions.shape == (n, 3)
+    if not positions_ok:
         problems.append(
             (
                 "team.initial_position",
@@ -454,37 +507,14 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     if cfg.team.initial_velocity is not None:
         velocities = np.asarray(cfg.team.initial_velocity, float)
         if velocities.shape != (n, 3):
-            problems.append(("team.initial_velocity", f"needs {n} velocities"))
+            problems.append(
+                ("team.initial_velocity", f"needs {n} velocities, got {len(velocities)}")
+            )
             velocities = np.zeros((n, 3))
+            positions_ok = False
     drag = _per_follower(cfg.team.drag, n, "team.drag", problems, width=3)
     alpha = _per_follower(cfg.safety.alpha, n, "safety.alpha", problems)
     omega = np.broadcast_to(np.asarray(cfg.observers.eso_bandwidth, float), (n, 3)).copy()
-
-    # Time grid.
-    tc = cfg.time
-    steps = round(tc.horizon_s / tc.dt_s)
-    if abs(steps * tc.dt_s - tc.horizon_s) > 1e-9 * tc.horizon_s:
-        problems.append(("time.horizon_s", f"must be a whole number of dt_s = {tc.dt_s}"))
-    control_dt = tc.control_dt_s if tc.control_dt_s is not None else tc.dt_s
-    control_every = max(1, round(control_dt / tc.dt_s))
-    if abs(control_every * tc.dt_s - control_dt) > 1e-9 * control_dt:
-        problems.append(("time.control_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
-    log_every = max(1, round(tc.log_dt_s / tc.dt_s))
-    if abs(log_every * tc.dt_s - tc.log_dt_s) > 1e-9 * tc.log_dt_s:
-        problems.append(("time.log_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
-    if log_every % control_every:
-        problems.append(
-            (
-                "time.log_dt_s",
-                (
-                    "must be a whole multiple of control_dt_s "
-                    f"= {control_dt} (logged commands are "
-                    "those of a control sample)"
-                ),
-            )
-        )
-    if steps < 1:
-        problems.append(("time.horizon_s", "shorter than one step"))
 
     # Graph (Sec. 2.5).
     graph = None
@@ -560,23 +590,14 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     sc = cfg.safety
     metric = downwash_metric(sc.downwash_scale)
     gains = pole_placement_gains(sc.poles)
+    unsafe_start: list[tuple[str, str]] = []
+    if sc.enabled and positions_ok:
+        unsafe_start = _unsafe_start(
+            positions, velocities, metric, sc.safe_distance_m, float(-min(sc.poles))
+        )
+        if not allow_unsafe_start:
+            problems.extend(unsafe_start)
     if sc.enabled:
-        for i in range(n):
-            for j in range(i + 1, n):
-                d = float(np.sqrt(np.sum(metric * (positions[i] - positions[j]) ** 2)))
-                if d < sc.safe_distance_m:
-                    problems.append(
-                        (
-                            "team.initial_position",
-                            (
-                                f"followers {i + 1} and {j + 1} "
-                                "start inside the unsafe set: "
-                                f"||Lambda^-1 x_ij|| = {d:.3f} m < "
-                                f"D_s = {sc.safe_distance_m} m; the "
-                                "ECBF guarantee needs a safe start (Lemma 2.5)"
-                            ),
-                        )
-                    )
         if sc.input_form == "literal" and np.any(alpha < cfg.team.gravity):
             problems.append(
                 (
@@ -629,6 +650,20 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
     used_bound = delta_bar if sc.disturbance_bound is None else sc.disturbance_bound
 
     vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
+    fto_bound = np.inf
+    if graph is not None:
+        with np.errstate(all="ignore"):
+            fto_bound = fixed_time_bound(
+                graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent, cfg.leaders.r_bar
+            )
+        if not math.isfinite(fto_bound):
+            problems.append(
+                (
+                    "observers.fto_k1",
+                    "the fixed-time bound T2 (34) is not finite for these gains "
+                    "(fto_k1, fto_k2, fto_exponent) and this graph",
+                )
+            )
 
     if problems:
         raise ScenarioError(problems, source)
@@ -654,16 +689,168 @@ def build_scenario(config: ScenarioConfig, text: str = "", source: str = "scenar
         disturbance_rate_bound=delta_rate_bar,
         eso_error_bound=eso_error_bound(delta_rate_bar, omega_min),
         eso_settle_time=eso_settling_time(omega_min),
-        fto_bound=fixed_time_bound(
-            graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent, cfg.leaders.r_bar
-        ),
+        fto_bound=float(fto_bound),
         leader_accel_max=r_max,
         steps=int(steps),
         control_every=int(control_every),
         log_every=int(log_every),
         vehicle=vehicle,
         attitude_every=attitude_every,
+        unsafe_start=tuple(reason for _, reason in unsafe_start),
     )
+
+
+#: The pairwise metrics and margin log of this version are O(N^2) in memory.
+MAX_PAIRS = 5 * 10**6
+#: Bytes logged per sample: per follower x, v, u, u_bar, Delta_hat, v_hat_d, R, thrust and
+#: what the result derives from them (a, x_d, v_d, Delta); per pair one margin.
+_LOG_BYTES_PER_FOLLOWER = 8 * (6 * 3 + 9 + 1 + 4 * 3) + 2
+_LOG_BYTES_PER_PAIR = 8
+
+
+def _time_grid(tc: TimeConfig, n: int, problems) -> tuple[int, float, int, int] | None:
+    """(steps, control_dt, control_every, log_every), checked against the budgets.
+
+    None (with the problem recorded) when a budget is exceeded: nothing costly may follow.
+    """
+    ratio = tc.horizon_s / tc.dt_s
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        problems.append(
+            (
+                "time.dt_s",
+                f"horizon_s / dt_s = {ratio:.3g} plant steps, above the budget of "
+                f"{MAX_STEPS:.0e}: use a larger dt_s or a shorter horizon_s",
+            )
+        )
+        return None
+    steps = round(ratio)
+    if steps < 1:
+        problems.append(("time.horizon_s", f"shorter than one step of dt_s = {tc.dt_s}"))
+        return None
+    if n * steps > MAX_FOLLOWER_STEPS:
+        problems.append(
+            (
+                "team.n_followers",
+                f"{n} followers x {steps} steps = {n * steps:.3g} follower-steps, above the "
+                f"budget of {MAX_FOLLOWER_STEPS:.0e}",
+            )
+        )
+        return None
+    pairs = n * (n - 1) // 2
+    if pairs > MAX_PAIRS:
+        problems.append(
+            (
+                "team.n_followers",
+                f"{n} followers make {pairs:.3g} pairs; the pairwise safety metrics of this "
+                f"version are O(N^2) and take at most {MAX_PAIRS:.0e} pairs (N <= 3162)",
+            )
+        )
+        return None
+    if abs(steps * tc.dt_s - tc.horizon_s) > 1e-9 * tc.horizon_s:
+        problems.append(("time.horizon_s", f"must be a whole number of dt_s = {tc.dt_s}"))
+    control_dt = tc.control_dt_s if tc.control_dt_s is not None else tc.dt_s
+    for key, value in (("time.control_dt_s", control_dt), ("time.log_dt_s", tc.log_dt_s)):
+        if value > tc.horizon_s:
+            problems.append((key, f"= {value:g} s is longer than horizon_s = {tc.horizon_s:g} s"))
+            return None
+    control_every = max(1, round(control_dt / tc.dt_s))
+    if abs(control_every * tc.dt_s - control_dt) > 1e-9 * control_dt:
+        problems.append(("time.control_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
+    log_every = max(1, round(tc.log_dt_s / tc.dt_s))
+    if abs(log_every * tc.dt_s - tc.log_dt_s) > 1e-9 * tc.log_dt_s:
+        problems.append(("time.log_dt_s", f"must be a whole multiple of dt_s = {tc.dt_s}"))
+    if log_every % control_every:
+        problems.append(
+            (
+                "time.log_dt_s",
+                f"must be a whole multiple of control_dt_s = {control_dt} (logged commands "
+                "are those of a control sample)",
+            )
+        )
+    samples = steps // log_every + 1
+    log_bytes = samples * (n * _LOG_BYTES_PER_FOLLOWER + pairs * _LOG_BYTES_PER_PAIR)
+    if log_bytes > MAX_LOG_BYTES:
+        problems.append(
+            (
+                "time.log_dt_s",
+                f"the log would hold {log_bytes / 2**30:.3g} GiB ({samples} samples), above "
+                f"the budget of {MAX_LOG_BYTES / 2**30:.0f} GiB: log less often",
+            )
+        )
+        return None
+    return int(steps), float(control_dt), int(control_every), int(log_every)
+
+
+def _unsafe_start(positions, velocities, metric, safe_distance, pole) -> list[tuple[str, str]]:
+    """Pairs outside Lemma 2.5's invariant set at t = 0, in O(N log N + pairs near).
+
+    The ECBF keeps h >= 0 only from a start where the free response of its linear system
+    stays safe: h(0) >= 0 and, for real poles -p1, -p2 (p the larger), h_dot(0) + p h(0) >= 0
+    (DESIGN erratum 14). h of (48) is a squared distance, so only pairs closer than
+    (V + sqrt(V^2 + p^2 D_s^2)) / p, V the largest closing speed, can fail: a k-d tree on
+    Lambda^-1 x finds them.
+    """
+    from scipy.spatial import cKDTree
+
+    scale = np.sqrt(metric)
+    x = positions * scale
+    w = velocities * scale
+    closing = 2.0 * float(np.linalg.norm(w, axis=1).max(initial=0.0))
+    radius = (closing + np.sqrt(closing**2 + (pole * safe_distance) ** 2)) / pole
+    pairs = cKDTree(x).query_pairs(radius * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
+    if len(pairs) == 0:
+        return []
+    i, j = pairs[:, 0], pairs[:, 1]
+    xij, wij = x[i] - x[j], w[i] - w[j]
+    h = np.sum(xij**2, axis=1) - safe_distance**2
+    hdot = 2.0 * np.sum(xij * wij, axis=1)
+    bad = np.nonzero((h < 0.0) | (hdot + pole * h < 0.0))[0]
+    order = bad[np.lexsort((j[bad], i[bad]))]
+    out = []
+    for k in order:
+        a, b = int(i[k]) + 1, int(j[k]) + 1
+        distance = float(np.sqrt(max(h[k] + safe_distance**2, 0.0)))
+        if h[k] < 0.0:
+            reason = (
+                f"followers {a} and {b} start inside the unsafe set: ||Lambda^-1 x_ij|| = "
+                f"{distance:.3f} m < D_s = {safe_distance} m (h(0) = {h[k]:.3g} m^2); the ECBF "
+                "guarantee needs a safe start (Lemma 2.5)"
+            )
+        else:
+            reason = (
+                f"followers {a} and {b} start closing too fast for the ECBF (Lemma 2.5, "
+                f"erratum 14): h(0) = {h[k]:.3g} m^2, h_dot(0) + {pole:g} h(0) = "
+                f"{hdot[k] + pole * h[k]:.3g} m^2/s < 0; start slower or farther apart"
+            )
+        out.append(("team.initial_velocity" if h[k] >= 0.0 else "team.initial_position", reason))
+    return out
+
+
+def _range_problems(data, key: str = "") -> list[tuple[str, str]]:
+    """Numbers of a validated config that float64 cannot carry through the formulas."""
+    out = []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            out += _range_problems(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(data, list | tuple):
+        for idx, v in enumerate(data):
+            out += _range_problems(v, f"{key}[{idx}]")
+    elif isinstance(data, bool):
+        pass
+    elif isinstance(data, int):
+        if abs(data) > MAX_INT:
+            out.append((key, f"= {shorten(str(data), 30)} is beyond 2^53 in magnitude"))
+    elif isinstance(data, float) and data != 0.0:
+        low, high = FLOAT_RANGE
+        if not low <= abs(data) <= high:
+            out.append(
+                (
+                    key,
+                    f"= {data:.3g} is outside the magnitudes safehull computes with "
+                    f"({low:g} to {high:g}, or 0)",
+                )
+            )
+    return out
 
 
 def _vehicle(cfg, control_dt, problems) -> tuple[VehicleParams | None, int]:
@@ -878,48 +1065,94 @@ def shipped_scenarios() -> dict[str, str]:
     return out
 
 
+def _looks_like_path(text: str) -> bool:
+    return "/" in text or "\\" in text or text.endswith(".toml") or text.startswith(".")
+
+
 def _read_source(path_or_name: str | Path) -> tuple[str, str]:
-    path = Path(path_or_name)
-    if path.is_file():
-        return path.read_text(), str(path)
+    """The text of a scenario file, or of a shipped scenario given by its bare name.
+
+    Anything that looks like a path (a separator, a ``.toml`` ending, a leading dot) must
+    be a readable file: it never falls back to a shipped scenario of the same name.
+    """
     name = str(path_or_name)
-    name = name[:-5] if name.endswith(".toml") else name
+    path = Path(name)
+    if isinstance(path_or_name, Path) or _looks_like_path(name) or path.exists():
+        if path.is_dir():
+            raise ScenarioError([("(file)", "is a directory, not a scenario file")], name)
+        if not path.is_file():
+            hint = ""
+            stem = path.name.removesuffix(".toml")
+            if resources.files("safehull.scenarios").joinpath(f"{stem}.toml").is_file():
+                hint = f" (for the shipped scenario, give its name: '{stem}')"
+            raise ScenarioError([("(file)", f"no such file{hint}")], name)
+        try:
+            size = path.stat().st_size
+            if size > MAX_FILE_BYTES:
+                raise ScenarioError(
+                    [("(file)", f"{size} bytes; a scenario file is at most {MAX_FILE_BYTES}")],
+                    name,
+                )
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise ScenarioError([("(file)", f"cannot read it: {exc.strerror}")], name) from None
+        try:
+            return raw.decode("utf-8"), name
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(
+                [("(file)", f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})")],
+                name,
+            ) from None
     res = resources.files("safehull.scenarios").joinpath(f"{name}.toml")
-    if res.is_file():
+    if name and res.is_file():
         return res.read_text(), name
     known = ", ".join(shipped_scenarios())
     raise ScenarioError(
-        [("(file)", f"no file or shipped scenario named '{path_or_name}' (shipped: {known})")],
-        str(path_or_name),
+        [("(file)", f"no file or shipped scenario named '{shorten(name)}' (shipped: {known})")],
+        name,
     )
 
 
 def parse_scenario(
-    text: str, source: str = "scenario", overrides: dict[str, Any] | None = None
+    text: str,
+    source: str = "scenario",
+    overrides: dict[str, Any] | None = None,
+    allow_unsafe_start: bool = False,
 ) -> Scenario:
     """Parse and validate TOML text (see :func:`load_scenario`)."""
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([("(file)", f"invalid TOML: {exc}")], source) from None
-    for key, value in (overrides or {}).items():
-        set_override(data, key, value)
-    try:
+        for key, value in (overrides or {}).items():
+            set_override(data, key, value)
         config = ScenarioConfig.model_validate(data)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([("(file)", f"invalid TOML: {shorten(exc, 200)}")], source) from None
     except ValidationError as exc:
         raise ScenarioError(_pydantic_problems(exc), source) from None
-    return build_scenario(config, text, source)
+    except RecursionError:
+        raise ScenarioError([("(file)", "arrays or tables nested too deeply")], source) from None
+    problems = _range_problems(config.model_dump())
+    if problems:
+        raise ScenarioError(problems, source)
+    return build_scenario(config, text, source, allow_unsafe_start=allow_unsafe_start)
 
 
-def load_scenario(path_or_name: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+def load_scenario(
+    path_or_name: str | Path,
+    overrides: dict[str, Any] | None = None,
+    allow_unsafe_start: bool = False,
+) -> Scenario:
     """Load a scenario from a TOML file or by the name of a shipped one.
 
     Parameters
     ----------
     path_or_name : str or Path
-        A path to a ``.toml`` file, or a shipped name such as ``"paper-ecbf"``.
+        A path to a ``.toml`` file, or a shipped name such as ``"paper-ecbf"``. Anything
+        that looks like a path must exist.
     overrides : dict, optional
         Dotted keys to replace before validation, e.g. ``{"time.horizon_s": 10.0}``.
+    allow_unsafe_start : bool
+        Accept a start outside Lemma 2.5's invariant set (reported, outside the guarantee).
 
     Returns
     -------
@@ -928,10 +1161,10 @@ def load_scenario(path_or_name: str | Path, overrides: dict[str, Any] | None = N
     Raises
     ------
     ScenarioError
-        One ``key: reason`` line per problem.
+        One ``key: reason`` line per problem (at most ``MAX_PROBLEM_LINES``).
     """
     text, source = _read_source(path_or_name)
-    return parse_scenario(text, source, overrides)
+    return parse_scenario(text, source, overrides, allow_unsafe_start=allow_unsafe_start)
 
 
 def scenario_schema() -> dict:

@@ -1,0 +1,211 @@
+"""Output integrity: the run folder, locks, umask, failed writes, interrupts, strict JSON and
+crafted result files (issue "The filter never lies", item 3)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+import safehull
+from safehull import engine, results
+from safehull.cli import _OutputLock, main, safe_run_name
+from safehull.results import ResultFileError, load_result
+
+QUICK = ["--set", "time.horizon_s=0.5", "--no-figures", "--quiet"]
+
+
+def _strict_load(path):
+    def refuse(token):
+        raise ValueError(f"non-JSON constant {token}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def _leftovers(folder):
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+@pytest.mark.parametrize(
+    "name, expected",
+    [("../../escaped", "escaped"), ("/etc/passwd", "etc-passwd"), ("..", "run"),
+     ("a b/c", "a-b-c"), ("ok-name_1.2", "ok-name_1.2")],
+)  # fmt: skip
+def test_run_names_are_sanitized(name, expected):
+    assert safe_run_name(name) == expected
+
+
+def test_default_folder_stays_under_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "paper-ecbf", "--set", 'name="../../escaped"', *QUICK]) == 0
+    made = list((tmp_path / "runs").iterdir())
+    assert len(made) == 1 and made[0].name.startswith("escaped-")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
+
+
+def test_used_folder_refused_before_simulating_and_force_replaces_it_whole(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "old-figure.png").write_bytes(b"old")
+    t0 = time.perf_counter()
+    assert main(["run", "paper-ecbf", "--out", str(out), "--set", "time.horizon_s=100"]) == 2
+    assert time.perf_counter() - t0 < 5.0  # refused before a 100 s simulation
+    assert "--force" in capsys.readouterr().err
+    assert main(["run", "paper-ecbf", "--out", str(out), "--force", *QUICK]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "result.h5"]
+    assert _leftovers(tmp_path) == []
+
+
+def test_unwritable_output_is_an_input_error_before_simulating(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["run", "paper-ecbf", "--out", str(blocker / "sub"), *QUICK]) == 2
+    assert "cannot write there" in capsys.readouterr().err
+    assert main(["run", "paper-ecbf", "--out", str(blocker), *QUICK]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_a_second_run_on_a_locked_folder_is_refused(tmp_path, capsys):
+    out = tmp_path / "run"
+    lock = _OutputLock(out)
+    lock.acquire()
+    try:
+        assert main(["run", "paper-ecbf", "--out", str(out), *QUICK]) == 2
+        assert "another run" in capsys.readouterr().err
+        assert not out.exists()
+    finally:
+        lock.release()
+    assert main(["run", "paper-ecbf", "--out", str(out), *QUICK]) == 0
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_files_follow_the_umask(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        out = tmp_path / "run"
+        assert main(["run", "paper-ecbf", "--out", str(out), *QUICK]) == 0
+    finally:
+        os.umask(old)
+    for name in ("result.h5", "metrics.json"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask
+    assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask
+
+
+def test_full_disk_is_one_line_exit_1_and_nothing_left(tmp_path, capsys, monkeypatch):
+    def no_space(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(results.os, "fsync", no_space)
+    out = tmp_path / "run"
+    assert main(["run", "paper-ecbf", "--out", str(out), *QUICK]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_keeps_the_samples_so_far(tmp_path, capsys, monkeypatch):
+    real = engine.run_steps
+    calls = []
+
+    def interrupted_after_three(*args):
+        calls.append(args[1])
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    monkeypatch.setattr(engine, "run_steps", interrupted_after_three)
+    out = tmp_path / "run"
+    code = main(["run", "paper-ecbf", "--out", str(out), "--set", "time.horizon_s=20",
+                 "--no-figures", "--quiet"])  # fmt: skip
+    assert code == 130
+    metrics = _strict_load(out / "metrics.json")
+    assert metrics["status"] == "interrupted"
+    run = load_result(out)
+    reached = calls[2]  # the end step of the last chunk that finished
+    assert run["t"][-1] == pytest.approx(metrics["interrupted_at_s"])
+    assert run["t"][-1] <= reached * 1e-3 and run["t"].size == (reached - 1) // 10 + 1
+    assert _leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signals_in_a_real_process(tmp_path, sig, code):
+    out = tmp_path / "run"
+    warm = [sys.executable, "-m", "safehull.cli", "run", "paper-ecbf", "--out", str(tmp_path / "w")]
+    subprocess.run([*warm, *QUICK], check=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "safehull.cli", "run", "paper-ecbf", "--out", str(out),
+         "--set", "time.horizon_s=20000", "--no-figures", "--quiet"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(4.0)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    if out.exists():  # interrupted during the simulation: the samples so far, marked
+        assert _strict_load(out / "metrics.json")["status"] == "interrupted"
+    assert _leftovers(tmp_path) == []
+
+
+def test_divergence_gives_strict_json_with_the_reason(tmp_path, capsys):
+    """High gains sampled at 10 Hz overflow the state (as in test_simulation)."""
+    out = tmp_path / "run"
+    unstable = ["time.control_dt_s=0.1", "time.log_dt_s=0.1", "observers.eso_bandwidth=1.0",
+                "nominal.k3=40.0", "nominal.k4=40.0", "time.horizon_s=60.0"]  # fmt: skip
+    args = ["run", "paper-nominal", "--out", str(out), "--no-figures", "--json"]
+    for item in unstable:
+        args += ["--set", item]
+    assert main(args) == 3
+    printed = json.loads(capsys.readouterr().out, parse_constant=lambda c: 1 / 0)
+    metrics = _strict_load(out / "metrics.json")
+    assert printed["metrics"] == metrics
+    assert metrics["status"] == "diverged" and 1.0 < metrics["diverged_at_s"] < 60.0
+    assert metrics["null_metrics"] and "non-finite" in metrics["status_reason"]
+    for key in metrics["null_metrics"]:
+        value = metrics[key]
+        assert value is None or None in value
+
+
+def _crafted(path, shape, n_followers=3):
+    with h5py.File(path, "w") as f:
+        f.attrs["scenario_name"] = "crafted"
+        f.attrs["scenario_toml"] = ""
+        f.attrs["metrics_json"] = "{}"
+        f.attrs["params_json"] = json.dumps({"n_followers": n_followers, "n_leaders": 3})
+        f.create_dataset("t", data=np.zeros(4))
+        f.create_dataset("x", shape=shape, dtype="f8", chunks=(1, 1, 3), compression="gzip")
+
+
+def test_crafted_result_files_are_refused_before_allocating(tmp_path, capsys):
+    run = tmp_path / "crafted"
+    run.mkdir()
+    _crafted(run / "result.h5", (10**9, 3, 3))
+    assert (run / "result.h5").stat().st_size < 100_000
+    with pytest.raises(ResultFileError, match="shape"):
+        load_result(run)
+    good = tmp_path / "good"
+    assert main(["run", "paper-ecbf", "--out", str(good), *QUICK]) == 0
+    assert main(["compare", str(good), str(run), "--out", str(tmp_path / "cmp")]) == 2
+    assert "crafted" in capsys.readouterr().err
+    (run / "result.h5").write_bytes(b"\x89HDF\r\n" + b"\0" * 266)
+    assert main(["compare", str(good), str(run)]) == 2
+    _crafted(run / "result.h5", (4, 3, 3))
+    assert load_result(run)["x"].shape == (4, 3, 3)  # consistent: read, lazily
+
+
+def test_load_is_lazy(tmp_path):
+    out = tmp_path / "run"
+    safehull.simulate(safehull.load_scenario("paper-ecbf", {"time.horizon_s": 0.5})).save(out)
+    loaded = load_result(out)
+    assert not loaded.arrays._cache
+    assert loaded["x"].shape[1:] == (3, 3) and list(loaded.arrays._cache) == ["x"]
