@@ -154,7 +154,7 @@ def bench_filter(repeats: int) -> dict:
     statuses = []
     for c in range(2000):
         _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-        status, _ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws)
+        status, *_ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws)
         statuses.append((status, not np.allclose(out, y0s[c, 0])))
     baseline = []
     for _ in range(max(3, repeats // 2)):
@@ -172,7 +172,11 @@ def bench_filter(repeats: int) -> dict:
         "filter_s": float(np.median(per_case)),
         "filter_p99_s": float(np.quantile(per_case, 0.99)),
         "feasible_median_s": float(np.median(per_case[status == 0])),
+        "feasible_p99_s": float(np.quantile(per_case[status == 0], 0.99)),
         "infeasible_median_s": float(np.median(per_case[status != 0]))
+        if np.any(status != 0)
+        else float("nan"),
+        "infeasible_p99_s": float(np.quantile(per_case[status != 0], 0.99))
         if np.any(status != 0)
         else float("nan"),
         "modified": np.mean([mod for _, mod in statuses]),

@@ -108,8 +108,8 @@ def test_minimal_violation_matches_highs():
         S = max(np.abs(lo).max(), np.abs(hi).max())
         assert s == pytest.approx(lp_min_violation(G, h, lo, hi), abs=1e-8 * S)
         # Its minimizer is in the box and attains s.
-        assert np.all(ws.best >= lo) and np.all(ws.best <= hi)
-        assert (g @ ws.best - b).max() == pytest.approx(s, abs=1e-12 * S)
+        assert np.all(ws.points[1, :3] >= lo) and np.all(ws.points[1, :3] <= hi)
+        assert (g @ ws.points[1, :3] - b).max() == pytest.approx(s, abs=1e-12 * S)
 
 
 def test_enumeration_equals_closed_form_projection_onto_a_halfspace():
@@ -123,9 +123,17 @@ def test_enumeration_equals_closed_form_projection_onto_a_halfspace():
         ws.rows[0], ws.rhs[0], ws.y0[:] = n, b, y0
         ws.rows[1:7] = np.vstack([[e, -e] for e in np.eye(3)]).reshape(6, 3)
         ws.rhs[1:7] = 1e3
-        ws.best[:] = y0 - (n @ y0 - b + 1.0) * n  # a feasible incumbent farther away
-        enumerate_projection(ws, 1, 0.0, 1e-12, float(np.sum((ws.best - y0) ** 2)))
-        np.testing.assert_allclose(ws.best, y0 - (n @ y0 - b) * n, atol=1e-12)
+        ws.points[1, :3][:] = y0 - (n @ y0 - b + 1.0) * n  # a feasible incumbent farther away
+        enumerate_projection(
+            ws,
+            1,
+            0.0,
+            1e-12,
+            float(np.sum((ws.points[1, :3] - y0) ** 2)),
+            -1e3 * np.ones(3),
+            1e3 * np.ones(3),
+        )
+        np.testing.assert_allclose(ws.points[1, :3], y0 - (n @ y0 - b) * n, atol=1e-12)
 
 
 def test_unconstrained_minimum_returned_exactly():

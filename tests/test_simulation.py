@@ -115,3 +115,26 @@ def test_divergence_is_reported_not_raised():
     assert 1.0 < res.metrics["diverged_at_s"] < 60.0
     assert res["t"][-1] < res.metrics["diverged_at_s"]
     assert np.all(np.isfinite(res["x"]))
+
+
+@pytest.mark.parametrize("offset", [1e-6, 1e-5, 3e-5])
+def test_line_of_three_closing_keeps_the_box_and_stays_bounded(offset):
+    """The issue's run: three followers in a line closing at 0.5 m/s, the middle one a
+    micrometre off the line. The old fast path returned commands of 1e9 m/s^2 with status
+    ok; now every command is inside the box and the team stays near its hull."""
+    res = safehull.simulate(
+        safehull.load_scenario(
+            "paper-ecbf",
+            {
+                "team.initial_position": [[-3.0, 0.0, 10.0], [0.0, offset, 10.0], [3.0, 0.0, 10.0]],
+                "team.initial_velocity": [[0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [-0.5, 0.0, 0.0]],
+                "time.horizon_s": 8.0,
+            },
+        )
+    )
+    m = res.metrics
+    assert m["status"] == "ok" and m["max_input_violation"] == 0.0
+    a = res["a"]
+    assert np.abs(a).max() <= 5.0 * (1 + 1e-12)
+    assert np.abs(res["x"]).max() < 100.0
+    assert m["min_safety_margin_m"] >= 0.0 or m["qp_infeasible_steps"] > 0

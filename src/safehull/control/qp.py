@@ -83,11 +83,13 @@ class QPWorkspace(NamedTuple):
     y0: np.ndarray  # (MAX_DIM,)
     is_active: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,) bool
     all_mult: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,) multipliers of every row
-    comb: np.ndarray  # (MAX_DIM + 1,) int64, a subset of rows being enumerated
-    cand: np.ndarray  # (MAX_DIM,) candidate of the enumeration
-    best: np.ndarray  # (MAX_DIM,) best candidate so far
-    basis: np.ndarray  # (2, MAX_DIM, MAX_DIM) Gram-Schmidt basis Q and triangle N Q
-    small: np.ndarray  # (MAX_DIM, MAX_DIM + 1) augmented matrix of a small linear solve
+    # The exact path's scratch, packed in two arrays: every array of the workspace is
+    # passed through the compiled team tick on every call, and nine more of them made the
+    # whole loop 2.5x slower (measured), even where the exact path never runs.
+    index: np.ndarray  # int64: [0:4] a subset, [4:8] a subset of tight ones, [8:14] tight
+    #                    constraints, [14:] the constraints an enumeration uses
+    points: np.ndarray  # (12, 4): rows 0-2 candidate, best, trial; 3-5 Gram-Schmidt basis
+    #                     Q; 6-8 its triangle T; 9-11 the augmented matrix of a small solve
 
 
 def make_workspace(max_rows: int) -> QPWorkspace:
@@ -105,11 +107,8 @@ def make_workspace(max_rows: int) -> QPWorkspace:
         y0=np.zeros(MAX_DIM),
         is_active=np.zeros(size, dtype=np.bool_),
         all_mult=np.zeros(size),
-        comb=np.zeros(MAX_DIM + 1, dtype=np.int64),
-        cand=np.zeros(MAX_DIM),
-        best=np.zeros(MAX_DIM),
-        basis=np.zeros((2, MAX_DIM, MAX_DIM)),
-        small=np.zeros((MAX_DIM, MAX_DIM + 1)),
+        index=np.zeros(14 + size, dtype=np.int64),
+        points=np.zeros((12, MAX_DIM + 1)),
     )
 
 
@@ -287,11 +286,12 @@ def _clip_to_box(y, lo, hi, out):
 
 
 @nb.njit(cache=True, inline="always")
-def _certified(ws, m, out, tol):
+def _certified(ws, m, out, tol, tol_stationary):
     """Whether ``out`` (inside the box) with the fast path's multipliers is a KKT point.
 
-    Primal feasibility of the m safety rows, non-negative multipliers, tight rows where a
-    multiplier is positive, and stationarity y0 - y = sum lambda_c g_c, all within ``tol``.
+    Primal feasibility of the m safety rows, non-negative multipliers and tight rows where
+    a multiplier is positive, within ``tol``; stationarity y0 - y = sum lambda_c g_c within
+    ``tol_stationary``.
     """
     r0 = ws.y0[0] - out[0]
     r1 = ws.y0[1] - out[1]
@@ -308,7 +308,7 @@ def _certified(ws, m, out, tol):
             r0 -= lam * rows[c, 0]
             r1 -= lam * rows[c, 1]
             r2 -= lam * rows[c, 2]
-    return abs(r0) <= tol and abs(r1) <= tol and abs(r2) <= tol
+    return abs(r0) <= tol_stationary and abs(r1) <= tol_stationary and abs(r2) <= tol_stationary
 
 
 @nb.njit(cache=True, inline="always")
@@ -336,6 +336,31 @@ def _violation(ws, m, y, bound):
             if worst > bound:
                 return worst
     return worst
+
+
+@nb.njit(cache=True, inline="always")
+def _picked_violation(ws, p, y, bound):
+    """max (g_c . y - h_c) over the p safety rows listed in ``ws.index[14:]``; early exit."""
+    worst = -np.inf
+    for i in range(p):
+        c = ws.index[14 + i]
+        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - ws.rhs[c]
+        if v > worst:
+            worst = v
+            if worst > bound:
+                return worst
+    return worst
+
+
+@nb.njit(cache=True, inline="always")
+def _box_range(ws, c, lo, hi):
+    """(min, max) over the box of g_c . y - h_c."""
+    low = high = -ws.rhs[c]
+    for k in range(3):
+        g = ws.rows[c, k]
+        low += min(g * lo[k], g * hi[k])
+        high += max(g * lo[k], g * hi[k])
+    return low, high
 
 
 @nb.njit(cache=True, inline="always")
@@ -378,17 +403,44 @@ def minimal_violation(ws, m, lo, hi):
     the box and its true violation evaluated, so each is an upper bound on s*, and the
     optimal vertex is among them. ``ws.y0`` must hold the nominal command.
 
-    Returns s* (-inf when m = 0); ``ws.best`` holds a minimizer inside the box.
+    Returns s* (-inf when m = 0); ``ws.points[1, :3]`` holds a minimizer inside the box.
+    ``ws.y`` (any point; the fast path's last iterate) seeds the first upper bound.
     """
-    cand, best, a, comb = ws.cand, ws.best, ws.small, ws.comb
+    cand, best, a, comb, pick = (
+        ws.points[0],
+        ws.points[1],
+        ws.points[9:12],
+        ws.index[0:4],
+        ws.index[14:],
+    )
     rows, rhs = ws.rows, ws.rhs
+    # Each row's own minimum over the box bounds s* from below (L); a row whose maximum
+    # over the box is below L is below the max everywhere and never active: drop it.
+    lower = -np.inf
+    for c in range(m):
+        low, _ = _box_range(ws, c, lo, hi)
+        lower = max(lower, low)
+    p = 0
+    for c in range(m):
+        _, high = _box_range(ws, c, lo, hi)
+        if high >= lower - 1e-12 * (abs(lower) + abs(high)):
+            pick[p] = c
+            p += 1
     _clip_to_box(ws.y0, lo, hi, best)
-    s_best = _violation(ws, m, best, np.inf)
+    s_best = _picked_violation(ws, p, best, np.inf)
+    # The fast path's last iterate is often near the optimum: a tighter first bound makes
+    # the early exit of every later candidate's evaluation more effective.
+    _clip_to_box(ws.y, lo, hi, cand)
+    s = _picked_violation(ws, p, cand, s_best)
+    if s < s_best:
+        s_best = s
+        for d in range(3):
+            best[d] = cand[d]
     free_x = ws.vec[2]
     for mask in range(8):
         f = (mask & 1) + ((mask >> 1) & 1) + ((mask >> 2) & 1)
         k = f + 1
-        if f > 0 and m < k:
+        if f > 0 and p < k:
             continue
         for assign in range(1 << (3 - f)):
             bit = 0
@@ -397,7 +449,7 @@ def minimal_violation(ws, m, lo, hi):
                     cand[d] = hi[d] if (assign >> bit) & 1 else lo[d]
                     bit += 1
             if f == 0:
-                s = _violation(ws, m, cand, s_best)
+                s = _picked_violation(ws, p, cand, s_best)
                 if s < s_best:
                     s_best = s
                     for d in range(3):
@@ -406,9 +458,9 @@ def minimal_violation(ws, m, lo, hi):
             for j in range(k):
                 comb[j] = j
             while True:
-                c0 = comb[0]
+                c0 = pick[comb[0]]
                 for r in range(f):
-                    c = comb[r + 1]
+                    c = pick[comb[r + 1]]
                     col = 0
                     b = rhs[c] - rhs[c0]
                     for d in range(3):
@@ -425,19 +477,231 @@ def minimal_violation(ws, m, lo, hi):
                         if (mask >> d) & 1:
                             cand[d] = min(max(free_x[col], lo[d]), hi[d])
                             col += 1
-                    s = _violation(ws, m, cand, s_best)
+                    s = _picked_violation(ws, p, cand, s_best)
                     if s < s_best:
                         s_best = s
                         for d in range(3):
                             best[d] = cand[d]
-                if not _next_combination(comb, k, m):
+                if not _next_combination(comb, k, p):
                     break
     return s_best
 
 
 @nb.njit(cache=True, inline="always")
-def _feasible(ws, m, y, shift, tol):
-    """Every safety row within ``shift`` (+ tol, + the round-off of the shift) and the box."""
+def _feasible(ws, m, total, y, shift, tol):
+    """The constraints listed in ``ws.index[14:14 + total]`` met at y: safety rows (index < m)
+    within ``shift`` (+ tol, + the round-off of the shift), box faces within tol."""
+    for i in range(total):
+        c = ws.index[14 + i]
+        b = ws.rhs[c]
+        slack = tol
+        if c < m:
+            slack += 4e-16 * (abs(b) + abs(shift))
+            b += shift
+        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
+        if v > slack:
+            return False
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _gram_schmidt(ws, idx, comb, size):
+    """Orthonormal basis Q (``ws.points[3:6]``) of the normals ``idx[comb[:size]]`` and the
+    triangle T (``ws.points[6:9]``) with a_r = sum_j T[r, j] q_j. Applied twice, so that
+    near-parallel rows keep small residuals. False if the normals are dependent."""
+    q, tri, v = ws.points[3:6], ws.points[6:9], ws.points[0]
+    for r in range(size):
+        c = idx[comb[r]]
+        for d in range(3):
+            v[d] = ws.rows[c, d]
+        for j in range(r):
+            tri[r, j] = 0.0
+        for _ in range(2):
+            for j in range(r):
+                coef = q[j, 0] * v[0] + q[j, 1] * v[1] + q[j, 2] * v[2]
+                tri[r, j] += coef
+                for d in range(3):
+                    v[d] -= coef * q[j, d]
+        norm = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+        if norm <= _GS_DEP:
+            return False
+        tri[r, r] = norm
+        for d in range(3):
+            q[r, d] = v[d] / norm
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _subset_projection(ws, m, shift, size):
+    """Project y0 onto the affine hull of the constraints listed in ``ws.index`` (see QPWorkspace).
+
+    ``ws.points[0]`` receives y0 - Q t and ``ws.vec[2]`` the coefficients t (see
+    :func:`_gram_schmidt`). Returns (independent, |t|^2).
+    """
+    y0, cand, comb, pick = ws.y0, ws.points[0], ws.index[0:4], ws.index[14:]
+    q, tri = ws.points[3:6], ws.points[6:9]
+    t = ws.vec[2]
+    rows, rhs = ws.rows, ws.rhs
+    if not _gram_schmidt(ws, pick, comb, size):
+        return False, 0.0
+    for r in range(size):
+        c = pick[comb[r]]
+        b = rhs[c] + (shift if c < m else 0.0)
+        s = rows[c, 0] * y0[0] + rows[c, 1] * y0[1] + rows[c, 2] * y0[2] - b
+        for j in range(r):
+            s -= tri[r, j] * t[j]
+        t[r] = s / tri[r, r]
+    d2 = 0.0
+    for d in range(3):
+        step = 0.0
+        for r in range(size):
+            step += t[r] * q[r, d]
+        cand[d] = y0[d] - step
+        d2 += step * step
+    return True, d2
+
+
+@nb.njit(cache=True)
+def _in_normal_cone(ws, m, shift, tol, y):
+    """Whether y0 - y is a non-negative combination of the normals tight at y (KKT).
+
+    Tries every independent subset of at most three tight constraints (Caratheodory: one
+    suffices if any combination does): least squares by Gram-Schmidt, multipliers by back
+    substitution, accepted when all are >= 0 and the residual is at round-off.
+    """
+    tight, comb, v = ws.index[8:14], ws.index[4:8], ws.vec[0]
+    t, lam = ws.vec[1], ws.vec[2]
+    q, tri = ws.points[3:6], ws.points[6:9]
+    size_v = 0.0
+    for d in range(3):
+        v[d] = ws.y0[d] - y[d]
+        size_v += v[d] * v[d]
+    if size_v == 0.0:
+        return True
+    count = 0
+    for c in range(m + 6):
+        b = ws.rhs[c] + (shift if c < m else 0.0)
+        r = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
+        if r >= -tol - (4e-16 * (abs(ws.rhs[c]) + abs(shift)) if c < m else 0.0):
+            if count == 2 * MAX_DIM:
+                return False
+            tight[count] = c
+            count += 1
+    for size in range(1, min(3, count) + 1):
+        for j in range(size):
+            comb[j] = j
+        while True:
+            if _gram_schmidt(ws, tight, comb, size):
+                for r in range(size):
+                    t[r] = q[r, 0] * v[0] + q[r, 1] * v[1] + q[r, 2] * v[2]
+                res = 0.0
+                for d in range(3):
+                    e = v[d]
+                    for r in range(size):
+                        e -= t[r] * q[r, d]
+                    res += e * e
+                if res <= 1e-20 * size_v + tol * tol:
+                    ok = True
+                    for r in range(size - 1, -1, -1):
+                        s = t[r]
+                        for j in range(r + 1, size):
+                            s -= tri[j, r] * lam[j]
+                        lam[r] = s / tri[r, r]
+                        ok = ok and lam[r] >= 0.0
+                    if ok:
+                        return True
+            if not _next_combination(comb, size, count):
+                break
+    return False
+
+
+@nb.njit(cache=True)
+def enumerate_projection(ws, m, shift, tol, best_d2, lo, hi):
+    """Projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by enumeration.
+
+    Candidates: y0 itself and its projections onto the affine hulls of every set of one
+    to three linearly independent constraints (safety rows and box faces); the answer is
+    the closest candidate that satisfies every constraint within ``tol``. Rows met
+    everywhere in the box are left out (never tight, never violated there). ``ws.points[1]``
+    must hold a feasible incumbent at squared distance ``best_d2``; it receives the
+    answer. Gram-Schmidt is applied twice so that near-parallel rows keep small residuals.
+
+    Returns the squared distance of the answer to y0.
+    """
+    y0, cand, best, comb, pick = ws.y0, ws.points[0], ws.points[1], ws.index[0:4], ws.index[14:]
+    rhs = ws.rhs
+    total = 0
+    for c in range(m):
+        _, high = _box_range(ws, c, lo, hi)
+        if high - shift >= -tol - 4e-16 * (abs(rhs[c]) + abs(shift)):
+            pick[total] = c
+            total += 1
+    for c in range(m, m + 6):
+        pick[total] = c
+        total += 1
+    if _feasible(ws, m, total, y0, shift, tol):
+        for d in range(3):
+            best[d] = y0[d]
+        return 0.0
+    for size in range(1, 4):
+        for j in range(size):
+            comb[j] = j
+        while True:
+            independent, d2 = _subset_projection(ws, m, shift, size)
+            if independent:
+                if d2 < best_d2 and _feasible(ws, m, total, cand, shift, tol):
+                    best_d2 = d2
+                    for d in range(3):
+                        best[d] = cand[d]
+            if not _next_combination(comb, size, total):
+                break
+    return best_d2
+
+
+@nb.njit(cache=True)
+def _projection_onto_tight_set(ws, m, shift, tol):
+    """Whether a projection of y0 onto constraints tight at the LP's minimizer
+    (``ws.points[1]``) is the answer; if so ``ws.points[1]`` receives it.
+
+    The common case of an infeasible QP: the relaxed set at s* is a vertex or an edge,
+    fixed by a few constraints tight at the LP's minimizer (often more of them than its
+    dimension asks: at s* it just touches). For each independent subset of at most three
+    of them, the projection of y0 onto its affine hull is the answer if it meets every
+    constraint and y0 minus it lies in the normal cone there (the KKT conditions, checked
+    over all constraints tight at it: on nearly opposite rows the multipliers come from
+    another subset than the point). At most 41 small projections; otherwise the caller
+    enumerates everything.
+    """
+    y, comb, pick, trial = ws.points[1], ws.index[0:4], ws.index[14:], ws.points[2]
+    count = 0
+    for c in range(m + 6):
+        b = ws.rhs[c] + (shift if c < m else 0.0)
+        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
+        if v >= -tol - (4e-16 * (abs(ws.rhs[c]) + abs(shift)) if c < m else 0.0):
+            if count == 2 * MAX_DIM:
+                return False
+            pick[count] = c
+            count += 1
+    for size in range(1, min(3, count) + 1):
+        for j in range(size):
+            comb[j] = j
+        while True:
+            independent, _ = _subset_projection(ws, m, shift, size)
+            if independent and _feasible_all(ws, m, ws.points[0], shift, tol):
+                for d in range(3):
+                    trial[d] = ws.points[0][d]
+                if _in_normal_cone(ws, m, shift, tol, trial):
+                    for d in range(3):
+                        y[d] = trial[d]
+                    return True
+            if not _next_combination(comb, size, count):
+                break
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def _feasible_all(ws, m, y, shift, tol):
+    """Every safety row within ``shift`` (+ tol and its round-off) and every box face."""
     for c in range(m + 6):
         b = ws.rhs[c]
         slack = tol
@@ -450,90 +714,26 @@ def _feasible(ws, m, y, shift, tol):
     return True
 
 
-@nb.njit(cache=True)
-def enumerate_projection(ws, m, shift, tol, best_d2):
-    """Projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by enumeration.
-
-    Candidates: y0 itself and its projections onto the affine hulls of every set of one
-    to three linearly independent constraints (safety rows and box faces); the answer is
-    the closest candidate that satisfies every constraint within ``tol``. ``ws.best``
-    must hold a feasible incumbent at squared distance ``best_d2``; it receives the
-    answer. Gram-Schmidt is applied twice so that near-parallel rows keep small residuals.
-
-    Returns the squared distance of the answer to y0.
-    """
-    total = m + 6
-    y0, cand, best, comb = ws.y0, ws.cand, ws.best, ws.comb
-    q, tri = ws.basis[0], ws.basis[1]
-    t = ws.vec[2]
-    rows, rhs = ws.rows, ws.rhs
-    if _feasible(ws, m, y0, shift, tol):
-        for d in range(3):
-            best[d] = y0[d]
-        return 0.0
-    for size in range(1, 4):
-        if total < size:
-            break
-        for j in range(size):
-            comb[j] = j
-        while True:
-            independent = True
-            for r in range(size):
-                c = comb[r]
-                for d in range(3):
-                    cand[d] = rows[c, d]
-                for j in range(r):
-                    tri[r, j] = 0.0
-                for _ in range(2):
-                    for j in range(r):
-                        coef = q[j, 0] * cand[0] + q[j, 1] * cand[1] + q[j, 2] * cand[2]
-                        tri[r, j] += coef
-                        for d in range(3):
-                            cand[d] -= coef * q[j, d]
-                norm = np.sqrt(cand[0] ** 2 + cand[1] ** 2 + cand[2] ** 2)
-                if norm <= _GS_DEP:
-                    independent = False
-                    break
-                tri[r, r] = norm
-                for d in range(3):
-                    q[r, d] = cand[d] / norm
-            if independent:
-                for r in range(size):
-                    c = comb[r]
-                    b = rhs[c] + (shift if c < m else 0.0)
-                    s = rows[c, 0] * y0[0] + rows[c, 1] * y0[1] + rows[c, 2] * y0[2] - b
-                    for j in range(r):
-                        s -= tri[r, j] * t[j]
-                    t[r] = s / tri[r, r]
-                d2 = 0.0
-                for d in range(3):
-                    step = 0.0
-                    for r in range(size):
-                        step += t[r] * q[r, d]
-                    cand[d] = y0[d] - step
-                    d2 += step * step
-                if d2 < best_d2 and _feasible(ws, m, cand, shift, tol):
-                    best_d2 = d2
-                    for d in range(3):
-                        best[d] = cand[d]
-            if not _next_combination(comb, size, total):
-                break
-    return best_d2
+@nb.njit(cache=True, inline="always")
+def _distance2(a, b):
+    return (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2
 
 
 @nb.njit(cache=True)
 def _robust_solve(ws, m, lo, hi, tol):
     """The exact path: s* by the vertex enumeration, then the projection at max(s*, 0).
 
-    Returns (s*, squared distance); ``ws.best`` holds the command.
+    Returns (s*, squared distance); ``ws.points[1]`` holds the command.
     """
     s_star = minimal_violation(ws, m, lo, hi)
     shift = s_star if s_star > 0.0 else 0.0
     d2 = 0.0
     for d in range(3):
-        d2 += (ws.best[d] - ws.y0[d]) ** 2
+        d2 += (ws.points[1][d] - ws.y0[d]) ** 2
+    if _projection_onto_tight_set(ws, m, shift, tol):
+        return s_star, _distance2(ws.points[1], ws.y0)
     # The LP's minimizer meets every row within s* by construction: a feasible incumbent.
-    d2 = enumerate_projection(ws, m, shift, tol, d2)
+    d2 = enumerate_projection(ws, m, shift, tol, d2, lo, hi)
     return s_star, d2
 
 
@@ -593,10 +793,10 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     status = solve_projection(ws, m + 2 * n, n, max_iter, _FEAS_TOL * scale)
     if status == OPTIMAL:
         _clip_to_box(ws.y, lo, hi, out)
-        if _certified(ws, m, out, CERT_TOL * scale):
+        if _certified(ws, m, out, CERT_TOL * scale, CERT_TOL * scale):
             return OPTIMAL, 0.0, False
     s_star, _ = _robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
-    _clip_to_box(ws.best, lo, hi, out)
+    _clip_to_box(ws.points[1], lo, hi, out)
     if s_star > _FEAS_TOL * scale:
         # Infeasible: a fallback only if the fast path had claimed an optimum.
         return RELAXED, s_star, status != RELAXED
