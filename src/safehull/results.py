@@ -250,25 +250,27 @@ class _LazyArrays(Mapping):
 
 #: Expected dataset shapes by their axes: T samples, N followers, M leaders, P pairs.
 _AXES = {
-    "t": ("T",),
-    "x": ("T", "N", 3),
-    "v": ("T", "N", 3),
-    "u": ("T", "N", 3),
-    "u_nominal": ("T", "N", 3),
-    "a": ("T", "N", 3),
-    "x_desired": ("T", "N", 3),
-    "v_desired": ("T", "N", 3),
-    "leader_p": ("T", "M", 3),
-    "leader_q": ("T", "M", 3),
-    "delta": ("T", "N", 3),
-    "delta_hat": ("T", "N", 3),
-    "vhat_desired": ("T", "N", 3),
+    **dict.fromkeys(("t",), ("T",)),
+    **dict.fromkeys(
+        (
+            "x",
+            "v",
+            "u",
+            "u_nominal",
+            "a",
+            "x_desired",
+            "v_desired",
+            "delta",
+            "delta_hat",
+            "vhat_desired",
+        ),
+        ("T", "N", 3),
+    ),  # fmt: skip
+    **dict.fromkeys(("leader_p", "leader_q"), ("T", "M", 3)),
+    **dict.fromkeys(("qp_modified", "qp_infeasible", "thrust"), ("T", "N")),
     "margin": ("T", "P"),
     "pairs": ("P", 2),
-    "qp_modified": ("T", "N"),
-    "qp_infeasible": ("T", "N"),
     "attitude": ("T", "N", 3, 3),
-    "thrust": ("T", "N"),
 }
 
 

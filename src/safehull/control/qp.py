@@ -326,19 +326,6 @@ def _next_combination(comb, k, total):
 
 
 @nb.njit(cache=True, inline="always")
-def _violation(ws, m, y, bound):
-    """max_c (g_c . y - h_c) over the m unit safety rows; stops early once above ``bound``."""
-    worst = -np.inf
-    for c in range(m):
-        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - ws.rhs[c]
-        if v > worst:
-            worst = v
-            if worst > bound:
-                return worst
-    return worst
-
-
-@nb.njit(cache=True, inline="always")
 def _picked_violation(ws, p, y, bound):
     """max (g_c . y - h_c) over the p safety rows listed in ``ws.index[14:]``; early exit."""
     worst = -np.inf
@@ -488,18 +475,22 @@ def minimal_violation(ws, m, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
+def _excess(ws, m, c, y, shift, tol):
+    """How far constraint c is violated at y beyond its tolerance (> 0: not met): a safety
+    row (c < m) relaxed by ``shift``, within tol and the round-off of the shift."""
+    b = ws.rhs[c]
+    slack = tol
+    if c < m:
+        slack += 4e-16 * (abs(b) + abs(shift))
+        b += shift
+    return ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b - slack
+
+
+@nb.njit(cache=True, inline="always")
 def _feasible(ws, m, total, y, shift, tol):
-    """The constraints listed in ``ws.index[14:14 + total]`` met at y: safety rows (index < m)
-    within ``shift`` (+ tol, + the round-off of the shift), box faces within tol."""
+    """The constraints listed in ``ws.index[14:14 + total]`` are met at y (see _excess)."""
     for i in range(total):
-        c = ws.index[14 + i]
-        b = ws.rhs[c]
-        slack = tol
-        if c < m:
-            slack += 4e-16 * (abs(b) + abs(shift))
-            b += shift
-        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
-        if v > slack:
+        if _excess(ws, m, ws.index[14 + i], y, shift, tol) > 0.0:
             return False
     return True
 
@@ -561,6 +552,22 @@ def _subset_projection(ws, m, shift, size):
     return True, d2
 
 
+@nb.njit(cache=True, inline="always")
+def _tight_constraints(ws, m, shift, tol, y, out):
+    """Indices (into ``out``) of the constraints tight at y within tol (safety rows
+    relaxed by ``shift``); their count, or -1 if more than 2 * MAX_DIM (degenerate)."""
+    count = 0
+    for c in range(m + 6):
+        b = ws.rhs[c] + (shift if c < m else 0.0)
+        r = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
+        if r >= -tol - (4e-16 * (abs(ws.rhs[c]) + abs(shift)) if c < m else 0.0):
+            if count == 2 * MAX_DIM:
+                return -1
+            out[count] = c
+            count += 1
+    return count
+
+
 @nb.njit(cache=True)
 def _in_normal_cone(ws, m, shift, tol, y):
     """Whether y0 - y is a non-negative combination of the normals tight at y (KKT).
@@ -578,15 +585,9 @@ def _in_normal_cone(ws, m, shift, tol, y):
         size_v += v[d] * v[d]
     if size_v == 0.0:
         return True
-    count = 0
-    for c in range(m + 6):
-        b = ws.rhs[c] + (shift if c < m else 0.0)
-        r = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
-        if r >= -tol - (4e-16 * (abs(ws.rhs[c]) + abs(shift)) if c < m else 0.0):
-            if count == 2 * MAX_DIM:
-                return False
-            tight[count] = c
-            count += 1
+    count = _tight_constraints(ws, m, shift, tol, y, tight)
+    if count < 0:
+        return False
     for size in range(1, min(3, count) + 1):
         for j in range(size):
             comb[j] = j
@@ -673,15 +674,9 @@ def _projection_onto_tight_set(ws, m, shift, tol):
     enumerates everything.
     """
     y, comb, pick, trial = ws.points[1], ws.index[0:4], ws.index[14:], ws.points[2]
-    count = 0
-    for c in range(m + 6):
-        b = ws.rhs[c] + (shift if c < m else 0.0)
-        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
-        if v >= -tol - (4e-16 * (abs(ws.rhs[c]) + abs(shift)) if c < m else 0.0):
-            if count == 2 * MAX_DIM:
-                return False
-            pick[count] = c
-            count += 1
+    count = _tight_constraints(ws, m, shift, tol, y, pick)
+    if count < 0:
+        return False
     for size in range(1, min(3, count) + 1):
         for j in range(size):
             comb[j] = j
@@ -701,15 +696,9 @@ def _projection_onto_tight_set(ws, m, shift, tol):
 
 @nb.njit(cache=True, inline="always")
 def _feasible_all(ws, m, y, shift, tol):
-    """Every safety row within ``shift`` (+ tol and its round-off) and every box face."""
+    """Every safety row and box face is met at y (see _excess)."""
     for c in range(m + 6):
-        b = ws.rhs[c]
-        slack = tol
-        if c < m:
-            slack += 4e-16 * (abs(b) + abs(shift))
-            b += shift
-        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - b
-        if v > slack:
+        if _excess(ws, m, c, y, shift, tol) > 0.0:
             return False
     return True
 
