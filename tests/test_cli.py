@@ -52,7 +52,8 @@ def test_run_writes_everything_and_round_trips(tmp_path, capsys):
     with h5py.File(out / "result.h5") as f:
         assert f["x"].attrs["units"] == "m"
         assert f["u"].attrs["units"] == "m/s^2"
-        assert "horizon_s = 100.0" in f.attrs["scenario_toml"]
+        # The resolved scenario (overrides applied), not the file as shipped.
+        assert "horizon_s = 6.0" in f.attrs["scenario_toml"]
 
 
 def test_run_json_and_quiet(tmp_path, capsys):

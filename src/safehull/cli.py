@@ -261,6 +261,9 @@ def _run_and_write(scenario, out: Path, args, chatty: bool) -> int:
             + ("" if args.no_figures else ", figures")
             + f") in {saved:.2f} s"
         )
+    if not args.quiet:
+        for warning in result.metrics.get("warnings", []):
+            sys.stderr.write(f"warning: {warning}\n")
     if status == "interrupted":
         what = "terminated" if args.received_signals else "interrupted"
         when = result.metrics.get("interrupted_at_s", 0.0)

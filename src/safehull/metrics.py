@@ -144,6 +144,13 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["qp_failed_steps"] = int(c[engine.C_QP_FAILED])
     out["qp_fallback_steps"] = int(c[engine.C_QP_FALLBACK])
     out["qp_max_slack"] = float(c[engine.C_MAX_SLACK])
+    settled = np.nonzero(t >= scenario.fto_bound)[0]
+    modified = series.get("qp_modified")
+    late_fraction = (
+        float(np.mean(modified[settled])) if modified is not None and settled.size else None
+    )
+    out["qp_modified_fraction_after_fto_bound"] = late_fraction
+    out["warnings"] = _warnings(cfg, late_fraction)
 
     # Bounds and constants the run relied on.
     out["disturbance_bound"] = scenario.disturbance_model_bound
@@ -177,6 +184,29 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
             "non-finite values (the run diverged or too few samples): "
             + ", ".join(nulls)
             + " are null"
+        )
+    return out
+
+
+#: Above this share of filtered periods after the FTO's bound T2, the paper's sgn is
+#: taken to drive the filter (erratum 9: 63 % for paper-ecbf, 31 % without the chattering).
+SGN_CHATTER_WARNING = 0.2
+
+
+def _warnings(cfg, late_modified_fraction: float | None) -> list[str]:
+    """Hints the run summary prints: what in the scenario degrades the result."""
+    out = []
+    if (
+        cfg.safety.enabled
+        and cfg.observers.fto_mode == "sgn"
+        and late_modified_fraction is not None
+        and late_modified_fraction > SGN_CHATTER_WARNING
+    ):
+        out.append(
+            f"the filter changed the command on {100 * late_modified_fraction:.0f} % of the "
+            "periods after the FTO's bound T2: the paper's sgn in (24) chatters in discrete "
+            "time and the QP rectifies it into a standing repulsion (DESIGN erratum 9); "
+            "observers.fto_mode = 'implicit' removes the chattering"
         )
     return out
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -313,7 +314,8 @@ class Scenario:
     Attributes
     ----------
     config : ScenarioConfig
-    text : str, the TOML source (stored with results)
+    text : str, the resolved scenario as TOML (bases merged, overrides applied, defaults
+        written out): stored with results, and re-running it reproduces the run
     graph : ContainmentGraph
     maneuver : LeaderManeuver
     disturbance : SinusoidSum
@@ -1041,17 +1043,100 @@ def _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> 
         )
 
 
+_KEY_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_-]*)((?:\[\d+\])*)$")
+
+
 def set_override(data: dict, dotted: str, value: Any) -> None:
-    """Set ``data['a']['b'] = value`` for ``dotted = 'a.b'`` (creating tables)."""
-    parts = dotted.split(".")
-    node = data
-    for part in parts[:-1]:
-        nxt = node.get(part)
-        if not isinstance(nxt, dict):
+    """Set ``data['a']['b'] = value`` for ``dotted = 'a.b'``, creating tables; list
+    elements by index: ``leaders.maneuver[2].end`` (the element must exist).
+
+    Raises
+    ------
+    ScenarioError
+        A malformed key, an index past the end of its list, or a step into a value that
+        is neither a table nor a list.
+    """
+    steps: list[str | int] = []
+    for part in dotted.split("."):
+        match = _KEY_PART.match(part)
+        if match is None:
+            raise ScenarioError([(shorten(dotted), "not a key (like a.b or a.b[2].c)")], "--set")
+        steps.append(match.group(1))
+        steps += [int(k) for k in re.findall(r"\[(\d+)\]", match.group(2))]
+    node: Any = data
+    for here, step in enumerate(steps):
+        last = here == len(steps) - 1
+        where = shorten(dotted)
+        if isinstance(step, int):
+            if not isinstance(node, list) or step >= len(node):
+                size = len(node) if isinstance(node, list) else 0
+                raise ScenarioError([(where, f"no element [{step}] (the list has {size})")], "--set")
+            if last:
+                node[step] = value
+                return
+            node = node[step]
+            continue
+        if not isinstance(node, dict):
+            raise ScenarioError([(where, f"'{step}' is inside a value, not a table")], "--set")
+        if last:
+            node[step] = value
+            return
+        nxt = node.get(step)
+        if not isinstance(nxt, dict | list):
             nxt = {}
-            node[part] = nxt
+            node[step] = nxt
         node = nxt
-    node[parts[-1]] = value
+
+
+def _merge(base: dict, top: dict) -> dict:
+    """``top`` over ``base``: tables merge key by key, anything else (lists too) replaces."""
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+#: Chains of ``base`` deeper than this are refused (a cycle, most likely).
+MAX_BASE_DEPTH = 8
+
+
+def resolve_bases(data: dict, source: str, directory: Path | None, depth: int = 0) -> dict:
+    """The scenario ``data`` with its ``base`` (and theirs) merged underneath.
+
+    ``base = "paper-ecbf"`` names a shipped scenario or a file (relative to ``directory``,
+    the folder of the file that names it); this file's tables override its keys.
+    """
+    if "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str):
+        raise ScenarioError([("base", "must be a scenario name or a file path")], source)
+    if depth >= MAX_BASE_DEPTH:
+        raise ScenarioError([("base", f"more than {MAX_BASE_DEPTH} levels (a cycle?)")], source)
+    target = base
+    if directory is not None and _looks_like_path(base) and not Path(base).is_absolute():
+        target = str(directory / base)
+    text, base_source = _read_source(target)
+    try:
+        parent = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([("base", f"{shorten(base)}: invalid TOML: {exc}")], source) from None
+    where = Path(base_source).parent if _looks_like_path(base_source) else None
+    parent = resolve_bases(parent, base_source, where, depth + 1)
+    return _merge(parent, data)
+
+
+def resolved_toml(config: ScenarioConfig) -> str:
+    """The validated scenario as TOML, every default written out: what actually ran.
+
+    Parsing it gives the same configuration, so a stored run can be re-run bit for bit.
+    """
+    import tomli_w
+
+    return tomli_w.dumps(config.model_dump(mode="python", exclude_none=True))
 
 
 def shipped_scenarios() -> dict[str, str]:
@@ -1118,10 +1203,14 @@ def parse_scenario(
     source: str = "scenario",
     overrides: dict[str, Any] | None = None,
     allow_unsafe_start: bool = False,
+    directory: Path | None = None,
 ) -> Scenario:
-    """Parse and validate TOML text (see :func:`load_scenario`)."""
+    """Parse and validate TOML text (see :func:`load_scenario`).
+
+    ``directory`` is where a relative ``base`` file is looked for.
+    """
     try:
-        data = tomllib.loads(text)
+        data = resolve_bases(tomllib.loads(text), source, directory)
         for key, value in (overrides or {}).items():
             set_override(data, key, value)
         config = ScenarioConfig.model_validate(data)
@@ -1134,7 +1223,9 @@ def parse_scenario(
     problems = _range_problems(config.model_dump())
     if problems:
         raise ScenarioError(problems, source)
-    return build_scenario(config, text, source, allow_unsafe_start=allow_unsafe_start)
+    return build_scenario(
+        config, resolved_toml(config), source, allow_unsafe_start=allow_unsafe_start
+    )
 
 
 def load_scenario(
@@ -1164,7 +1255,10 @@ def load_scenario(
         One ``key: reason`` line per problem (at most ``MAX_PROBLEM_LINES``).
     """
     text, source = _read_source(path_or_name)
-    return parse_scenario(text, source, overrides, allow_unsafe_start=allow_unsafe_start)
+    directory = Path(source).parent if _looks_like_path(source) else None
+    return parse_scenario(
+        text, source, overrides, allow_unsafe_start=allow_unsafe_start, directory=directory
+    )
 
 
 def scenario_schema() -> dict:
