@@ -1070,7 +1070,8 @@ def set_override(data: dict, dotted: str, value: Any) -> None:
         if isinstance(step, int):
             if not isinstance(node, list) or step >= len(node):
                 size = len(node) if isinstance(node, list) else 0
-                raise ScenarioError([(where, f"no element [{step}] (the list has {size})")], "--set")
+                why = f"no element [{step}] (the list has {size})"
+                raise ScenarioError([(where, why)], "--set")
             if last:
                 node[step] = value
                 return
