@@ -60,6 +60,20 @@ class ContainmentGraph:
         return self.adjacency[:n, n:]
 
 
+def _node_number(k: int, name: str, node, n: int, m: int) -> int:
+    """1-based node number of an edge end: followers 1..N, leaders N+1..N+M, or a leader by
+    name "L1".."LM" (independent of N: adding a follower renumbers no leader edge)."""
+    size = n + m
+    if isinstance(node, str):
+        label = node.strip()
+        if label[:1] in ("L", "l") and label[1:].isdigit() and 1 <= int(label[1:]) <= m:
+            return n + int(label[1:])
+        raise GraphError(f"edges[{k}]: node '{name}' = '{node}' is not a leader L1..L{m}")
+    if int(node) != node or not 1 <= node <= size:
+        raise GraphError(f"edges[{k}]: node '{name}' = {node} is not in 1..{size} (or L1..L{m})")
+    return int(node)
+
+
 def adjacency_matrix(
     n_followers: int,
     n_leaders: int,
@@ -92,12 +106,10 @@ def adjacency_matrix(
     for k, edge in enumerate(edges):
         if len(edge) not in (2, 3):
             raise GraphError(f"edges[{k}]: expected [from, to] or [from, to, weight], got {edge}")
-        src, dst = edge[0], edge[1]
+        src, dst = (_node_number(k, name, edge[i], n, m) for i, name in ((0, "from"), (1, "to")))
+        if isinstance(edge[2] if len(edge) == 3 else 1.0, str):
+            raise GraphError(f"edges[{k}]: the weight must be a number")
         weight = float(edge[2]) if len(edge) == 3 else 1.0
-        for name, node in (("from", src), ("to", dst)):
-            if int(node) != node or not 1 <= node <= size:
-                raise GraphError(f"edges[{k}]: node '{name}' = {node} is not in 1..{size}")
-        src, dst = int(src), int(dst)
         if not (np.isfinite(weight) and weight > 0):
             raise GraphError(f"edges[{k}]: weight must be finite and > 0, got {weight}")
         if src == dst:

@@ -85,7 +85,19 @@ class Morph:
     shape: tuple[tuple[float, float, float], ...]
 
 
-Primitive = Move | VelocityRamp | Weave | Morph
+@dataclass(frozen=True)
+class Rotate:
+    """Rotate the leader offsets rigidly by ``angle`` (rad) about ``axis`` (through the
+    formation center) over [start, end]: the formation turns and its hull keeps its size
+    (a morph to a rotated shape would shrink it mid-turn)."""
+
+    start: float
+    end: float
+    angle: float
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+Primitive = Move | VelocityRamp | Weave | Morph | Rotate
 
 
 @dataclass(frozen=True)
@@ -121,28 +133,35 @@ def maneuver_conflicts(maneuver: LeaderManeuver) -> list[str]:
             )
         if isinstance(prim, Weave) and prim.rise + prim.fall > prim.end - prim.start + 1e-12:
             problems.append(f"maneuver[{k}]: rise + fall exceed the window")
-    for kind in (VelocityRamp, Morph):
+        if isinstance(prim, Rotate) and not np.linalg.norm(prim.axis) > 0.0:
+            problems.append(f"maneuver[{k}]: the rotation axis must not be zero")
+    # Ramps chain velocities, morphs and rotations chain the shape: none may overlap its kind.
+    for kinds in ((VelocityRamp,), (Morph, Rotate)):
         windows = sorted(
-            (p.start, p.end, k) for k, p in enumerate(maneuver.primitives) if isinstance(p, kind)
+            (p.start, p.end, k)
+            for k, p in enumerate(maneuver.primitives)
+            if isinstance(p, kinds)
         )
         for (_, e0, k0), (s1, _, k1) in zip(windows, windows[1:], strict=False):
             if s1 < e0:
                 problems.append(
-                    f"maneuver[{k1}]: {kind.__name__} overlaps maneuver[{k0}] "
-                    f"({s1} < {e0}); each goes from the previous target to its own"
+                    f"maneuver[{k1}]: {type(maneuver.primitives[k1]).__name__} overlaps "
+                    f"maneuver[{k0}] ({s1} < {e0}); each goes from the previous shape or "
+                    "velocity to its own"
                 )
     return problems
 
 
-MOVE, VELOCITY_RAMP, WEAVE, MORPH = 0, 1, 2, 3
+MOVE, VELOCITY_RAMP, WEAVE, MORPH, ROTATE = 0, 1, 2, 3, 4
 
 
 class LeaderTable(NamedTuple):
     """A maneuver as arrays for compiled evaluation (P primitives, M leaders).
 
     kinds (P,) int64; window (P, 4) start, end, rise, fall (s); vec (P, 3) the move's
-    delta, the ramp's velocity change or the weave's amplitude; wave (P, 2) weave
-    frequency (rad/s) and phase; dshape (P, M, 3) the morph's offset change;
+    delta, the ramp's velocity change, the weave's amplitude or the rotation's unit axis;
+    wave (P, 2) weave frequency (rad/s) and phase, or the rotation's angle (rad); dshape
+    (P, M, 3) the morph's offset change;
     center (3,) and shape (M, 3) at t = 0.
     """
 
@@ -187,12 +206,61 @@ def leader_table(maneuver: LeaderManeuver) -> LeaderTable:
             target = np.asarray(prim.shape, float)
             dshape[k] = target - shape
             shape = target
+        elif isinstance(prim, Rotate):
+            kinds[k] = ROTATE
+            axis = np.asarray(prim.axis, float)
+            vec[k] = axis / np.linalg.norm(axis)
+            wave[k, 0] = prim.angle
+            shape = shape @ rotation_about(vec[k], prim.angle).T
         else:  # pragma: no cover - the union is closed
             raise TypeError(f"unknown primitive {prim!r}")
     initial_shape = np.array(maneuver.shape, dtype=float).reshape(m, 3)
     return LeaderTable(
         kinds, window, vec, wave, dshape, np.asarray(maneuver.center, float).copy(), initial_shape
     )
+
+
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` (rad) about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+@nb.njit(cache=True, inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@nb.njit(cache=True, inline="always")
+def rotate_offsets(axis, theta, rate, accel, p, q, r):
+    """Offsets o, o', o'' (rows of p, q, r) -> those of R(theta(t)) o about the unit axis.
+
+    With w = theta' axis: (R o)' = R o' + w x R o and
+    (R o)'' = R o'' + 2 w x R o' + theta'' axis x R o + w x (w x R o).
+    """
+    a0, a1, a2 = axis[0], axis[1], axis[2]
+    sn, cs = np.sin(theta), np.cos(theta)
+    for j in range(p.shape[0]):
+        rows = (p, q, r)
+        for which in range(3):
+            arr = rows[which]
+            x0, x1, x2 = arr[j, 0], arr[j, 1], arr[j, 2]
+            c0, c1, c2 = _cross(a0, a1, a2, x0, x1, x2)
+            dot = (1.0 - cs) * (a0 * x0 + a1 * x1 + a2 * x2)
+            arr[j, 0] = cs * x0 + sn * c0 + dot * a0
+            arr[j, 1] = cs * x1 + sn * c1 + dot * a1
+            arr[j, 2] = cs * x2 + sn * c2 + dot * a2
+        # p, q, r now hold R o, R o', R o''.
+        po0, po1, po2 = p[j, 0], p[j, 1], p[j, 2]
+        k0, k1, k2 = _cross(a0, a1, a2, po0, po1, po2)  # axis x R o
+        kk0, kk1, kk2 = _cross(a0, a1, a2, k0, k1, k2)  # axis x (axis x R o)
+        m0, m1, m2 = _cross(a0, a1, a2, q[j, 0], q[j, 1], q[j, 2])  # axis x R o'
+        r[j, 0] += 2.0 * rate * m0 + accel * k0 + rate * rate * kk0
+        r[j, 1] += 2.0 * rate * m1 + accel * k1 + rate * rate * kk1
+        r[j, 2] += 2.0 * rate * m2 + accel * k2 + rate * rate * kk2
+        q[j, 0] += rate * k0
+        q[j, 1] += rate * k1
+        q[j, 2] += rate * k2
 
 
 @nb.njit(cache=True, inline="always")
@@ -228,6 +296,13 @@ def leaders_at(table, t, p, q, r):
                     p[j, d] += value * ds
                     q[j, d] += first / length * ds
                     r[j, d] += second / length**2 * ds
+            continue
+        if kind == ROTATE:
+            angle = table.wave[k, 0]
+            rotate_offsets(
+                table.vec[k], angle * value, angle * first / length,
+                angle * second / length**2, p, q, r,
+            )  # fmt: skip
             continue
         if kind == MOVE:
             cx, cv, ca = value, first / length, second / length**2

@@ -30,6 +30,7 @@ from .leaders import (
     LeaderManeuver,
     Morph,
     Move,
+    Rotate,
     VelocityRamp,
     Weave,
     as_primitives,
@@ -110,10 +111,10 @@ class TeamConfig(_Model):
 
 
 class GraphConfig(_Model):
-    """Edges ``[from, to]`` or ``[from, to, "
-    "weight]`` in the paper's 1-based numbering."""
+    """Edges ``[from, to]`` or ``[from, to, weight]`` in the paper's 1-based numbering
+    (followers 1..N, leaders N+1..N+M), or with leaders by name: ``["L2", 3]``."""
 
-    edges: list[Annotated[list[float], Len(2, 3)]]
+    edges: list[Annotated[list[float | str], Len(2, 3)]]
     mirror_follower_edges: bool = True
 
 
@@ -149,8 +150,20 @@ class MorphConfig(_Model):
     shape: list[Vec3]
 
 
+class RotateConfig(_Model):
+    """Rigid rotation of the formation (the leader offsets) about an axis through its
+    center by ``angle_deg`` over [start, end]: the hull turns without shrinking."""
+
+    kind: Literal["rotate"]
+    start: NonNegative
+    end: NonNegative
+    angle_deg: float
+    axis: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+
+
 PrimitiveConfig = Annotated[
-    MoveConfig | VelocityRampConfig | WeaveConfig | MorphConfig, Field(discriminator="kind")
+    MoveConfig | VelocityRampConfig | WeaveConfig | MorphConfig | RotateConfig,
+    Field(discriminator="kind"),
 ]
 
 
@@ -396,7 +409,10 @@ def _format_loc(loc: tuple) -> str:
             "velocity_ramp",
             "weave",
             "morph",
+            "rotate",
             "float",
+            "str",
+            "list[union[float,str]]",
             "list[float]",
             "list[list[float]]",
             "list[constrained-float]",
@@ -459,6 +475,8 @@ def _maneuver(cfg: LeadersConfig) -> LeaderManeuver:
             prims.append(
                 Weave(p.start, p.end, tuple(p.amplitude), p.frequency, p.phase, p.rise, p.fall)
             )
+        elif isinstance(p, RotateConfig):
+            prims.append(Rotate(p.start, p.end, float(np.radians(p.angle_deg)), tuple(p.axis)))
         else:
             prims.append(Morph(p.start, p.end, tuple(tuple(o) for o in p.shape)))
     # Keep the file order for error messages: conflicts refer to maneuver[k] indices.
@@ -542,7 +560,7 @@ def build_scenario(
                 (
                     "leaders.r_bar",
                     (
-                        f"leader {n + r_j + 1} accelerates "
+                        f"leader L{r_j + 1} ({n + r_j + 1}) accelerates "
                         f"at ||r||_inf = {r_max:.3f} m/s^2 "
                         f"(t = {r_t:.2f} s) > r_bar = {cfg.leaders.r_bar}; "
                         "slow the maneuver or raise "
