@@ -189,7 +189,7 @@ def bench_log_memory() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for label, log_dt in (("100 Hz", 0.01), ("1 kHz", 0.001)):
             res = safehull.simulate(safehull.load_scenario("paper-ecbf", {"time.log_dt_s": log_dt}))
-            res.save(Path(tmp) / label.replace(" ", ""), figures=False)
+            res.save(Path(tmp) / label.replace(" ", ""))
             disk = (Path(tmp) / label.replace(" ", "") / "result.h5").stat().st_size
             out[label] = (sum(a.nbytes for a in res.arrays.values()) / 1e6, disk / 1e6)
     return out

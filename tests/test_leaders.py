@@ -124,7 +124,7 @@ def test_rotate_is_rigid_and_its_derivatives_are_exact():
     np.testing.assert_allclose(dq, q[1:-1][inner], atol=1e-6)
     np.testing.assert_allclose(dr, r[1:-1][inner], atol=1e-5)
     # After the rotation the shape is the first shape turned by 90 degrees about the axis.
-    from safehull.leaders import rotation_about
+    from safehull.geometry import rotation_about
 
     axis = np.array([0.0, 0.3, 1.0]) / np.linalg.norm([0.0, 0.3, 1.0])
     before = np.array([(5.0, 0.0, 0.0), (0.0, 3.0, 1.0), (-2.0, -1.0, 0.5)])

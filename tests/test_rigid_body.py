@@ -10,9 +10,8 @@ from safehull.control.attitude import (
     TILT_SATURATED,
     collective_thrust,
     desired_attitude,
-    matrix_from_quat_xyzw,
-    quat_xyzw_from_matrix,
 )
+from safehull.geometry import matrix_from_quat_xyzw, quat_xyzw_from_matrix
 from safehull.plant.rigid_body import (
     attitude_control,
     attitude_error,

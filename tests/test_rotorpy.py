@@ -89,26 +89,20 @@ def _without_none(overrides):
 def test_case2_on_rotorpy_matches_the_rigid_body_in_closed_loop():
     """The same controller on RotorPy and on safehull's rigid body with RotorPy's
     Hummingbird parameters: safe on both, and the closed-loop trajectories agree."""
+    import tomli_w
+
     import safehull
 
     horizon = {"time.horizon_s": 20.0}
     on_rotorpy = safehull.simulate(safehull.load_scenario("paper-ecbf-rotorpy", horizon))
-    text = (
-        safehull.load_scenario("paper-ecbf-rotorpy")
-        .text.replace('plant = "rotorpy"', 'plant = "rigid_body"')
-        .split("[rotorpy]")
+    # The same resolved scenario with the plant swapped for our rigid body.
+    data = safehull.load_scenario("paper-ecbf-rotorpy", horizon).config.model_dump(
+        exclude_none=True
     )
-    rigid_text = text[0] + text[1][text[1].index("[graph]") :]
-    scenario = safehull.scenario.parse_scenario(
-        rigid_text,
-        "hummingbird-rigid",
-        {
-            **horizon,
-            **_without_none(
-                {f"vehicle.{k}": v for k, v in HUMMINGBIRD_AS_VEHICLE["vehicle"].items()}
-            ),
-        },
-    )
+    data["plant"] = "rigid_body"
+    del data["rotorpy"]
+    data["vehicle"] = _without_none(HUMMINGBIRD_AS_VEHICLE["vehicle"])
+    scenario = safehull.scenario.parse_scenario(tomli_w.dumps(data), "hummingbird-rigid")
     on_rigid = safehull.simulate(scenario)
     for res in (on_rotorpy, on_rigid):
         assert res.metrics["collision_steps"] == 0

@@ -14,7 +14,7 @@ from safehull.scenario import ScenarioError, load_scenario, parse_scenario
 def test_stored_scenario_reruns_bit_for_bit(tmp_path):
     overrides = {"time.horizon_s": 3.0, "safety.alpha": 3.0, "leaders.maneuver[0].end": 14.0}
     first = safehull.simulate(load_scenario("paper-ecbf", overrides))
-    first.save(tmp_path / "run", figures=False)
+    first.save(tmp_path / "run")
     stored = safehull.load_result(tmp_path / "run")
     again = safehull.simulate(parse_scenario(stored.scenario_text, "stored"))
     assert again.scenario_name == "paper-ecbf"

@@ -6,15 +6,24 @@ safety filter) on a compiled simulator. Start with::
     import safehull
     scenario = safehull.load_scenario("paper-ecbf")
     result = safehull.simulate(scenario)
-    result.save("runs/paper-ecbf")
+    safehull.save_run(result, "runs/paper-ecbf")
 """
 
 from ._numba_cache import configure as _configure_numba_cache
 
 _configure_numba_cache()
 
+from .output import save_run  # noqa: E402
 from .results import Result, load_result, simulate  # noqa: E402
 from .scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 
 __version__ = "0.1.0"
-__all__ = ["Result", "Scenario", "ScenarioError", "load_result", "load_scenario", "simulate"]
+__all__ = [
+    "Result",
+    "Scenario",
+    "ScenarioError",
+    "load_result",
+    "load_scenario",
+    "save_run",
+    "simulate",
+]

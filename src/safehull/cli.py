@@ -198,15 +198,17 @@ def _prepare_output(out: Path, force: bool) -> _OutputLock:
 def _write_run(result, out: Path, figures: bool, force: bool) -> float:
     """Write the run; on Ctrl-C during the write, write it again without figures, marked
     interrupted, with Ctrl-C ignored (the samples are kept). Returns seconds taken."""
+    from .output import save_run
+
     t0 = time.perf_counter()
     try:
-        result.save(out, figures=figures, replace=force or out.exists())
+        save_run(result, out, figures=figures, replace=force or out.exists())
     except KeyboardInterrupt:
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
             result.metrics["status"] = "interrupted"
             result.metrics.setdefault("status_reason", "interrupted while writing; no figures")
-            result.save(out, figures=False, replace=True)
+            save_run(result, out, figures=False, replace=True)
         finally:
             signal.signal(signal.SIGINT, previous)
         raise

@@ -30,6 +30,30 @@ from .control.follower import (
     make_scratch,
 )
 from .control.fto import FTO_MODES
+from .counters import (  # noqa: F401 - re-exported: the loop's counters and end codes
+    C_ATTITUDE_TICKS,
+    C_COLLISION_STEPS,
+    C_FIRST_COLLISION_T,
+    C_FOLLOWER_TICKS,
+    C_MAX_INPUT_VIOLATION,
+    C_MAX_ROWS,
+    C_MAX_SLACK,
+    C_MIN_BODY_Z,
+    C_MIN_MARGIN,
+    C_MIN_MARGIN_PAIR,
+    C_MIN_MARGIN_T,
+    C_NONFINITE_T,
+    C_QP_FAILED,
+    C_QP_FALLBACK,
+    C_QP_INFEASIBLE,
+    C_QP_MODIFIED,
+    C_THRUST_SATURATED,
+    C_TILT_SATURATED,
+    INTERRUPTED,
+    N_COUNTERS,
+    NONFINITE,
+    OK,
+)
 from .leaders import leader_table, leaders_at
 from .plant.disturbance import (
     fan_gust,
@@ -49,33 +73,8 @@ from .plant.rigid_body import (
 )
 from .plant.translational import EULER, RK4, step_euler, step_rk4
 
-# Layout of the counters array filled in the loop.
-C_MIN_MARGIN = 0
-C_MIN_MARGIN_T = 1
-C_MIN_MARGIN_PAIR = 2
-C_COLLISION_STEPS = 3
-C_FIRST_COLLISION_T = 4
-C_MAX_INPUT_VIOLATION = 5
-C_QP_MODIFIED = 6
-C_QP_INFEASIBLE = 7
-C_QP_FAILED = 8
-C_MAX_SLACK = 9
-C_FOLLOWER_TICKS = 10
-C_MAX_ROWS = 11
-C_NONFINITE_T = 12
-C_THRUST_SATURATED = 13
-C_TILT_SATURATED = 14
-C_MIN_BODY_Z = 15  # smallest R[2, 2] seen: the cosine of the largest tilt
-C_ATTITUDE_TICKS = 16
-C_QP_FALLBACK = 17  # the QP's certificate failed and its exact path gave the command
-N_COUNTERS = 18
-
 TRANSLATIONAL = 0
 RIGID_BODY = 1
-
-OK = 0
-NONFINITE = 1
-INTERRUPTED = 2  # Ctrl-C (or SIGTERM) between two chunks: the samples so far are kept
 
 
 class SimState(NamedTuple):

@@ -19,6 +19,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from .geometry import cross3, rotation_about
+
 
 @nb.njit(cache=True, inline="always")
 def smoothstep(tau):
@@ -138,9 +140,7 @@ def maneuver_conflicts(maneuver: LeaderManeuver) -> list[str]:
     # Ramps chain velocities, morphs and rotations chain the shape: none may overlap its kind.
     for kinds in ((VelocityRamp,), (Morph, Rotate)):
         windows = sorted(
-            (p.start, p.end, k)
-            for k, p in enumerate(maneuver.primitives)
-            if isinstance(p, kinds)
+            (p.start, p.end, k) for k, p in enumerate(maneuver.primitives) if isinstance(p, kinds)
         )
         for (_, e0, k0), (s1, _, k1) in zip(windows, windows[1:], strict=False):
             if s1 < e0:
@@ -220,17 +220,6 @@ def leader_table(maneuver: LeaderManeuver) -> LeaderTable:
     )
 
 
-def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix of ``angle`` (rad) about the unit ``axis`` (Rodrigues)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
-
-
-@nb.njit(cache=True, inline="always")
-def _cross(a0, a1, a2, b0, b1, b2):
-    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-
-
 @nb.njit(cache=True, inline="always")
 def rotate_offsets(axis, theta, rate, accel, p, q, r):
     """Offsets o, o', o'' (rows of p, q, r) -> those of R(theta(t)) o about the unit axis.
@@ -245,16 +234,16 @@ def rotate_offsets(axis, theta, rate, accel, p, q, r):
         for which in range(3):
             arr = rows[which]
             x0, x1, x2 = arr[j, 0], arr[j, 1], arr[j, 2]
-            c0, c1, c2 = _cross(a0, a1, a2, x0, x1, x2)
+            c0, c1, c2 = cross3(a0, a1, a2, x0, x1, x2)
             dot = (1.0 - cs) * (a0 * x0 + a1 * x1 + a2 * x2)
             arr[j, 0] = cs * x0 + sn * c0 + dot * a0
             arr[j, 1] = cs * x1 + sn * c1 + dot * a1
             arr[j, 2] = cs * x2 + sn * c2 + dot * a2
         # p, q, r now hold R o, R o', R o''.
         po0, po1, po2 = p[j, 0], p[j, 1], p[j, 2]
-        k0, k1, k2 = _cross(a0, a1, a2, po0, po1, po2)  # axis x R o
-        kk0, kk1, kk2 = _cross(a0, a1, a2, k0, k1, k2)  # axis x (axis x R o)
-        m0, m1, m2 = _cross(a0, a1, a2, q[j, 0], q[j, 1], q[j, 2])  # axis x R o'
+        k0, k1, k2 = cross3(a0, a1, a2, po0, po1, po2)  # axis x R o
+        kk0, kk1, kk2 = cross3(a0, a1, a2, k0, k1, k2)  # axis x (axis x R o)
+        m0, m1, m2 = cross3(a0, a1, a2, q[j, 0], q[j, 1], q[j, 2])  # axis x R o'
         r[j, 0] += 2.0 * rate * m0 + accel * k0 + rate * rate * kk0
         r[j, 1] += 2.0 * rate * m1 + accel * k1 + rate * rate * kk1
         r[j, 2] += 2.0 * rate * m2 + accel * k2 + rate * rate * kk2

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.optimize import nnls
 
-from . import engine
+from . import counters
 
 
 def containment_error(x: np.ndarray, x_desired: np.ndarray) -> np.ndarray:
@@ -69,11 +69,15 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     c = run.state.counters
     t = series["t"]
     n = scenario.n_followers
-    status = {engine.OK: "ok", engine.NONFINITE: "diverged", engine.INTERRUPTED: "interrupted"}
+    status = {
+        counters.OK: "ok",
+        counters.NONFINITE: "diverged",
+        counters.INTERRUPTED: "interrupted",
+    }
     out: dict = {"scenario": scenario.name, "status": status[run.code]}
-    if run.code == engine.NONFINITE:
-        out["diverged_at_s"] = float(c[engine.C_NONFINITE_T])
-    elif run.code == engine.INTERRUPTED:
+    if run.code == counters.NONFINITE:
+        out["diverged_at_s"] = float(c[counters.C_NONFINITE_T])
+    elif run.code == counters.INTERRUPTED:
         out["interrupted_at_s"] = float(t[-1]) if len(t) else 0.0
     if scenario.unsafe_start:
         # Run with --allow-unsafe-start: Lemma 2.5's precondition does not hold.
@@ -81,18 +85,18 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
         out["unsafe_start"] = list(scenario.unsafe_start)
 
     # Safety (7).
-    min_margin = _finite(c[engine.C_MIN_MARGIN])
+    min_margin = _finite(c[counters.C_MIN_MARGIN])
     out["min_safety_margin_m"] = min_margin
     if len(run.pairs) and min_margin is not None:
-        i, j = run.pairs[int(c[engine.C_MIN_MARGIN_PAIR])]
+        i, j = run.pairs[int(c[counters.C_MIN_MARGIN_PAIR])]
         out["min_safety_margin_pair"] = [int(i) + 1, int(j) + 1]
-        out["min_safety_margin_time_s"] = float(c[engine.C_MIN_MARGIN_T])
-    out["collision_steps"] = int(c[engine.C_COLLISION_STEPS])
+        out["min_safety_margin_time_s"] = float(c[counters.C_MIN_MARGIN_T])
+    out["collision_steps"] = int(c[counters.C_COLLISION_STEPS])
     out["first_collision_time_s"] = (
-        float(c[engine.C_FIRST_COLLISION_T]) if c[engine.C_FIRST_COLLISION_T] >= 0 else None
+        float(c[counters.C_FIRST_COLLISION_T]) if c[counters.C_FIRST_COLLISION_T] >= 0 else None
     )
     # The QP meets the box to ~1e-12 (its feasibility tolerance): not a violation.
-    violation = float(c[engine.C_MAX_INPUT_VIOLATION])
+    violation = float(c[counters.C_MAX_INPUT_VIOLATION])
     out["max_input_violation"] = violation if violation > 1e-9 * (1 + scenario.alpha.max()) else 0.0
     out["input_form"] = cfg.safety.input_form
 
@@ -135,15 +139,15 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["eso_error_bound"] = scenario.eso_error_bound
 
     # Filter.
-    ticks = max(1.0, c[engine.C_FOLLOWER_TICKS])
-    out["qp_modified_fraction"] = float(c[engine.C_QP_MODIFIED] / ticks)
+    ticks = max(1.0, c[counters.C_FOLLOWER_TICKS])
+    out["qp_modified_fraction"] = float(c[counters.C_QP_MODIFIED] / ticks)
     out["qp_modified_fraction_per_follower"] = [
         float(v / (ticks / n)) for v in run.state.qp_modified
     ]
-    out["qp_infeasible_steps"] = int(c[engine.C_QP_INFEASIBLE] + c[engine.C_QP_FAILED])
-    out["qp_failed_steps"] = int(c[engine.C_QP_FAILED])
-    out["qp_fallback_steps"] = int(c[engine.C_QP_FALLBACK])
-    out["qp_max_slack"] = float(c[engine.C_MAX_SLACK])
+    out["qp_infeasible_steps"] = int(c[counters.C_QP_INFEASIBLE] + c[counters.C_QP_FAILED])
+    out["qp_failed_steps"] = int(c[counters.C_QP_FAILED])
+    out["qp_fallback_steps"] = int(c[counters.C_QP_FALLBACK])
+    out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
     settled = np.nonzero(t >= scenario.fto_bound)[0]
     modified = series.get("qp_modified")
     late_fraction = (
@@ -162,12 +166,12 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     # Rigid body: how often the vehicle's limits cut the command.
     out["plant"] = cfg.plant
     if scenario.vehicle is not None:
-        ticks = max(1.0, c[engine.C_ATTITUDE_TICKS])
-        out["thrust_saturated_fraction"] = float(c[engine.C_THRUST_SATURATED] / ticks)
+        ticks = max(1.0, c[counters.C_ATTITUDE_TICKS])
+        out["thrust_saturated_fraction"] = float(c[counters.C_THRUST_SATURATED] / ticks)
         out["tilt_saturated_fraction"] = float(
-            c[engine.C_TILT_SATURATED] / max(1.0, c[engine.C_FOLLOWER_TICKS])
+            c[counters.C_TILT_SATURATED] / max(1.0, c[counters.C_FOLLOWER_TICKS])
         )
-        out["max_tilt_deg"] = float(np.degrees(np.arccos(np.clip(c[engine.C_MIN_BODY_Z], -1, 1))))
+        out["max_tilt_deg"] = float(np.degrees(np.arccos(np.clip(c[counters.C_MIN_BODY_Z], -1, 1))))
 
     # Cost.
     simulated = run.steps_done * cfg.time.dt_s

@@ -8,7 +8,7 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -189,17 +189,23 @@ class Result:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
 
-    def save(self, directory: str | Path, figures: bool = True, replace: bool = False) -> Path:
-        """Write result.h5, metrics.json and (optionally) the figures into ``directory``.
+    def save(
+        self,
+        directory: str | Path,
+        replace: bool = False,
+        writers: Sequence[Callable[[Result, Path], object]] = (),
+    ) -> Path:
+        """Write result.h5 and metrics.json (and what ``writers`` add) into ``directory``.
 
         All files are written into a hidden folder beside ``directory`` that then takes its
-        name: on any failure nothing is left under ``directory``.
+        name: on any failure nothing is left under ``directory``. Figures are one such
+        writer (:func:`safehull.save_run` adds them; results know nothing of figures).
 
         Parameters
         ----------
         directory : the run's folder; it must not exist or be empty, unless ``replace``
-        figures : also write the PNG and PDF figures
         replace : replace an existing ``directory`` whole
+        writers : callables ``(result, folder)`` writing more files into the folder
 
         Returns
         -------
@@ -207,18 +213,16 @@ class Result:
         """
         directory = Path(directory)
         with staged_directory(directory, replace=replace) as stage:
-            self.write_files(stage, figures=figures)
+            self.write_files(stage)
+            for write in writers:
+                write(self, stage)
         return directory
 
-    def write_files(self, directory: str | Path, figures: bool = True) -> None:
-        """Write the run's files into an existing folder (each file atomically)."""
+    def write_files(self, directory: str | Path) -> None:
+        """Write result.h5 and metrics.json into an existing folder (each atomically)."""
         directory = Path(directory)
         write_bytes_atomic(directory / RESULT_FILE, _hdf5_image(self))
         write_text_atomic(directory / METRICS_FILE, strict_json(self.metrics, indent=2) + "\n")
-        if figures:
-            from .figures import save_figures
-
-            save_figures(self, directory)
 
 
 class _LazyArrays(Mapping):

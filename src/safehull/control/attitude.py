@@ -12,17 +12,14 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ..geometry import cross3
+
 THRUST_SATURATED = 1
 TILT_SATURATED = 2
 SINGULAR_THRUST = 4
 SINGULAR_HEADING = 8
 
 _EPS = 1e-9
-
-
-@nb.njit(cache=True, inline="always")
-def _cross(a0, a1, a2, b0, b1, b2):
-    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
 @nb.njit(cache=True, inline="always")
@@ -67,18 +64,18 @@ def desired_attitude(u, mass, yaw, tilt_max, out_R):
         z0, z1, z2 = s * h0, s * h1, cos_max
         flags |= TILT_SATURATED
     c0, c1 = np.cos(yaw), np.sin(yaw)
-    y0, y1, y2 = _cross(z0, z1, z2, c0, c1, 0.0)
+    y0, y1, y2 = cross3(z0, z1, z2, c0, c1, 0.0)
     ny = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
     if ny < 1e-6:
         # Z_d parallel to X_c: take Y_c = [-sin psi, cos psi, 0] and X_d = Y_c x Z_d.
         flags |= SINGULAR_HEADING
-        x0, x1, x2 = _cross(-c1, c0, 0.0, z0, z1, z2)
+        x0, x1, x2 = cross3(-c1, c0, 0.0, z0, z1, z2)
         nx = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
-        y0, y1, y2 = _cross(z0, z1, z2, x0, x1, x2)
+        y0, y1, y2 = cross3(z0, z1, z2, x0, x1, x2)
     else:
         y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
-        x0, x1, x2 = _cross(y0, y1, y2, z0, z1, z2)
+        x0, x1, x2 = cross3(y0, y1, y2, z0, z1, z2)
     out_R[0, 0], out_R[1, 0], out_R[2, 0] = x0, x1, x2
     out_R[0, 1], out_R[1, 1], out_R[2, 1] = y0, y1, y2
     out_R[0, 2], out_R[1, 2], out_R[2, 2] = z0, z1, z2
@@ -104,37 +101,3 @@ def collective_thrust(u, mass, R, f_min, f_max):
     if f < f_min:
         return f_min, True
     return f, False
-
-
-def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a rotation matrix, w >= 0 (for RotorPy and MAVLink)."""
-    R = np.asarray(R, dtype=float)
-    trace = np.trace(R)
-    if trace > 0:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        q = np.array(
-            [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-        )
-    else:
-        k = int(np.argmax(np.diag(R)))
-        i, j = (k + 1) % 3, (k + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + R[k, k] - R[i, i] - R[j, j])
-        q = np.zeros(4)
-        q[k] = 0.25 * s
-        q[i] = (R[i, k] + R[k, i]) / s
-        q[j] = (R[j, k] + R[k, j]) / s
-        q[3] = (R[j, i] - R[i, j]) / s
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
-
-
-def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion given as (x, y, z, w)."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )

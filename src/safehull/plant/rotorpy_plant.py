@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..control.attitude import matrix_from_quat_xyzw, quat_xyzw_from_matrix
+from ..geometry import matrix_from_quat_xyzw, quat_xyzw_from_matrix
 from .rigid_body import VehicleParams, vehicle_params
 
 #: RotorPy's gravitational acceleration (fixed inside its Multirotor), m/s^2.

@@ -1,0 +1,28 @@
+"""What the simulation loop counts, and how a run ends: shared by the loop (which fills
+them) and the metrics (which read them), so that the metrics need not import the loop."""
+
+#: Layout of the counters array filled in the loop.
+C_MIN_MARGIN = 0
+C_MIN_MARGIN_T = 1
+C_MIN_MARGIN_PAIR = 2
+C_COLLISION_STEPS = 3
+C_FIRST_COLLISION_T = 4
+C_MAX_INPUT_VIOLATION = 5
+C_QP_MODIFIED = 6
+C_QP_INFEASIBLE = 7
+C_QP_FAILED = 8
+C_MAX_SLACK = 9
+C_FOLLOWER_TICKS = 10
+C_MAX_ROWS = 11
+C_NONFINITE_T = 12
+C_THRUST_SATURATED = 13
+C_TILT_SATURATED = 14
+C_MIN_BODY_Z = 15  # smallest R[2, 2] seen: the cosine of the largest tilt
+C_ATTITUDE_TICKS = 16
+C_QP_FALLBACK = 17  # the QP's certificate failed and its exact path gave the command
+N_COUNTERS = 18
+
+#: How a run ended.
+OK = 0
+NONFINITE = 1
+INTERRUPTED = 2  # Ctrl-C (or SIGTERM) between two chunks: the samples so far are kept
