@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .ecbf import ACCELERATION, ESTIMATE, ecbf_row
+from .ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from .eso import eso_update
 from .fto import fto_rate, synchronization_error
 from .nominal import nominal_command
@@ -194,10 +194,8 @@ def follower_step(
         for j in range(n):
             if j == i:
                 continue
-            dist2 = 0.0
-            for k in range(3):
-                dist2 += p.metric[k] * (x_bus[i, k] - x_bus[j, k]) ** 2
-            if dist2 > p.sensing_radius * p.sensing_radius:
+            # ||Lambda^-1 x_ij||^2: the barrier (48) with D_s = 0.
+            if barrier(x_bus[i], x_bus[j], p.metric, 0.0) > p.sensing_radius * p.sensing_radius:
                 continue
             share = p.alpha[i] / (p.alpha[i] + p.alpha[j])
             ecbf_row(
