@@ -103,6 +103,19 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
             ),
         ),
         (f"max input violation ({m['input_form']})", _fmt(m["max_input_violation"], "m/s^2")),
+    ]
+    for kind in ("wall", "obstacle"):
+        if m.get(f"min_{kind}_margin_m") is not None:
+            rows.append(
+                (
+                    f"min {kind} margin",
+                    _fmt(m[f"min_{kind}_margin_m"], "m")
+                    + f" (follower {m[f'min_{kind}_margin_follower']}, {kind} "
+                    + f"{m[f'min_{kind}_margin_{kind}']}, "
+                    + f"t = {m[f'min_{kind}_margin_time_s']:.2f} s)",
+                )
+            )
+    rows += [
         ("containment error, final", _fmt(m["containment_error_final_m"], "m")),
         ("containment error, RMS last 10 %", _fmt(m["containment_error_rms_tail_m"], "m")),
         (

@@ -20,7 +20,13 @@ C_TILT_SATURATED = 14
 C_MIN_BODY_Z = 15  # smallest R[2, 2] seen: the cosine of the largest tilt
 C_ATTITUDE_TICKS = 16
 C_QP_FALLBACK = 17  # the QP's certificate failed and its exact path gave the command
-N_COUNTERS = 18
+C_MIN_WALL = 18  # smallest clearance to a wall (m), when, and who (follower * K + barrier)
+C_MIN_WALL_T = 19
+C_MIN_WALL_WHO = 20
+C_MIN_OBSTACLE = 21  # the same for obstacles
+C_MIN_OBSTACLE_T = 22
+C_MIN_OBSTACLE_WHO = 23
+N_COUNTERS = 24
 
 #: How a run ended.
 OK = 0

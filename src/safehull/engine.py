@@ -20,6 +20,7 @@ import numba as nb
 import numpy as np
 
 from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
+from .control.barriers import SEGMENT, static_margin
 from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES, barrier
 from .control.eso import eso_discretization
 from .control.follower import (
@@ -42,6 +43,12 @@ from .counters import (  # noqa: F401 - re-exported: the loop's counters and end
     C_MIN_MARGIN,
     C_MIN_MARGIN_PAIR,
     C_MIN_MARGIN_T,
+    C_MIN_OBSTACLE,
+    C_MIN_OBSTACLE_T,
+    C_MIN_OBSTACLE_WHO,
+    C_MIN_WALL,
+    C_MIN_WALL_T,
+    C_MIN_WALL_WHO,
     C_NONFINITE_T,
     C_QP_FAILED,
     C_QP_FALLBACK,
@@ -122,6 +129,8 @@ class SimLog(NamedTuple):
     infeasible: np.ndarray  # (T, N) bool
     R: np.ndarray  # (T, N, 3, 3)
     thrust: np.ndarray  # (T, N)
+    wall_margin: np.ndarray  # (T, N) each follower's clearance to its nearest wall, m
+    obstacle_margin: np.ndarray  # (T, N) ... to its nearest obstacle, m (inf: none)
 
 
 class Disturbance(NamedTuple):
@@ -191,9 +200,40 @@ def control_period(t, params, leaders, state, scratch, attitude, vehicle, yaw):
     return finite
 
 
+@nb.njit(cache=True)
+def barrier_metrics(k, t, barriers, state, log, logged, log_every, scratch):
+    """Clearances of plant step k to walls and obstacles (control.barriers): the smallest
+    of each kind with when and who in the counters, each follower's nearest in the log.
+
+    Not inlined: in the loop of a run without barriers its code would cost ~20 % of the
+    loop's time (measured) even though it never runs.
+    """
+    c = state.counters
+    point, point_velocity = scratch.vec[8], scratch.vec[9]
+    for i in range(state.x.shape[0]):
+        nearest_wall = nearest_obstacle = np.inf
+        for b in range(barriers.shape[0]):
+            margin = static_margin(barriers[b], state.x[i], point, point_velocity)
+            wall = int(barriers[b, 0]) <= SEGMENT
+            slot = C_MIN_WALL if wall else C_MIN_OBSTACLE
+            if margin < c[slot]:
+                c[slot] = margin
+                c[slot + 1] = t
+                c[slot + 2] = i * barriers.shape[0] + b
+            if wall:
+                nearest_wall = min(nearest_wall, margin)
+            else:
+                nearest_obstacle = min(nearest_obstacle, margin)
+        if logged:
+            log.wall_margin[k // log_every, i] = nearest_wall
+            log.obstacle_margin[k // log_every, i] = nearest_obstacle
+
+
 @nb.njit(cache=True, inline="always")
-def step_metrics(k, t, params, state, log, log_every, pair_i, pair_j):
-    """Safety margins and collisions of plant step k (every step), and the log sample."""
+def step_metrics(k, t, params, state, log, log_every, pair_i, pair_j, scratch):
+    """Safety margins and collisions of plant step k (every step), and the log sample;
+    with walls or obstacles also :func:`barrier_metrics`. ``scratch`` is the
+    FollowerScratch (two of its vectors are free between control periods)."""
     n = state.x.shape[0]
     c = state.counters
     collided = False
@@ -216,6 +256,8 @@ def step_metrics(k, t, params, state, log, log_every, pair_i, pair_j):
         c[C_COLLISION_STEPS] += 1
         if c[C_FIRST_COLLISION_T] < 0.0:
             c[C_FIRST_COLLISION_T] = t
+    if params.barriers.shape[0] > 0:
+        barrier_metrics(k, t, params.barriers, state, log, logged, log_every, scratch)
     if logged:
         s = k // log_every
         log.t[s] = t
@@ -274,7 +316,7 @@ def peer_step(
     if k % control_every == 0:
         if not control_period(t, params, leaders, state, scratch, True, vehicle, yaw):
             return False
-    step_metrics(k, t, params, state, log, log_every, pair_i, pair_j)
+    step_metrics(k, t, params, state, log, log_every, pair_i, pair_j, scratch)
     thrust_commands(vehicle, state)
     return True
 
@@ -335,7 +377,7 @@ def run_steps(
                 t, params, leaders, state, scratch, plant != TRANSLATIONAL, vehicle, yaw
             ):
                 return NONFINITE, k
-        step_metrics(k, t, params, state, log, log_every, pair_i, pair_j)
+        step_metrics(k, t, params, state, log, log_every, pair_i, pair_j, scratch)
 
         if k >= steps:
             break
@@ -448,6 +490,7 @@ def controller_params(scenario) -> ControllerParams:
         eso_settle_time=float(scenario.eso_settle_time),
         sensing_radius=float(sc.sensing_radius_m) if sc.sensing_radius_m else np.inf,
         dt=float(scenario.control_dt),
+        barriers=np.ascontiguousarray(scenario.barriers),
     )
 
 
@@ -469,6 +512,8 @@ def initial_state(scenario) -> SimState:
     counters[C_FIRST_COLLISION_T] = -1.0
     counters[C_NONFINITE_T] = -1.0
     counters[C_MIN_BODY_Z] = 1.0
+    counters[C_MIN_WALL] = counters[C_MIN_OBSTACLE] = np.inf
+    counters[C_MIN_WALL_WHO] = counters[C_MIN_OBSTACLE_WHO] = -1.0
     vp = scenario.vehicle
     yaw = scenario.yaw
     R = np.tile(
@@ -529,6 +574,8 @@ def empty_log(n_samples: int, n: int, n_pairs: int) -> SimLog:
         infeasible=np.zeros((n_samples, n), dtype=np.bool_),
         R=np.zeros((n_samples, n, 3, 3)),
         thrust=np.zeros((n_samples, n)),
+        wall_margin=np.full((n_samples, n), np.inf),
+        obstacle_margin=np.full((n_samples, n), np.inf),
     )
 
 
@@ -564,7 +611,7 @@ def _setup(scenario) -> _Setup:
     return _Setup(
         controller_params(scenario), initial_state(scenario),
         empty_log(scenario.steps // scenario.log_every + 1, n, len(pairs)),
-        make_scratch(n - 1), leader_table(scenario.maneuver), pairs,
+        make_scratch(n - 1 + len(scenario.barriers)), leader_table(scenario.maneuver), pairs,
         np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1]),
     )  # fmt: skip
 

@@ -91,6 +91,19 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
         i, j = run.pairs[int(c[counters.C_MIN_MARGIN_PAIR])]
         out["min_safety_margin_pair"] = [int(i) + 1, int(j) + 1]
         out["min_safety_margin_time_s"] = float(c[counters.C_MIN_MARGIN_T])
+    # Walls and obstacles (control.barriers): the smallest clearance, when and who.
+    k_barriers = len(scenario.barriers)
+    for kind, slot, offset in (
+        ("wall", counters.C_MIN_WALL, 0),
+        ("obstacle", counters.C_MIN_OBSTACLE, len(cfg.safety.walls)),
+    ):
+        value = _finite(c[slot])
+        out[f"min_{kind}_margin_m"] = value
+        if value is not None and c[slot + 2] >= 0:
+            who = int(c[slot + 2])
+            out[f"min_{kind}_margin_follower"] = who // k_barriers + 1
+            out[f"min_{kind}_margin_{kind}"] = who % k_barriers - offset + 1
+            out[f"min_{kind}_margin_time_s"] = float(c[slot + 1])
     out["collision_steps"] = int(c[counters.C_COLLISION_STEPS])
     out["first_collision_time_s"] = (
         float(c[counters.C_FIRST_COLLISION_T]) if c[counters.C_FIRST_COLLISION_T] >= 0 else None

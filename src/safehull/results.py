@@ -44,6 +44,8 @@ UNITS = {
     "qp_modified": "1",
     "qp_infeasible": "1",
     "attitude": "1 (rotation matrix, body to world)",
+    "wall_margin": "m",
+    "obstacle_margin": "m",
     "thrust": "N",
 }
 
@@ -66,6 +68,8 @@ DESCRIPTIONS = {
     "qp_modified": "the filter changed u_bar_i at this sample (T, N)",
     "qp_infeasible": "the QP was infeasible at this sample (T, N)",
     "attitude": "rigid body: attitude R_i (T, N, 3, 3)",
+    "wall_margin": "clearance of each follower's ellipsoid to its nearest wall (T, N)",
+    "obstacle_margin": "clearance of each follower's ellipsoid to its nearest obstacle (T, N)",
     "thrust": "rigid body: collective thrust command f_i (T, N)",
 }
 
@@ -271,7 +275,9 @@ _AXES = {
         ("T", "N", 3),
     ),  # fmt: skip
     **dict.fromkeys(("leader_p", "leader_q"), ("T", "M", 3)),
-    **dict.fromkeys(("qp_modified", "qp_infeasible", "thrust"), ("T", "N")),
+    **dict.fromkeys(
+        ("qp_modified", "qp_infeasible", "thrust", "wall_margin", "obstacle_margin"), ("T", "N")
+    ),
     "margin": ("T", "P"),
     "pairs": ("P", 2),
     "attitude": ("T", "N", 3, 3),
@@ -395,6 +401,9 @@ def simulate(
     if scenario.vehicle is not None:
         arrays["attitude"] = log.R
         arrays["thrust"] = log.thrust
+    if len(scenario.barriers):
+        arrays["wall_margin"] = log.wall_margin
+        arrays["obstacle_margin"] = log.obstacle_margin
     metrics = compute_metrics(scenario, run, arrays)
     cfg = scenario.config
     params = {
@@ -408,5 +417,7 @@ def simulate(
         "gravity": cfg.team.gravity,
         "ecbf_gains": scenario.ecbf_gains.tolist(),
         "plant": scenario.config.plant,
+        "walls": [w.model_dump(exclude_none=True) for w in cfg.safety.walls],
+        "obstacles": [o.model_dump() for o in cfg.safety.obstacles],
     }
     return Result(scenario.name, scenario.text, arrays, metrics, params)

@@ -13,7 +13,7 @@ import json
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -23,6 +23,7 @@ from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ._textio import shorten
+from .control.barriers import STATIC_WIDTH, static_barrier_table, static_h_hdot
 from .control.ecbf import downwash_metric, pole_placement_gains
 from .control.eso import eso_error_bound, eso_settling_time
 from .graph import ContainmentGraph, GraphError, containment_graph, fixed_time_bound
@@ -239,8 +240,28 @@ class NominalConfig(_Model):
     nu2: Positive = 1.0
 
 
+class WallConfig(_Model):
+    """A wall: the half-space ``normal . x <= offset_m`` (the followers stay on that side),
+    or a vertical wall segment from ``start`` to ``end`` (x, y in m) of half thickness
+    ``thickness_m`` / 2, with round ends (a capsule; it can be passed around)."""
+
+    normal: Vec3 | None = None
+    offset_m: float | None = None
+    start: Annotated[list[float], Len(2, 2)] | None = None
+    end: Annotated[list[float], Len(2, 2)] | None = None
+    thickness_m: NonNegative = 0.0
+
+
+class ObstacleConfig(_Model):
+    """A static obstacle: a sphere, or a vertical cylinder through ``center`` (z ignored)."""
+
+    kind: Literal["sphere", "cylinder"]
+    center: Vec3
+    radius_m: Positive
+
+
 class SafetyConfig(_Model):
-    """ECBF-QP safety filter (48)-(62)."""
+    """ECBF-QP safety filter (48)-(62), with walls and obstacles (control.barriers)."""
 
     enabled: bool = True
     safe_distance_m: Positive = 2.0
@@ -253,6 +274,8 @@ class SafetyConfig(_Model):
     disturbance_margin: Literal["worst_case", "estimate"] = "worst_case"
     disturbance_bound: NonNegative | None = None
     sensing_radius_m: Positive | None = None
+    walls: list[WallConfig] = Field(default_factory=list)
+    obstacles: list[ObstacleConfig] = Field(default_factory=list)
 
 
 class VehicleConfig(_Model):
@@ -344,8 +367,9 @@ class Scenario:
     fto_bound : fixed-time bound T_2 (34), corrected, per axis, s
     leader_accel_max : max ||r_j||_inf on a 1 ms grid, m/s^2
     steps, control_every, log_every : int
-    unsafe_start : the pairs that start outside Lemma 2.5's invariant set, accepted with
-        ``allow_unsafe_start`` (empty otherwise: such a start is refused)
+    unsafe_start : the pairs (and barriers) that start outside Lemma 2.5's invariant set,
+        accepted with ``allow_unsafe_start`` (empty otherwise: such a start is refused)
+    barriers : (K, STATIC_WIDTH) walls then obstacles (control.barriers)
     """
 
     config: ScenarioConfig
@@ -375,6 +399,7 @@ class Scenario:
     vehicle: VehicleParams | None = None
     attitude_every: int = 1
     unsafe_start: tuple[str, ...] = ()
+    barriers: np.ndarray = field(default_factory=lambda: np.zeros((0, STATIC_WIDTH)))
 
     @property
     def name(self) -> str:
@@ -610,11 +635,12 @@ def build_scenario(
     sc = cfg.safety
     metric = downwash_metric(sc.downwash_scale)
     gains = pole_placement_gains(sc.poles)
+    barriers = _barriers(sc, metric, problems)
     unsafe_start: list[tuple[str, str]] = []
     if sc.enabled and positions_ok:
-        unsafe_start = _unsafe_start(
-            positions, velocities, metric, sc.safe_distance_m, float(-min(sc.poles))
-        )
+        pole = float(-min(sc.poles))
+        unsafe_start = _unsafe_start(positions, velocities, metric, sc.safe_distance_m, pole)
+        unsafe_start += _barrier_start(barriers, positions, velocities, pole, len(sc.walls))
         if not allow_unsafe_start:
             problems.extend(unsafe_start)
     if sc.enabled:
@@ -717,6 +743,7 @@ def build_scenario(
         vehicle=vehicle,
         attitude_every=attitude_every,
         unsafe_start=tuple(reason for _, reason in unsafe_start),
+        barriers=barriers,
     )
 
 
@@ -843,6 +870,57 @@ def _unsafe_start(positions, velocities, metric, safe_distance, pole) -> list[tu
                 f"{hdot[k] + pole * h[k]:.3g} m^2/s < 0; start slower or farther apart"
             )
         out.append(("team.initial_velocity" if h[k] >= 0.0 else "team.initial_position", reason))
+    return out
+
+
+def _barriers(sc: SafetyConfig, metric, problems) -> np.ndarray:
+    """The walls and obstacles as the controller's static table, checked."""
+    walls = []
+    for k, wall in enumerate(sc.walls):
+        key = f"safety.walls[{k}]"
+        half_space = wall.normal is not None or wall.offset_m is not None
+        segment = wall.start is not None or wall.end is not None
+        if half_space == segment:
+            problems.append((key, "give either normal and offset_m, or start and end"))
+        elif half_space:
+            if wall.normal is None or wall.offset_m is None:
+                problems.append((key, "a half-space needs both normal and offset_m"))
+            elif not np.linalg.norm(wall.normal) > 0.0:
+                problems.append((f"{key}.normal", "must not be zero"))
+            else:
+                walls.append(("half_space", wall.normal, wall.offset_m))
+        elif wall.start is None or wall.end is None:
+            problems.append((key, "a wall segment needs both start and end"))
+        elif np.allclose(wall.start, wall.end):
+            problems.append((f"{key}.end", "must differ from start"))
+        else:
+            walls.append(("segment", wall.start, wall.end, 0.5 * wall.thickness_m))
+    obstacles = [(o.kind, o.center, o.radius_m) for o in sc.obstacles]
+    return static_barrier_table(walls, obstacles, sc.safe_distance_m, metric)
+
+
+def _barrier_start(barriers, positions, velocities, pole, n_walls) -> list[tuple[str, str]]:
+    """Followers that start inside a wall or an obstacle, or closing on one too fast for
+    the ECBF (Lemma 2.5: h(0) >= 0 and h_dot(0) + p h(0) >= 0, as for pairs)."""
+    out = []
+    point, point_velocity = np.zeros(3), np.zeros(3)
+    for i in range(positions.shape[0]):
+        for b in range(barriers.shape[0]):
+            h, hdot = static_h_hdot(barriers[b], positions[i], velocities[i], point, point_velocity)
+            if h >= 0.0 and hdot + pole * h >= 0.0:
+                continue
+            what = f"wall {b + 1}" if b < n_walls else f"obstacle {b - n_walls + 1}"
+            if h < 0.0:
+                reason = f"follower {i + 1} starts inside {what} (h(0) = {h:.3g})"
+            else:
+                reason = (
+                    f"follower {i + 1} starts closing on {what} too fast for the ECBF "
+                    f"(Lemma 2.5): h_dot(0) + {pole:g} h(0) = {hdot + pole * h:.3g} < 0"
+                )
+            key = "team.initial_position" if h < 0.0 else "team.initial_velocity"
+            out.append((key, reason))
+            if len(out) > 100:  # bounded: the message shows at most a few dozen anyway
+                return out
     return out
 
 

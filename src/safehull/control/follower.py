@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from .barriers import static_row
 from .ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from .eso import eso_update
 from .fto import fto_rate, synchronization_error
@@ -51,6 +52,7 @@ class ControllerParams(NamedTuple):
     eso_error_bound: zeta_1; eso_settle_time: T_1.
     sensing_radius: followers farther than this (in ||Lambda^-1 x_ij||) get no row.
     dt: control period, s.
+    barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
     """
 
     adjacency_ff: np.ndarray
@@ -80,12 +82,13 @@ class ControllerParams(NamedTuple):
     eso_settle_time: float
     sensing_radius: float
     dt: float
+    barriers: np.ndarray
 
 
 class FollowerScratch(NamedTuple):
     """Preallocated work arrays of one follower step (reused every period)."""
 
-    vec: np.ndarray  # (8, 3): e, rate, delta_hat, y0, y, lo, hi, w
+    vec: np.ndarray  # (10, 3): e, rate, delta_hat, y0, y, lo, hi, w, barrier point, its rate
     rows: np.ndarray  # (max_rows, 4): ECBF rows [normal, rhs]
     normals: np.ndarray  # (max_rows, 3)
     rhs: np.ndarray  # (max_rows,)
@@ -94,16 +97,38 @@ class FollowerScratch(NamedTuple):
 
 
 def make_scratch(max_rows: int) -> FollowerScratch:
-    """Scratch for a follower with at most ``max_rows`` sensed neighbours."""
+    """Scratch for a follower with at most ``max_rows`` safety rows (sensed neighbours,
+    walls and obstacles)."""
     rows = max(1, max_rows)
     return FollowerScratch(
-        vec=np.zeros((8, 3)),
+        vec=np.zeros((10, 3)),
         rows=np.zeros((rows, 4)),
         normals=np.zeros((rows, 3)),
         rhs=np.zeros(rows),
         zeros=np.zeros(3),
         qp=make_workspace(rows),
     )
+
+
+@nb.njit(cache=True)
+def static_rows(i, params, x_bus, v_bus, term, own_hat, shift, scratch, m):
+    """Follower i's rows for the walls and obstacles, appended after row m; returns the
+    new row count. Not inlined: a run without barriers would pay for its code (~20 %)."""
+    p = params
+    point, point_velocity = scratch.vec[8], scratch.vec[9]
+    for b in range(p.barriers.shape[0]):
+        static_row(
+            p.barriers[b], x_bus[i], v_bus[i], p.drag[i], p.gain_h, p.gain_hdot, term,
+            own_hat, scratch.zeros, point, point_velocity, scratch.rows[m],
+        )  # fmt: skip
+        # The row is on a = u + g_bar; the literal form's variable is u.
+        lift = 0.0
+        for k in range(3):
+            scratch.normals[m, k] = scratch.rows[m, k]
+            lift += scratch.rows[m, k] * p.gravity[k]
+        scratch.rhs[m] = scratch.rows[m, 3] - (0.0 if shift else lift)
+        m += 1
+    return m
 
 
 @nb.njit(cache=True, inline="always")
@@ -218,6 +243,8 @@ def follower_step(
                 scratch.normals[m, k] = scratch.rows[m, k]
             scratch.rhs[m] = scratch.rows[m, 3]
             m += 1
+        if p.barriers.shape[0] > 0:
+            m = static_rows(i, p, x_bus, v_bus, term, own_hat, shift, scratch, m)
         for k in range(3):
             offset = p.gravity[k] if shift else 0.0
             y0[k] = u_nominal_out[k] + offset
