@@ -135,3 +135,30 @@ def test_a_start_inside_a_barrier_is_refused():
         )
     with pytest.raises(safehull.ScenarioError, match="either normal"):
         safehull.load_scenario("paper-ecbf", {"safety.walls": [{"thickness_m": 1.0}]})
+
+
+def test_corridor_walls_scenario_is_safe_and_leaves_no_room_to_bulge():
+    result = safehull.simulate(safehull.load_scenario("corridor-walls"))
+    m = result.metrics
+    for key in ("min_safety_margin_m", "min_wall_margin_m", "min_obstacle_margin_m"):
+        assert m[key] >= 0.0, key
+    assert m["collision_steps"] == 0 and m["max_input_violation"] == 0.0
+    assert "qp_infeasible_steps" in m
+    t, x = result["t"], result["x"]
+    corridor = (t >= 42.0) & (t <= 58.0)
+    # Case 2 swings from 2.2 m to 5.3 m in x here; the walls (x = 2.2 and 5.8, each
+    # follower 1 m wide) leave 3.2 m to 4.8 m.
+    assert x[corridor, :, 0].min() >= 3.2 and x[corridor, :, 0].max() <= 4.8
+    free = safehull.simulate(safehull.load_scenario("paper-ecbf-smooth"))
+    bulge = free["x"][(free["t"] >= 42.0) & (free["t"] <= 58.0), :, 0]
+    assert bulge.min() < 3.0 or bulge.max() > 5.0  # without walls it does bulge
+
+
+def test_obstacle_field_is_safe_and_every_obstacle_matters():
+    m = safehull.simulate(safehull.load_scenario("obstacle-field")).metrics
+    assert m["min_obstacle_margin_m"] >= 0.0 and m["min_safety_margin_m"] >= 0.0
+    assert m["collision_steps"] == 0 and m["max_input_violation"] == 0.0
+    assert m["containment_error_final_max_m"] < 5e-3
+    scenario = safehull.load_scenario("obstacle-field", {"safety.enabled": False})
+    assert scenario.n_followers >= 6
+    assert safehull.simulate(scenario).metrics["min_obstacle_margin_m"] < 0.0

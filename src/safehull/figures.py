@@ -64,12 +64,37 @@ def _snapshot_indices(t: np.ndarray, count: int = 7) -> np.ndarray:
     return np.unique(np.searchsorted(t, np.linspace(t[0], t[-1], count)).clip(0, len(t) - 1))
 
 
+def draw_barriers(ax, params: dict) -> None:
+    """Walls (segments as thick lines, half-spaces as lines where they cut the x-y plane)
+    and obstacles (circles: cylinders, spheres at their largest) in an x-y plot."""
+    from matplotlib.patches import Circle
+
+    for k, wall in enumerate(params.get("walls", [])):
+        label = "walls" if k == 0 else None
+        if "start" in wall:
+            xs, ys = zip(wall["start"], wall["end"], strict=True)
+            width = max(2.0, 72.0 * wall.get("thickness_m", 0.0) / 2.0)
+            ax.plot(xs, ys, color="0.15", lw=width, solid_capstyle="round", label=label)
+        else:
+            n, c = np.asarray(wall["normal"], float), float(wall["offset_m"])
+            if abs(n[0]) + abs(n[1]) > 1e-9:  # n . x = c in the plane z = 0 of the plot
+                point = n[:2] * c / (n[:2] @ n[:2])
+                ax.axline(point, point + np.array([-n[1], n[0]]), color="0.15", lw=2.0,
+                          label=label)  # fmt: skip
+    for k, obstacle in enumerate(params.get("obstacles", [])):
+        circle = Circle(obstacle["center"][:2], obstacle["radius_m"], color="0.35", alpha=0.6,
+                        label="obstacles" if k == 0 else None)  # fmt: skip
+        ax.add_patch(circle)
+
+
 def plot_trajectories(result: Result, ax=None, label_suffix: str = "", style: str = "-"):
-    """Fig. 2: x-y trajectories of followers and leaders with formation snapshots."""
+    """Fig. 2: x-y trajectories of followers and leaders with formation snapshots, walls
+    and obstacles."""
     t, x, p = result["t"], result["x"], result["leader_p"]
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(7, 7))
+        draw_barriers(ax, result.params)
     for j in range(p.shape[1]):
         ax.plot(
             p[:, j, 0],
