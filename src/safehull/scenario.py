@@ -274,8 +274,10 @@ class SafetyConfig(_Model):
     disturbance_margin: Literal["worst_case", "estimate"] = "worst_case"
     disturbance_bound: NonNegative | None = None
     sensing_radius_m: Positive | None = None
-    walls: list[WallConfig] = Field(default_factory=list)
-    obstacles: list[ObstacleConfig] = Field(default_factory=list)
+    # Every barrier is a row of every follower's QP: bounded so that the exact path of an
+    # infeasible QP (enumeration, polynomial in the rows near the box) stays cheap.
+    walls: Annotated[list[WallConfig], Len(0, 128)] = Field(default_factory=list)
+    obstacles: Annotated[list[ObstacleConfig], Len(0, 128)] = Field(default_factory=list)
 
 
 class VehicleConfig(_Model):
