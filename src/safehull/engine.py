@@ -21,8 +21,7 @@ import numpy as np
 
 from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
 from .control.barriers import SEGMENT, static_margin
-from .control.ecbf import ACCELERATION, INPUT_FORMS, MARGIN_MODES, barrier
-from .control.eso import eso_discretization
+from .control.ecbf import ACCELERATION, barrier
 from .control.follower import (
     FAILED,
     RELAXED,
@@ -30,7 +29,6 @@ from .control.follower import (
     follower_step,
     make_scratch,
 )
-from .control.fto import FTO_MODES
 from .counters import (  # noqa: F401 - re-exported: the loop's counters and end codes
     C_ATTITUDE_TICKS,
     C_COLLISION_STEPS,
@@ -456,44 +454,6 @@ def run_steps(
     return OK, k_end
 
 
-def controller_params(scenario) -> ControllerParams:
-    """The team's :class:`ControllerParams` from a scenario."""
-    cfg = scenario.config
-    graph = scenario.graph
-    phi, gamma = eso_discretization(scenario.eso_bandwidth, scenario.control_dt)
-    oc, sc = cfg.observers, cfg.safety
-    return ControllerParams(
-        adjacency_ff=np.ascontiguousarray(graph.follower_adjacency),
-        adjacency_fl=np.ascontiguousarray(graph.leader_adjacency),
-        degree=graph.adjacency[: graph.n_followers].sum(axis=1),
-        drag=np.ascontiguousarray(scenario.drag),
-        gravity=np.array([0.0, 0.0, -cfg.team.gravity]),
-        eso_phi=phi,
-        eso_gamma=gamma,
-        fto_k1=float(oc.fto_k1),
-        fto_k2=float(oc.fto_k2),
-        fto_exponent=float(oc.fto_exponent),
-        fto_mode=FTO_MODES[oc.fto_mode],
-        fto_boundary=float(oc.fto_boundary),
-        k3=float(cfg.nominal.k3),
-        k4=float(cfg.nominal.k4),
-        safety_enabled=bool(sc.enabled),
-        safe_distance=float(sc.safe_distance_m),
-        metric=scenario.metric.copy(),
-        gain_h=float(scenario.ecbf_gains[0]),
-        gain_hdot=float(scenario.ecbf_gains[1]),
-        alpha=scenario.alpha.astype(float).copy(),
-        input_form=INPUT_FORMS[sc.input_form],
-        margin_mode=MARGIN_MODES[sc.disturbance_margin],
-        disturbance_bound=float(scenario.disturbance_bound),
-        eso_error_bound=float(scenario.eso_error_bound),
-        eso_settle_time=float(scenario.eso_settle_time),
-        sensing_radius=float(sc.sensing_radius_m) if sc.sensing_radius_m else np.inf,
-        dt=float(scenario.control_dt),
-        barriers=np.ascontiguousarray(scenario.barriers),
-    )
-
-
 def initial_state(scenario) -> SimState:
     """State at t = 0. The ESO starts at the measurement: x_hat(0) = x(0), v_hat(0) = v(0),
     Delta_hat(0) = 0 (DESIGN erratum 15; from v_hat(0) = 0 a moving start breaks zeta_1
@@ -526,10 +486,10 @@ def initial_state(scenario) -> SimState:
     thrust = np.zeros(n)
     if vp is not None:
         # Airborne vehicles start in hover, grounded ones at idle.
-        hover = hover_rotor_speed(vp, scenario.config.team.gravity)
+        hover = hover_rotor_speed(vp, scenario.gravity)
         grounded = scenario.initial_position[:, 2] <= 0.0
         rotors[:] = np.where(grounded, vp.rotor_speed_min, hover)[:, None]
-        thrust[:] = np.where(grounded, vp.thrust_min, vp.mass * scenario.config.team.gravity)
+        thrust[:] = np.where(grounded, vp.thrust_min, vp.mass * scenario.gravity)
     return SimState(
         x=scenario.initial_position.copy(),
         v=scenario.initial_velocity.copy(),
@@ -609,7 +569,7 @@ def _setup(scenario) -> _Setup:
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
     pairs = pairs.reshape(-1, 2)
     return _Setup(
-        controller_params(scenario), initial_state(scenario),
+        scenario.controller, initial_state(scenario),
         empty_log(scenario.steps // scenario.log_every + 1, n, len(pairs)),
         make_scratch(n - 1 + len(scenario.barriers)), leader_table(scenario.maneuver), pairs,
         np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1]),
@@ -639,12 +599,12 @@ def run_engine(
     """
     from ._numba_cache import has_cached_engine
 
-    if scenario.config.plant == "rotorpy":
+    if scenario.plant == "rotorpy":
         return run_peer(scenario, progress=progress, on_compile=on_compile)
     steps = scenario.steps
     ce, le = scenario.control_every, scenario.log_every
-    dt = scenario.config.time.dt_s
-    integrator = RK4 if scenario.config.time.integrator == "rk4" else EULER
+    dt = scenario.dt
+    integrator = RK4 if scenario.integrator == "rk4" else EULER
     d = scenario.disturbance
     dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan)
     osc = make_oscillator(d, 0.5 * dt)
@@ -670,9 +630,8 @@ def run_engine(
             1.0,
             1.0,
         )
-    vc = scenario.config.vehicle
     plant = (RIGID_BODY if rigid else TRANSLATIONAL, vp, scenario.attitude_every, scenario.yaw,
-             bool(vc.ground) if rigid else False, make_rigid_scratch())  # fmt: skip
+             scenario.ground, make_rigid_scratch())  # fmt: skip
     loop_args = (steps, dt, ce, le, integrator, params, dist, osc, leaders, state, log, scratch,
                  pair_i, pair_j, *plant)  # fmt: skip
     run_steps(0, 0, *loop_args)
@@ -719,9 +678,8 @@ def run_peer(
     """
     from ._numba_cache import has_cached_engine
     from .plant.rotorpy_plant import RotorPyFleet, rotorpy_parameter_set, rotorpy_wind
-    from .scenario import RotorPyConfig
 
-    rc = scenario.config.rotorpy or RotorPyConfig()
+    rc = scenario.rotorpy
     n = scenario.n_followers
     steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
     params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
@@ -763,7 +721,7 @@ class _PeerStop(Exception):  # noqa: N818 - a control-flow signal, not an error
 def _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress):
     """The lock-step loop of :func:`run_peer`; raises _PeerStop unless every step ran."""
     steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
-    dt = scenario.config.time.dt_s
+    dt = scenario.dt
     vp, yaw = scenario.vehicle, scenario.yaw
     c = state.counters
     report = max(1, steps // 50)

@@ -14,6 +14,7 @@ import math
 import re
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -24,8 +25,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ._textio import shorten
 from .control.barriers import STATIC_WIDTH, static_barrier_table, static_h_hdot
-from .control.ecbf import downwash_metric, pole_placement_gains
-from .control.eso import eso_error_bound, eso_settling_time
+from .control.ecbf import INPUT_FORMS, MARGIN_MODES, downwash_metric, pole_placement_gains
+from .control.eso import eso_discretization, eso_error_bound, eso_settling_time
+from .control.follower import ControllerParams
+from .control.fto import FTO_MODES
 from .graph import ContainmentGraph, GraphError, containment_graph, fixed_time_bound
 from .leaders import (
     LeaderManeuver,
@@ -421,9 +424,83 @@ class Scenario:
     def n_followers(self) -> int:
         return self.config.team.n_followers
 
+    @cached_property
+    def controller(self) -> ControllerParams:
+        """The team's controller design (gains, graph weights, discretized ESO, ...),
+        derived once."""
+        return controller_params(self)
+
+    @property
+    def gravity(self) -> float:
+        return float(self.config.team.gravity)
+
+    @property
+    def dt(self) -> float:
+        """Plant step, s."""
+        return float(self.config.time.dt_s)
+
+    @property
+    def integrator(self) -> str:
+        return self.config.time.integrator
+
+    @property
+    def plant(self) -> str:
+        return self.config.plant
+
+    @property
+    def ground(self) -> bool:
+        """Ground contact at z = 0 (rigid body)."""
+        vc = self.config.vehicle
+        return bool(vc.ground) if self.config.plant == "rigid_body" and vc is not None else False
+
+    @property
+    def rotorpy(self) -> RotorPyConfig:
+        """RotorPy's settings (defaults when the file has none)."""
+        return self.config.rotorpy or RotorPyConfig()
+
     @property
     def control_dt(self) -> float:
         return self.config.time.dt_s * self.control_every
+
+
+def controller_params(scenario: Scenario) -> ControllerParams:
+    """The team's :class:`ControllerParams`, derived once per scenario (see
+    :attr:`Scenario.controller`): the simulator reads the design from here, not from the
+    file's configuration."""
+    cfg = scenario.config
+    graph = scenario.graph
+    phi, gamma = eso_discretization(scenario.eso_bandwidth, scenario.control_dt)
+    oc, sc = cfg.observers, cfg.safety
+    return ControllerParams(
+        adjacency_ff=np.ascontiguousarray(graph.follower_adjacency),
+        adjacency_fl=np.ascontiguousarray(graph.leader_adjacency),
+        degree=graph.adjacency[: graph.n_followers].sum(axis=1),
+        drag=np.ascontiguousarray(scenario.drag),
+        gravity=np.array([0.0, 0.0, -cfg.team.gravity]),
+        eso_phi=phi,
+        eso_gamma=gamma,
+        fto_k1=float(oc.fto_k1),
+        fto_k2=float(oc.fto_k2),
+        fto_exponent=float(oc.fto_exponent),
+        fto_mode=FTO_MODES[oc.fto_mode],
+        fto_boundary=float(oc.fto_boundary),
+        k3=float(cfg.nominal.k3),
+        k4=float(cfg.nominal.k4),
+        safety_enabled=bool(sc.enabled),
+        safe_distance=float(sc.safe_distance_m),
+        metric=scenario.metric.copy(),
+        gain_h=float(scenario.ecbf_gains[0]),
+        gain_hdot=float(scenario.ecbf_gains[1]),
+        alpha=scenario.alpha.astype(float).copy(),
+        input_form=INPUT_FORMS[sc.input_form],
+        margin_mode=MARGIN_MODES[sc.disturbance_margin],
+        disturbance_bound=float(scenario.disturbance_bound),
+        eso_error_bound=float(scenario.eso_error_bound),
+        eso_settle_time=float(scenario.eso_settle_time),
+        sensing_radius=float(sc.sensing_radius_m) if sc.sensing_radius_m else np.inf,
+        dt=float(scenario.control_dt),
+        barriers=np.ascontiguousarray(scenario.barriers),
+    )
 
 
 def _format_loc(loc: tuple) -> str:
