@@ -41,7 +41,13 @@ from .config import (  # noqa: F401 - re-exported: the file format and its error
     _range_problems,
 )
 from .control.barriers import STATIC_WIDTH, static_barrier_table, static_h_hdot
-from .control.ecbf import INPUT_FORMS, MARGIN_MODES, downwash_metric, pole_placement_gains
+from .control.ecbf import (
+    INPUT_FORMS,
+    MARGIN_MODES,
+    downwash_metric,
+    pair_barriers,
+    pole_placement_gains,
+)
 from .control.eso import eso_discretization, eso_error_bound, eso_settling_time
 from .control.follower import ControllerParams
 from .control.fto import FTO_MODES
@@ -610,10 +616,9 @@ def _unsafe_start(positions, velocities, metric, safe_distance, pole) -> list[tu
     pairs = cKDTree(x).query_pairs(radius * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
     if len(pairs) == 0:
         return []
-    i, j = pairs[:, 0], pairs[:, 1]
-    xij, wij = x[i] - x[j], w[i] - w[j]
-    h = np.sum(xij**2, axis=1) - safe_distance**2
-    hdot = 2.0 * np.sum(xij * wij, axis=1)
+    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    h, hdot = np.empty(len(i)), np.empty(len(i))
+    pair_barriers(positions, velocities, i, j, metric, safe_distance, h, hdot)
     bad = np.nonzero((h < 0.0) | (hdot + pole * h < 0.0))[0]
     order = bad[np.lexsort((j[bad], i[bad]))]
     out = []

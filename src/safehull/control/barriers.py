@@ -32,7 +32,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .ecbf import ecbf_row
+from .ecbf import barrier, barrier_rate, ecbf_row
 
 WALL, SEGMENT, SPHERE, CYLINDER = 0, 1, 2, 3
 #: Columns of the static barrier table: kind, a (3), b (3), radius, metric (3).
@@ -112,11 +112,8 @@ def static_margin(b, x, point, point_velocity):
     """Clearance of the follower's ellipsoid from barrier b, m (< 0: inside it)."""
     if int(b[0]) == WALL:
         return b[4] - (b[1] * x[0] + b[2] * x[1] + b[3] * x[2])
-    closest_point(b, x, x, point, point_velocity)
-    s = 0.0
-    for k in range(3):
-        s += b[8 + k] * (x[k] - point[k]) ** 2
-    return np.sqrt(s) - b[7]
+    closest_point(b, x, x, point, point_velocity)  # the velocity is not needed here
+    return np.sqrt(barrier(x, point, b[8:11], 0.0)) - b[7]
 
 
 @nb.njit(cache=True, inline="always")
@@ -126,13 +123,8 @@ def static_h_hdot(b, x, v, point, point_velocity):
         h = b[4] - (b[1] * x[0] + b[2] * x[1] + b[3] * x[2])
         return h, -(b[1] * v[0] + b[2] * v[1] + b[3] * v[2])
     closest_point(b, x, v, point, point_velocity)
-    h = -b[7] * b[7]
-    hdot = 0.0
-    for k in range(3):
-        d = x[k] - point[k]
-        h += b[8 + k] * d * d
-        hdot += 2.0 * b[8 + k] * d * (v[k] - point_velocity[k])
-    return h, hdot
+    metric = b[8:11]
+    return barrier(x, point, metric, b[7]), barrier_rate(x, point, v, point_velocity, metric)
 
 
 @nb.njit(cache=True, inline="always")

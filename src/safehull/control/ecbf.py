@@ -61,6 +61,19 @@ def barrier_rate(x_i, x_j, v_i, v_j, metric):
     return 2.0 * s
 
 
+@nb.njit(cache=True)
+def pair_barriers(x, v, pair_i, pair_j, metric, safe_distance, h_out, hdot_out):
+    """h (48) and h_dot (53) of the listed follower pairs, into ``h_out``, ``hdot_out``.
+
+    x, v : (N, 3); pair_i, pair_j : (P,) int indices (the safe-start check uses it on the
+    pairs a k-d tree finds close).
+    """
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        h_out[p] = barrier(x[i], x[j], metric, safe_distance)
+        hdot_out[p] = barrier_rate(x[i], x[j], v[i], v[j], metric)
+
+
 @nb.njit(cache=True, inline="always")
 def barrier_curvature(v_i, v_j, metric):
     """2 v_ij^T (Lambda^-1)^2 v_ij, the input-free part of (54)."""

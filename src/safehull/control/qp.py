@@ -74,7 +74,7 @@ class QPWorkspace(NamedTuple):
 
     rows: np.ndarray  # (max_rows + 2 * MAX_DIM + 1, MAX_DIM) constraint normals
     rhs: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,)
-    norms: np.ndarray  # (2 * max_rows + 2 * MAX_DIM + 1,) row norms, then row scales
+    norms: np.ndarray  # (max_rows + 2 * MAX_DIM + 1,) row norms
     active: np.ndarray  # (MAX_DIM,) int64, indices of active rows
     mult: np.ndarray  # (MAX_DIM,) multipliers of the active rows
     gram: np.ndarray  # (MAX_DIM, MAX_DIM)
@@ -98,7 +98,7 @@ def make_workspace(max_rows: int) -> QPWorkspace:
     return QPWorkspace(
         rows=np.zeros((size, MAX_DIM)),
         rhs=np.zeros(size),
-        norms=np.zeros(size + max_rows),
+        norms=np.zeros(size),
         active=np.zeros(MAX_DIM, dtype=np.int64),
         mult=np.zeros(MAX_DIM),
         gram=np.zeros((MAX_DIM, MAX_DIM)),
@@ -286,12 +286,11 @@ def _clip_to_box(y, lo, hi, out):
 
 
 @nb.njit(cache=True, inline="always")
-def _certified(ws, m, out, tol, tol_stationary):
+def _certified(ws, m, out, tol):
     """Whether ``out`` (inside the box) with the fast path's multipliers is a KKT point.
 
-    Primal feasibility of the m safety rows, non-negative multipliers and tight rows where
-    a multiplier is positive, within ``tol``; stationarity y0 - y = sum lambda_c g_c within
-    ``tol_stationary``.
+    Primal feasibility of the m safety rows, non-negative multipliers, tight rows where a
+    multiplier is positive, and stationarity y0 - y = sum lambda_c g_c, all within ``tol``.
     """
     r0 = ws.y0[0] - out[0]
     r1 = ws.y0[1] - out[1]
@@ -308,7 +307,7 @@ def _certified(ws, m, out, tol, tol_stationary):
             r0 -= lam * rows[c, 0]
             r1 -= lam * rows[c, 1]
             r2 -= lam * rows[c, 2]
-    return abs(r0) <= tol_stationary and abs(r1) <= tol_stationary and abs(r2) <= tol_stationary
+    return abs(r0) <= tol and abs(r1) <= tol and abs(r2) <= tol
 
 
 @nb.njit(cache=True, inline="always")
@@ -712,18 +711,14 @@ def _distance2(a, b):
 def _robust_solve(ws, m, lo, hi, tol):
     """The exact path: s* by the vertex enumeration, then the projection at max(s*, 0).
 
-    Returns (s*, squared distance); ``ws.points[1]`` holds the command.
+    Returns s*; ``ws.points[1]`` holds the command.
     """
     s_star = minimal_violation(ws, m, lo, hi)
     shift = s_star if s_star > 0.0 else 0.0
-    d2 = 0.0
-    for d in range(3):
-        d2 += (ws.points[1][d] - ws.y0[d]) ** 2
-    if _projection_onto_tight_set(ws, m, shift, tol):
-        return s_star, _distance2(ws.points[1], ws.y0)
-    # The LP's minimizer meets every row within s* by construction: a feasible incumbent.
-    d2 = enumerate_projection(ws, m, shift, tol, d2, lo, hi)
-    return s_star, d2
+    if not _projection_onto_tight_set(ws, m, shift, tol):
+        # The LP's minimizer meets every row within s* by construction: a feasible incumbent.
+        enumerate_projection(ws, m, shift, tol, _distance2(ws.points[1], ws.y0), lo, hi)
+    return s_star
 
 
 @nb.njit(cache=True, inline="always")
@@ -761,13 +756,11 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     for k in range(n):
         scale = max(scale, abs(lo[k]), abs(hi[k]), abs(y0[k]))
         finite = finite and np.isfinite(y0[k]) and np.isfinite(lo[k]) and np.isfinite(hi[k])
-    scales = m + 2 * n + 1  # ws.norms[scales + c] keeps 1/||G_c||
     for c in range(m):
         # Unit normals: the slack is then a distance, the same for every row.
         norm = np.sqrt(G[c, 0] ** 2 + G[c, 1] ** 2 + G[c, 2] ** 2)
         finite = finite and np.isfinite(norm) and np.isfinite(h[c])
         inv = 1.0 / norm if norm > 0.0 else 1.0
-        ws.norms[scales + c] = inv
         for k in range(n):
             ws.rows[c, k] = G[c, k] * inv
         ws.rhs[c] = h[c] * inv
@@ -782,9 +775,9 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     status = solve_projection(ws, m + 2 * n, n, max_iter, _FEAS_TOL * scale)
     if status == OPTIMAL:
         _clip_to_box(ws.y, lo, hi, out)
-        if _certified(ws, m, out, CERT_TOL * scale, CERT_TOL * scale):
+        if _certified(ws, m, out, CERT_TOL * scale):
             return OPTIMAL, 0.0, False
-    s_star, _ = _robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
+    s_star = _robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
     _clip_to_box(ws.points[1], lo, hi, out)
     if s_star > _FEAS_TOL * scale:
         # Infeasible: a fallback only if the fast path had claimed an optimum.
