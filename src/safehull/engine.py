@@ -6,8 +6,9 @@ a sample is logged every ``log_every`` steps; the plant advances by RK4 or Euler
 loop is one numba function over a range of steps, so the Python side only calls it
 once per chunk (for a progress bar) and nothing runs in Python per step.
 
-The engine knows blocks, not file formats: it takes a :class:`~safehull.scenario.Scenario`
-only in :func:`simulate`, to build the arrays.
+The engine knows blocks, not file formats: it reads a :class:`~safehull.scenario.Scenario`'s
+derived design, never its file configuration. RotorPy's lock-step loop is in
+:mod:`safehull.peer`.
 """
 
 from __future__ import annotations
@@ -600,6 +601,8 @@ def run_engine(
     from ._numba_cache import has_cached_engine
 
     if scenario.plant == "rotorpy":
+        from .peer import run_peer
+
         return run_peer(scenario, progress=progress, on_compile=on_compile)
     steps = scenario.steps
     ce, le = scenario.control_every, scenario.log_every
@@ -661,92 +664,3 @@ def run_engine(
         kept = min(log.t.shape[0], (k_reached - 1) // le + 1 if k_reached > 0 else 0)
         log = SimLog(*(arr[:kept] for arr in log))
     return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time, pairs)
-
-
-def run_peer(
-    scenario,
-    progress: Callable[[float], None] | None = None,
-    on_compile: Callable[[], None] | None = None,
-) -> EngineRun:
-    """Run a scenario on RotorPy, one ``Multirotor`` per follower, in lock-step.
-
-    Each plant step: the vehicles' positions, velocities and attitudes go into the
-    controller's state, :func:`peer_step` (the same compiled control period, metrics and
-    log as the simulator's loop) computes the commands, and RotorPy advances with the
-    thrust and R_d (``cmd_ctatt``) and, as an external force, the scenario's drag rho v and
-    disturbance Delta(t). The loop is Python, as fast as RotorPy.
-    """
-    from ._numba_cache import has_cached_engine
-    from .plant.rotorpy_plant import RotorPyFleet, rotorpy_parameter_set, rotorpy_wind
-
-    rc = scenario.rotorpy
-    n = scenario.n_followers
-    steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
-    params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
-    vp, yaw = scenario.vehicle, scenario.yaw
-    wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
-    quad = rotorpy_parameter_set(rc.parameter_set, rc.overrides)
-    fleet = RotorPyFleet(quad, scenario.initial_position, aero=rc.aero, wind=wind)
-    for s, v0 in zip(fleet.states, scenario.initial_velocity, strict=True):
-        s["v"] = v0.copy()
-
-    if on_compile is not None and not has_cached_engine("peer_step"):
-        on_compile()
-    t0 = time.perf_counter()
-    dry_state = SimState(*(a.copy() for a in state))
-    dry_log = SimLog(*(a[:1].copy() for a in log))
-    peer_step(
-        0, 0.0, ce, 1 << 62, params, leaders, dry_state, dry_log, scratch, pair_i, pair_j, vp, yaw
-    )
-    compile_time = time.perf_counter() - t0
-
-    code, k_done = OK, steps
-    t0 = time.perf_counter()
-    try:
-        _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress)
-    except _PeerStop as stop:
-        code, k_done = stop.code, stop.k_done
-    wall = time.perf_counter() - t0
-    if code != OK:
-        kept = min(log.t.shape[0], k_done // le + 1 if k_done > 0 else 0)
-        log = SimLog(*(arr[:kept] for arr in log))
-    return EngineRun(log, state, int(code), int(k_done), wall, compile_time, pairs)
-
-
-class _PeerStop(Exception):  # noqa: N818 - a control-flow signal, not an error
-    def __init__(self, code: int, k_done: int):
-        self.code, self.k_done = code, k_done
-
-
-def _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress):
-    """The lock-step loop of :func:`run_peer`; raises _PeerStop unless every step ran."""
-    steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
-    dt = scenario.dt
-    vp, yaw = scenario.vehicle, scenario.yaw
-    c = state.counters
-    report = max(1, steps // 50)
-    k_done = 0
-    try:
-        for k in range(steps + 1):
-            t = k * dt
-            state.x[:] = fleet.positions()
-            state.v[:] = fleet.velocities()
-            state.R[:] = fleet.attitudes()
-            if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.v))):
-                c[C_NONFINITE_T] = t
-                raise _PeerStop(NONFINITE, k_done)
-            c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(state.R[:, 2, 2].min()))
-            if not peer_step(
-                k, t, ce, le, params, leaders, state, log, scratch, pair_i, pair_j, vp, yaw
-            ):
-                raise _PeerStop(NONFINITE, k_done)
-            k_done = k
-            if k == steps:
-                break
-            x_now = state.x[None]
-            delta = total_disturbance(scenario.disturbance, scenario.fan, np.array([t]), x_now)
-            fleet.step(state.thrust, state.R_d, dt, vp.mass * (scenario.drag * state.v + delta[0]))
-            if progress is not None and k % report == 0:
-                progress(k / steps)
-    except KeyboardInterrupt:
-        raise _PeerStop(INTERRUPTED, k_done) from None
