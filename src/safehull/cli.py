@@ -12,7 +12,6 @@ import argparse
 import contextlib
 import json
 import os
-import re
 import signal
 import sys
 import time
@@ -21,6 +20,13 @@ from datetime import datetime
 from pathlib import Path
 
 from ._textio import shorten, strict_json
+from .output import (  # noqa: F401 - re-exported for the tests and scripts
+    RunFolderError,
+    _OutputLock,
+    _prepare_output,
+    _write_run,
+    safe_run_name,
+)
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
@@ -152,80 +158,6 @@ def print_table(rows: list[tuple[str, str]], stream=None) -> None:
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         stream.write(f"  {key:<{width}}  {value}\n")
-
-
-def safe_run_name(name: str) -> str:
-    """A folder name from a scenario name: letters, digits, '.', '_' and '-' only, never
-    '..' or hidden, at most 80 characters."""
-    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip(".-")
-    cleaned = re.sub(r"\.{2,}", ".", cleaned)[:80].strip(".-")
-    return cleaned or "run"
-
-
-class _OutputLock:
-    """An exclusive lock on a run folder (a hidden lock file beside it), held while the
-    run simulates and writes: a second run on the same folder is refused at once."""
-
-    def __init__(self, out: Path):
-        self.path = out.parent / f".{out.name}.lock"
-        self.fd = None
-
-    def acquire(self) -> None:
-        import fcntl
-
-        self.fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(self.fd)
-            self.fd = None
-            target = self.path.parent / self.path.name[1 : -len(".lock")]
-            raise UsageError(f"{target}: another run is writing there") from None
-
-    def release(self) -> None:
-        if self.fd is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(self.path)
-            os.close(self.fd)
-            self.fd = None
-
-
-def _prepare_output(out: Path, force: bool) -> _OutputLock:
-    """Check, before simulating, that ``out`` can take this run; lock it. Exit 2 if not."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise UsageError(f"{out}: holds another run or other files; --force replaces it whole")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        probe = out.parent / f".{out.name}.probe-{os.getpid()}"
-        os.mkdir(probe)
-        os.rmdir(probe)
-    except OSError as exc:
-        raise UsageError(f"{out}: cannot write there ({exc.strerror})") from None
-    lock = _OutputLock(out)
-    lock.acquire()
-    return lock
-
-
-def _write_run(result, out: Path, figures: bool, force: bool) -> float:
-    """Write the run; on Ctrl-C during the write, write it again without figures, marked
-    interrupted, with Ctrl-C ignored (the samples are kept). Returns seconds taken."""
-    from .output import save_run
-
-    t0 = time.perf_counter()
-    try:
-        save_run(result, out, figures=figures, replace=force or out.exists())
-    except KeyboardInterrupt:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            result.metrics["status"] = "interrupted"
-            result.metrics.setdefault("status_reason", "interrupted while writing; no figures")
-            save_run(result, out, figures=False, replace=True)
-        finally:
-            signal.signal(signal.SIGINT, previous)
-        raise
-    return time.perf_counter() - t0
 
 
 def cmd_run(args) -> int:
@@ -484,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in str(exc).splitlines():
             sys.stderr.write(f"error: {line}\n")
         return EXIT_INPUT
-    except UsageError as exc:
+    except (UsageError, RunFolderError) as exc:
         sys.stderr.write(f"error: {shorten(exc, 500)}\n")
         return EXIT_INPUT
     except BrokenPipeError:
