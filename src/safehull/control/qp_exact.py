@@ -30,6 +30,13 @@ def _clip_to_box(y, lo, hi, out):
 
 
 @nb.njit(cache=True, inline="always")
+def _first_combination(comb, k):
+    """``comb[:k] = 0, 1, ..., k - 1``: the first subset of size k."""
+    for j in range(k):
+        comb[j] = j
+
+
+@nb.njit(cache=True, inline="always")
 def _next_combination(comb, k, total):
     """Advance ``comb[:k]`` (increasing indices below ``total``); False after the last."""
     i = k - 1
@@ -160,8 +167,7 @@ def minimal_violation(ws, m, lo, hi):
                     for d in range(3):
                         best[d] = cand[d]
                 continue
-            for j in range(k):
-                comb[j] = j
+            _first_combination(comb, k)
             while True:
                 c0 = pick[comb[0]]
                 for r in range(f):
@@ -307,8 +313,7 @@ def _in_normal_cone(ws, m, shift, tol, y):
     if count < 0:
         return False
     for size in range(1, min(3, count) + 1):
-        for j in range(size):
-            comb[j] = j
+        _first_combination(comb, size)
         while True:
             if _gram_schmidt(ws, tight, comb, size):
                 for r in range(size):
@@ -363,8 +368,7 @@ def enumerate_projection(ws, m, shift, tol, best_d2, lo, hi):
             best[d] = y0[d]
         return 0.0
     for size in range(1, 4):
-        for j in range(size):
-            comb[j] = j
+        _first_combination(comb, size)
         while True:
             independent, d2 = _subset_projection(ws, m, shift, size)
             if independent:
@@ -396,8 +400,7 @@ def _projection_onto_tight_set(ws, m, shift, tol):
     if count < 0:
         return False
     for size in range(1, min(3, count) + 1):
-        for j in range(size):
-            comb[j] = j
+        _first_combination(comb, size)
         while True:
             independent, _ = _subset_projection(ws, m, shift, size)
             if independent and _feasible_all(ws, m, ws.points[0], shift, tol):
