@@ -1,5 +1,7 @@
 """ECBF rows (48)-(61) and the safety they certify."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -76,7 +78,7 @@ def test_ecbf_condition_holds_along_case2_with_true_disturbance(paper_runs):
     x, v, u, delta = res["x"], res["v"], res["u"], res["delta"]
     accel = u + np.array([0, 0, -9.8]) + scenario.drag[None] * v + delta  # (2)
     worst = np.inf
-    for i, j in res["pairs"] - 1:
+    for i, j in itertools.combinations(range(x.shape[1]), 2):
         x_ij, v_ij, a_ij = x[:, i] - x[:, j], v[:, i] - v[:, j], accel[:, i] - accel[:, j]
         h = (x_ij**2 * metric).sum(-1) - ds**2
         hdot = 2 * (x_ij * v_ij * metric).sum(-1)

@@ -1,6 +1,14 @@
-"""What one follower's law reads (Algorithm 3.5): its command does not change when
-everything it must not read is poisoned with NaN (other followers' observer states, the
-estimates of followers that are not its graph neighbours, unheard leaders)."""
+"""The follower law as a unit (Algorithm 3.5): what it reads, and that the simulator calls
+exactly it.
+
+- Called by hand for each follower, with its design and inbox built here from the graph's
+  adjacency (not from the team tick's neighbour lists), it gives the team tick's
+  commands, observer states and statuses bit for bit.
+- Its command does not change when everything it must not read is NaN: other followers'
+  observer states, the estimates of followers that are not its graph neighbours, unheard
+  leaders, the true disturbance.
+- The tick's dt is an input: off the cached period the ESO is discretized afresh.
+"""
 
 from __future__ import annotations
 
@@ -8,87 +16,186 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.control.follower import follower_step, make_scratch
+from safehull.control.eso import eso_discretization
+from safehull.control.follower import FollowerDesign, follower_law, make_scratch
+from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
+from safehull.control.team import all_others, make_report, team_tick
 
 
-def _inputs(scenario, rng):
+def _design(team, i) -> FollowerDesign:
+    """Follower i's design, picked by field name from the team's arrays."""
+    per_follower = {"drag", "alpha", "degree", "eso_omega", "eso_phi", "eso_gamma"}
+    return FollowerDesign(
+        **{
+            name: (getattr(team, name)[i] if name in per_follower else getattr(team, name))
+            for name in FollowerDesign._fields
+        }
+    )
+
+
+def _inbox(scenario, i, x, v, vhat_bus, leader_p, leader_q):
+    """Follower i's messages, from the dense adjacency."""
+    graph, team = scenario.graph, scenario.controller
+    n, m = scenario.n_followers, graph.n_leaders
+    heard = make_heard(n, m, n)
+    nb = [j for j in range(n) if graph.follower_adjacency[i, j] != 0.0]
+    ld = [j for j in range(m) if graph.leader_adjacency[i, j] != 0.0]
+    others = [j for j in range(n) if j != i]
+    heard.counts[:] = [len(nb), len(ld), len(others)]
+    heard.neighbour_x[: len(nb)] = x[nb]
+    heard.neighbour_v[: len(nb)] = v[nb]
+    heard.neighbour_vhat[: len(nb)] = vhat_bus[nb]
+    heard.neighbour_weight[: len(nb)] = graph.follower_adjacency[i, nb]
+    heard.leader_p[: len(ld)] = leader_p[ld]
+    heard.leader_q[: len(ld)] = leader_q[ld]
+    heard.leader_weight[: len(ld)] = graph.leader_adjacency[i, ld]
+    heard.sensed_x[: len(others)] = x[others]
+    heard.sensed_v[: len(others)] = v[others]
+    heard.sensed_drag[: len(others)] = team.drag[others]
+    heard.sensed_alpha[: len(others)] = team.alpha[others]
+    return heard
+
+
+def _law(scenario, i, t, dt, x, v, heard, eso_i, vhat_i, design=None):
+    design = design or _design(scenario.controller, i)
+    scratch = make_scratch(scenario.n_followers - 1 + len(scenario.barriers))
+    u, u_bar = np.zeros(3), np.zeros(3)
+    eso_i, vhat_i = eso_i.copy(), vhat_i.copy()
+    outcome = follower_law(t, dt, design, x[i].copy(), v[i].copy(), heard, eso_i, vhat_i,
+                           scratch, u, u_bar)  # fmt: skip
+    return u, u_bar, eso_i, vhat_i, outcome
+
+
+def _random_tick(scenario, rng):
     n, m = scenario.n_followers, scenario.graph.n_leaders
     x = scenario.initial_position + rng.normal(scale=0.3, size=(n, 3))
     v = rng.normal(scale=0.5, size=(n, 3))
-    vhat_bus = rng.normal(size=(n, 3))
+    vhat = rng.normal(size=(n, 3))
     leader_p = rng.normal(scale=5.0, size=(m, 3))
     leader_q = rng.normal(size=(m, 3))
     eso = rng.normal(size=(n, 3, 3))
-    vhat = vhat_bus.copy()
-    return x, v, vhat_bus, leader_p, leader_q, eso, vhat
+    return x, v, vhat, leader_p, leader_q, eso
 
 
-def _command(scenario, i, t, x, v, vhat_bus, leader_p, leader_q, eso, vhat):
-    scratch = make_scratch(scenario.n_followers - 1 + len(scenario.barriers))
-    u, u_bar = np.zeros(3), np.zeros(3)
-    eso, vhat = eso.copy(), vhat.copy()
-    status = follower_step(i, t, scenario.controller, x, v, vhat_bus, leader_p, leader_q, eso,
-                           vhat, scratch, u, u_bar)  # fmt: skip
-    return u, u_bar, eso[i], vhat[i], status
+def _team_tick(scenario, t, dt, x, v, vhat, leader_p, leader_q, eso):
+    team = scenario.controller
+    n = scenario.n_followers
+    ptr, index = all_others(n)
+    heard = make_heard(n, scenario.graph.n_leaders, n)
+    scratch = make_scratch(n - 1 + len(scenario.barriers))
+    u, u_bar = np.zeros((n, 3)), np.zeros((n, 3))
+    eso, vhat_state = eso.copy(), vhat.copy()
+    report = make_report(n)
+    bad = team_tick(t, dt, team, x, v, vhat.copy(), leader_p, leader_q, ptr, index, eso,
+                    vhat_state, heard, scratch, u, u_bar, report)  # fmt: skip
+    return u, u_bar, eso, vhat_state, report, bad
+
+
+@pytest.mark.parametrize("name", ["paper-ecbf", "team-template", "obstacle-field"])
+def test_the_team_tick_is_the_law_called_for_each_follower(name):
+    scenario = safehull.load_scenario(name)
+    rng = np.random.default_rng(3)
+    dt = scenario.control_dt
+    for _ in range(10):
+        x, v, vhat, p, q, eso = _random_tick(scenario, rng)
+        u, u_bar, eso_new, vhat_new, report, bad = _team_tick(scenario, 3.0, dt, x, v, vhat, p,
+                                                              q, eso)  # fmt: skip
+        assert bad == 0
+        for i in range(scenario.n_followers):
+            heard = _inbox(scenario, i, x, v, vhat, p, q)
+            ui, ubi, esoi, vhati, (status, modified, slack, rows, fallback) = _law(
+                scenario, i, 3.0, dt, x, v, heard, eso[i], vhat[i]
+            )
+            np.testing.assert_array_equal(u[i], ui)
+            np.testing.assert_array_equal(u_bar[i], ubi)
+            np.testing.assert_array_equal(eso_new[i], esoi)
+            np.testing.assert_array_equal(vhat_new[i], vhati)
+            assert (report.status[i], report.modified[i], report.rows[i]) == (
+                status, modified, rows)  # fmt: skip
+            assert report.slack[i] == slack and report.fallback[i] == fallback
 
 
 @pytest.mark.parametrize("name", ["paper-ecbf", "team-template", "obstacle-field"])
 def test_poisoning_what_a_follower_must_not_read_changes_nothing(name):
     scenario = safehull.load_scenario(name)
     graph = scenario.graph
+    n = scenario.n_followers
     rng = np.random.default_rng(7)
-    for _ in range(20):
-        inputs = _inputs(scenario, rng)
-        x, v, vhat_bus, leader_p, leader_q, eso, vhat = inputs
-        for i in range(scenario.n_followers):
-            clean = _command(scenario, i, 3.0, *inputs)
+    for _ in range(10):
+        x, v, vhat, p, q, eso = _random_tick(scenario, rng)
+        clean = _team_tick(scenario, 3.0, scenario.control_dt, x, v, vhat, p, q, eso)
+        for i in range(n):
+            others = [j for j in range(n) if j != i]
             bad_eso, bad_vhat = eso.copy(), vhat.copy()
-            bad_bus, bad_p, bad_q = vhat_bus.copy(), leader_p.copy(), leader_q.copy()
-            others = [j for j in range(scenario.n_followers) if j != i]
-            bad_eso[others] = np.nan
-            bad_vhat[others] = np.nan
-            unheard_followers = [j for j in others if graph.follower_adjacency[i, j] == 0.0]
-            bad_bus[unheard_followers] = np.nan
+            bad_eso[others] = np.nan  # other followers' ESO states
+            # the estimates of followers i does not listen to
+            bad_vhat[[j for j in others if graph.follower_adjacency[i, j] == 0.0]] = np.nan
             unheard = graph.leader_adjacency[i] == 0.0
+            bad_p, bad_q = p.copy(), q.copy()
             bad_p[unheard] = np.nan
             bad_q[unheard] = np.nan
-            poisoned = _command(scenario, i, 3.0, x, v, bad_bus, bad_p, bad_q, bad_eso, bad_vhat)
+            poisoned = _team_tick(scenario, 3.0, scenario.control_dt, x, v, bad_vhat, bad_p,
+                                  bad_q, bad_eso)  # fmt: skip
             for a, b in zip(clean[:4], poisoned[:4], strict=True):
-                np.testing.assert_array_equal(a, b)
-            assert clean[4] == poisoned[4]
-            assert np.all(np.isfinite(clean[0]))
+                np.testing.assert_array_equal(a[i], b[i])
+            assert np.all(np.isfinite(clean[0][i]))
+            assert clean[4].status[i] == poisoned[4].status[i]
 
 
-def test_the_simulator_calls_the_same_law():
-    """One control period of the compiled loop equals the law called by hand for each
-    follower on the same snapshot (bit for bit)."""
-    from safehull.engine import _setup, control_period
+def test_the_simulator_never_shows_the_controllers_the_true_disturbance():
+    """One control period of the compiled loop with the plant's Delta and the leaders'
+    accelerations NaN gives the same commands: neither reaches a follower."""
+    from safehull.engine import control_period, copy_state, setup
 
     scenario = safehull.load_scenario("team-template")
-    setup = _setup(scenario)
-    params, state, scratch = setup.params, setup.state, setup.scratch
-    rng = np.random.default_rng(3)
-    state.x[:] += rng.normal(scale=0.2, size=state.x.shape)
-    state.v[:] = rng.normal(scale=0.5, size=state.v.shape)
-    snapshot = (state.x.copy(), state.v.copy(), state.vhat.copy(), state.eso.copy())
-    t = 2.0
-    control_period(t, params, setup.leaders, state, scratch, False, scenario.vehicle or _dummy(),
-                   0.0)  # fmt: skip
-    p, q, r = (np.zeros((scenario.graph.n_leaders, 3)) for _ in range(3))
-    from safehull.leaders import leaders_at
-
-    leaders_at(setup.leaders, t, p, q, r)
-    x, v, vhat, eso = snapshot
-    for i in range(scenario.n_followers):
-        u, u_bar, eso_i, vhat_i, _ = _command(scenario, i, t, x, v, vhat, p, q, eso, vhat)
-        np.testing.assert_array_equal(state.u[i], u)
-        np.testing.assert_array_equal(state.u_nominal[i], u_bar)
-        np.testing.assert_array_equal(state.eso[i], eso_i)
-        np.testing.assert_array_equal(state.vhat[i], vhat_i)
+    clock, plant, world, team, state, _ = setup(scenario)
+    rng = np.random.default_rng(5)
+    state.plant.x[:] += rng.normal(scale=0.2, size=state.plant.x.shape)
+    state.plant.v[:] = rng.normal(scale=0.5, size=state.plant.v.shape)
+    poisoned = copy_state(state)
+    poisoned.plant.delta[:] = np.nan
+    for s in (state, poisoned):
+        assert control_period(2.0, clock, plant, world, team, s)
+    np.testing.assert_array_equal(state.controller.u, poisoned.controller.u)
+    np.testing.assert_array_equal(state.controller.eso, poisoned.controller.eso)
 
 
-def _dummy():
-    from safehull.plant.rigid_body import vehicle_params
+def test_a_tick_of_another_length_discretizes_the_eso_for_it():
+    """follower_law with dt off the cached period equals the law whose cache was made
+    for that dt (scipy's expm), to round-off; with the cached period it is the cache."""
+    scenario = safehull.load_scenario("paper-ecbf")
+    team = scenario.controller
+    rng = np.random.default_rng(11)
+    x, v, vhat, p, q, eso = _random_tick(scenario, rng)
+    for dt in (0.0137, 0.004, 0.02):
+        phi, gamma = eso_discretization(scenario.eso_bandwidth, dt)
+        for i in range(scenario.n_followers):
+            heard = _inbox(scenario, i, x, v, vhat, p, q)
+            fresh = _law(scenario, i, 1.0, dt, x, v, heard, eso[i], vhat[i])
+            cached_design = _design(team, i)._replace(eso_dt=dt, eso_phi=phi[i],
+                                                      eso_gamma=gamma[i])  # fmt: skip
+            cached = _law(scenario, i, 1.0, dt, x, v, heard, eso[i], vhat[i], cached_design)
+            np.testing.assert_array_equal(fresh[0], cached[0])  # the command: no ESO in it
+            np.testing.assert_allclose(fresh[2], cached[2], rtol=1e-12, atol=1e-12)
+            assert not np.array_equal(fresh[2], _law(scenario, i, 1.0, scenario.control_dt, x,
+                                                     v, heard, eso[i], vhat[i])[2])  # fmt: skip
 
-    return vehicle_params(1.0, [1, 1, 1], [[1, 1], [1, -1], [-1, -1], [-1, 1]], [1, -1, 1, -1],
-                          1.0, 0.01, 0.0, 10.0, 0.0, 1.0, 1.0, 1.0)  # fmt: skip
+
+def test_the_inbox_counts_are_what_the_law_reads():
+    """A follower that hears nothing (all counts 0) gets the command of an isolated
+    vehicle: u_bar = -g_bar - rho v - Delta_hat - k4 v + (its own FTO rate, 0 here)."""
+    scenario = safehull.load_scenario("paper-nominal")
+    team = scenario.controller
+    design = _design(team, 0)
+    heard = make_heard(3, 3, 3)
+    for buf in heard[1:]:
+        buf[:] = np.nan  # stale buffers beyond the counts must not be read
+    heard.counts[[NEIGHBOURS, LEADERS, SENSED]] = 0
+    x, v = np.array([[1.0, 2.0, 3.0]]), np.array([[0.2, -0.1, 0.3]])
+    eso = np.zeros((3, 3))
+    eso[:, 2] = [0.01, 0.02, 0.03]
+    u, u_bar, _, _, _ = _law(scenario, 0, 1.0, scenario.control_dt, x, v, heard, eso,
+                             np.zeros(3), design)  # fmt: skip
+    expected = -design.gravity - design.drag * v[0] - eso[:, 2] - design.k4 * v[0]
+    np.testing.assert_allclose(u_bar, expected, rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(u, u_bar)  # Case 1: no filter

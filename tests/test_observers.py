@@ -6,6 +6,7 @@ import pytest
 
 from safehull.control.eso import (
     eso_discretization,
+    eso_discretize,
     eso_error_bound,
     eso_matrices,
     eso_settling_time,
@@ -15,6 +16,35 @@ from safehull.control.fto import BOUNDARY_LAYER, IMPLICIT, SGN, fto_rate, synchr
 from safehull.graph import containment_graph, fixed_time_bound
 
 PAPER_EDGES = [[4, 1], [5, 2], [6, 3], [1, 2], [2, 3]]
+
+
+@pytest.mark.parametrize(
+    "omega, dt",
+    [(w, dt) for w in (0.3, 5.0, 20.0, 80.0) for dt in (1e-4, 3e-3, 0.05, 0.3) if w * dt <= 6],
+)
+def test_compiled_eso_discretization_matches_60_digit_expm(omega, dt):
+    """The closed form for any tick (e^(F T) = e^(-w T) (I + N T + N^2 T^2 / 2), N
+    nilpotent) against mpmath's expm of the augmented matrix at 60 digits, for w T up to
+    6 (30 times the largest a design accepts)."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 60
+    F, G = eso_matrices(omega)
+    block = mpmath.zeros(5, 5)
+    for r in range(3):
+        for c in range(3):
+            block[r, c] = mpmath.mpf(F[r, c]) * mpmath.mpf(dt)
+        for c in range(2):
+            block[r, 3 + c] = mpmath.mpf(G[r, c]) * mpmath.mpf(dt)
+    exact = mpmath.expm(block)
+    phi_ref = np.array([[float(exact[r, c]) for c in range(3)] for r in range(3)])
+    gamma_ref = np.array([[float(exact[r, 3 + c]) for c in range(2)] for r in range(3)])
+    phi, gamma = np.zeros((3, 3, 3)), np.zeros((3, 3, 2))
+    eso_discretize(np.full(3, omega), dt, phi, gamma)
+    for k in range(3):
+        # normwise per row: entries of e^(-w T) size next to O(1) ones
+        for got, ref in ((phi[k], phi_ref), (gamma[k], gamma_ref)):
+            scale = np.abs(ref).max(axis=1, keepdims=True)
+            assert np.all(np.abs(got - ref) <= 1e-13 * scale)
 
 
 def test_eso_discretization_matches_fine_rk4():
@@ -87,7 +117,8 @@ def _run_fto(graph, q_fn, vhat0, mode, k1, k2, a, dt, horizon, return_travel=Fal
         err[k] = np.linalg.norm(vhat - graph.weights @ q, axis=1).max()
         bus = vhat.copy()
         for i in range(n):
-            synchronization_error(i, bus, ff, fl, q, e)
+            nb, ld = np.nonzero(ff[i])[0], np.nonzero(fl[i])[0]
+            synchronization_error(bus[i], bus[nb], ff[i, nb], len(nb), q[ld], fl[i, ld], len(ld), e)
             fto_rate(e, degree[i], k1, k2, a, mode, 0.05, dt, rate)
             vhat[i] += dt * rate
             if k > steps // 2:

@@ -1,6 +1,8 @@
 """The filter's options: disturbance margin modes, input forms, the general split (60),
 and the sensing radius."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ def _certificate(result, scenario):
     accel = result["u"] + gravity + scenario.drag[None] * result["v"] + result["delta"]
     x, v = result["x"], result["v"]
     worst = np.inf
-    for i, j in result["pairs"] - 1:
+    for i, j in itertools.combinations(range(x.shape[1]), 2):
         x_ij, v_ij, a_ij = x[:, i] - x[:, j], v[:, i] - v[:, j], accel[:, i] - accel[:, j]
         h = (x_ij**2 * metric).sum(-1) - ds**2
         hdot = 2 * (x_ij * v_ij * metric).sum(-1)

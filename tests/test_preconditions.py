@@ -49,7 +49,7 @@ def test_unsafe_start_runs_only_when_allowed_and_is_reported(tmp_path, capsys):
 def test_eso_starts_at_the_measured_velocity():
     velocities = [[0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [-0.1, 0.2, 0.0]]
     scenario = safehull.load_scenario("paper-ecbf", {"team.initial_velocity": velocities})
-    eso = initial_state(scenario).eso
+    eso = initial_state(scenario).controller.eso
     np.testing.assert_array_equal(eso[:, :, 0], scenario.initial_position)
     np.testing.assert_array_equal(eso[:, :, 1], np.array(velocities))
     np.testing.assert_array_equal(eso[:, :, 2], 0.0)

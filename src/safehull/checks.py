@@ -18,12 +18,12 @@ MAX_STEPS = 10**8
 MAX_FOLLOWER_STEPS = 10**10
 MAX_LOG_BYTES = 8 * 2**30
 
-#: The pairwise metrics and margin log of this version are O(N^2) in memory.
+#: The in-loop pair metrics and the sensing lists of this version are O(N^2).
 MAX_PAIRS = 5 * 10**6
-#: Bytes logged per sample: per follower x, v, u, u_bar, Delta_hat, v_hat_d, R, thrust and
-#: what the result derives from them (a, x_d, v_d, Delta); per pair one margin.
-_LOG_BYTES_PER_FOLLOWER = 8 * (6 * 3 + 9 + 1 + 4 * 3) + 2
-_LOG_BYTES_PER_PAIR = 8
+#: Bytes logged per sample and follower: x, v, u, u_bar, Delta_hat, v_hat_d, R, thrust,
+#: the nearest pair, wall and obstacle margins, and what the result derives (a, x_d, v_d,
+#: Delta).
+_LOG_BYTES_PER_FOLLOWER = 8 * (6 * 3 + 9 + 1 + 4 * 3 + 4) + 2
 
 
 def _time_grid(tc: TimeConfig, n: int, problems) -> tuple[int, float, int, int] | None:
@@ -86,7 +86,7 @@ def _time_grid(tc: TimeConfig, n: int, problems) -> tuple[int, float, int, int] 
             )
         )
     samples = steps // log_every + 1
-    log_bytes = samples * (n * _LOG_BYTES_PER_FOLLOWER + pairs * _LOG_BYTES_PER_PAIR)
+    log_bytes = samples * n * _LOG_BYTES_PER_FOLLOWER
     if log_bytes > MAX_LOG_BYTES:
         problems.append(
             (

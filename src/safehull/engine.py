@@ -1,10 +1,16 @@
 """The compiled lock-step simulation loop (Sec. 4).
 
-Per plant step: every ``control_every`` steps each follower's controller runs once on
-the broadcast bus (zero-order hold in between); safety and input metrics are updated;
-a sample is logged every ``log_every`` steps; the plant advances by RK4 or Euler. The
-loop is one numba function over a range of steps, so the Python side only calls it
-once per chunk (for a progress bar) and nothing runs in Python per step.
+Per plant step: every ``control_every`` steps the team tick (:mod:`safehull.control.team`)
+runs every follower's law once on the broadcast bus (zero-order hold in between); the
+recorder counts and logs (:mod:`safehull.recorder`); the plant advances. The loop is one
+numba function over a range of steps, so Python only calls it once per chunk (for a
+progress bar) and nothing runs in Python per step.
+
+Its state has three owners (:class:`SimState`): the plant's true state, the controllers'
+state and commands with the bus they broadcast, and the recorder. The plant is chosen
+once at setup by its type (:class:`PointMassRK4`, :class:`PointMassEuler`,
+:class:`RigidBody`; :class:`PeerVehicles` for a plant stepped outside): the loop is
+compiled for that type, with no per-step branch on the plant.
 
 The engine knows blocks, not file formats: it reads a :class:`~safehull.scenario.Scenario`'s
 derived design, never its file configuration. RotorPy's lock-step loop is in
@@ -19,40 +25,16 @@ from typing import NamedTuple
 
 import numba as nb
 import numpy as np
+from numba.extending import overload
 
 from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
-from .control.barriers import SEGMENT, static_margin
-from .control.ecbf import ACCELERATION, barrier
-from .control.follower import (
-    FAILED,
-    RELAXED,
-    ControllerParams,
-    follower_step,
-    make_scratch,
-)
+from .control.follower import make_scratch
+from .control.messages import make_heard
+from .control.team import TeamDesign, all_others, make_report, team_tick
 from .counters import (  # noqa: F401 - re-exported: the loop's counters and end codes
     C_ATTITUDE_TICKS,
-    C_COLLISION_STEPS,
-    C_FIRST_COLLISION_T,
-    C_FOLLOWER_TICKS,
-    C_MAX_INPUT_VIOLATION,
-    C_MAX_ROWS,
-    C_MAX_SLACK,
     C_MIN_BODY_Z,
-    C_MIN_MARGIN,
-    C_MIN_MARGIN_PAIR,
-    C_MIN_MARGIN_T,
-    C_MIN_OBSTACLE,
-    C_MIN_OBSTACLE_T,
-    C_MIN_OBSTACLE_WHO,
-    C_MIN_WALL,
-    C_MIN_WALL_T,
-    C_MIN_WALL_WHO,
     C_NONFINITE_T,
-    C_QP_FAILED,
-    C_QP_FALLBACK,
-    C_QP_INFEASIBLE,
-    C_QP_MODIFIED,
     C_THRUST_SATURATED,
     C_TILT_SATURATED,
     INTERRUPTED,
@@ -75,384 +57,335 @@ from .plant.rigid_body import (
     hover_rotor_speed,
     make_rigid_scratch,
     step_rigid_rk4,
-    vehicle_params,
 )
-from .plant.translational import EULER, RK4, step_euler, step_rk4
+from .plant.translational import step_euler, step_rk4
+from .recorder import (
+    Recorder,
+    SimLog,
+    barrier_metrics,
+    empty_log,
+    log_sample,
+    make_recorder,
+    pair_metrics,
+    record_tick,
+    truncate_log,
+)
 
-TRANSLATIONAL = 0
-RIGID_BODY = 1
+# --- The plants, one type each: the loop is compiled per type. --------------------------
 
 
-class SimState(NamedTuple):
-    """Mutable state carried between chunks (N followers)."""
+class PointMassRK4(NamedTuple):
+    """The translational model (2), classical RK4 with Delta at the stage times."""
 
-    x: np.ndarray  # (N, 3) true position, m
-    v: np.ndarray  # (N, 3) true velocity, m/s
-    eso: np.ndarray  # (N, 3, 3) ESO states per axis [x_hat, v_hat, Delta_hat]
-    vhat: np.ndarray  # (N, 3) FTO estimates, m/s
-    bus_x: np.ndarray  # (N, 3) broadcast positions of the current period
-    bus_v: np.ndarray  # (N, 3)
-    bus_vhat: np.ndarray  # (N, 3)
-    u: np.ndarray  # (N, 3) applied (held) command
-    u_nominal: np.ndarray  # (N, 3)
-    modified: np.ndarray  # (N,) bool, filter changed u_bar this period
-    infeasible: np.ndarray  # (N,) bool, QP infeasible this period
-    delta: np.ndarray  # (3, N, 3) Delta at t, t + dt/2, t + dt
-    counters: np.ndarray  # (N_COUNTERS,)
-    qp_modified: np.ndarray  # (N,) int64 periods with the command modified
-    qp_infeasible: np.ndarray  # (N,) int64 infeasible periods
-    leader_p: np.ndarray  # (M, 3) leaders at the current control sample
-    leader_q: np.ndarray
-    leader_r: np.ndarray
+    gravity: np.ndarray  # (3,) g_bar
+    drag: np.ndarray  # (N, 3) rho
+
+
+class PointMassEuler(NamedTuple):
+    """The translational model (2), explicit Euler (for comparison with the paper)."""
+
+    gravity: np.ndarray
+    drag: np.ndarray
+
+
+class RigidBody(NamedTuple):
+    """The rigid body (1) with rotors and its attitude loop tracking R_d of (3)-(4)."""
+
+    gravity: np.ndarray
+    drag: np.ndarray
+    vehicle: tuple  # VehicleParams
+    attitude_every: int  # plant steps per attitude-loop update
+    yaw: float  # commanded yaw, rad
+    ground: bool  # contact at z = 0
+    scratch: tuple  # RigidScratch
+
+
+class PeerVehicles(NamedTuple):
+    """Vehicles stepped by a peer simulator: only their commands (thrust, R_d) are ours."""
+
+    vehicle: tuple
+    yaw: float
+
+
+def _plant_class(plant):
+    return getattr(plant, "instance_class", None)
+
+
+def command_attitude(plant, ctrl, counters):
+    """Thrust direction and desired attitude (3)-(4) of every follower's command (for a
+    plant with attitude; nothing for a point mass). Compiled per plant type."""
+    raise NotImplementedError  # the compiled overload below is what runs
+
+
+@overload(command_attitude)
+def _command_attitude(plant, ctrl, counters):
+    if _plant_class(plant) in (RigidBody, PeerVehicles):
+
+        def impl(plant, ctrl, counters):
+            vp = plant.vehicle
+            for i in range(ctrl.u.shape[0]):
+                flags = desired_attitude(ctrl.u[i], vp.mass, plant.yaw, vp.tilt_max, ctrl.R_d[i])
+                if flags & TILT_SATURATED:
+                    counters[C_TILT_SATURATED] += 1
+
+        return impl
+    return lambda plant, ctrl, counters: None
+
+
+@nb.njit(cache=True, inline="always")
+def thrust_commands(vehicle, plant_state, ctrl, counters):
+    """Collective thrust of each vehicle for its command u and its current attitude."""
+    for i in range(plant_state.x.shape[0]):
+        thrust, saturated = collective_thrust(
+            ctrl.u[i], vehicle.mass, plant_state.R[i], vehicle.thrust_min, vehicle.thrust_max
+        )
+        ctrl.thrust[i] = thrust
+        counters[C_ATTITUDE_TICKS] += 1
+        if saturated:
+            counters[C_THRUST_SATURATED] += 1
+
+
+def advance_plant(plant, k, dt, ps, ctrl, counters):
+    """Advance every vehicle by one plant step of dt with the held commands, in place
+    (``ps.delta`` holds Delta at t, t + dt/2, t + dt). Compiled per plant type."""
+    raise NotImplementedError  # the compiled overload below is what runs
+
+
+@overload(advance_plant)
+def _advance_plant(plant, k, dt, ps, ctrl, counters):
+    cls = _plant_class(plant)
+    if cls is PointMassRK4:
+
+        def impl(plant, k, dt, ps, ctrl, counters):
+            for i in range(ps.x.shape[0]):
+                step_rk4(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
+                         ps.delta[0, i], ps.delta[1, i], ps.delta[2, i], dt)  # fmt: skip
+
+        return impl
+    if cls is PointMassEuler:
+
+        def impl(plant, k, dt, ps, ctrl, counters):
+            for i in range(ps.x.shape[0]):
+                step_euler(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
+                           ps.delta[0, i], dt)  # fmt: skip
+
+        return impl
+    if cls is RigidBody:
+
+        def impl(plant, k, dt, ps, ctrl, counters):
+            vp = plant.vehicle
+            n = ps.x.shape[0]
+            if k % plant.attitude_every == 0:
+                thrust_commands(vp, ps, ctrl, counters)
+                for i in range(n):
+                    attitude_control(ps.R[i], ps.omega[i], ctrl.R_d[i], ctrl.thrust[i], vp,
+                                     ps.attitude_error, ps.rotor_cmd[i])  # fmt: skip
+            for i in range(n):
+                step_rigid_rk4(ps.x[i], ps.v[i], ps.R[i], ps.omega[i], ps.rotors[i],
+                               ps.rotor_cmd[i], vp, plant.gravity, plant.drag[i],
+                               ps.delta[0, i], ps.delta[1, i], ps.delta[2, i], dt,
+                               plant.scratch)  # fmt: skip
+                if plant.ground:
+                    ground_contact(ps.x[i], ps.v[i], ps.R[i], ps.omega[i])
+                counters[C_MIN_BODY_Z] = min(counters[C_MIN_BODY_Z], ps.R[i, 2, 2])
+
+        return impl
+    return None
+
+
+# --- State, in three parts. -------------------------------------------------------------
+
+
+class PlantState(NamedTuple):
+    """The vehicles' true state (N followers)."""
+
+    x: np.ndarray  # (N, 3) position, m
+    v: np.ndarray  # (N, 3) velocity, m/s
+    delta: np.ndarray  # (3, N, 3) Delta at t, t + dt/2, t + dt, m/s^2
     R: np.ndarray  # (N, 3, 3) attitude, body to world (rigid body; identity otherwise)
     omega: np.ndarray  # (N, 3) body rates, rad/s
     rotors: np.ndarray  # (N, 4) rotor speeds, rad/s
     rotor_cmd: np.ndarray  # (N, 4) held rotor speed commands
-    R_d: np.ndarray  # (N, 3, 3) desired attitude from (3)-(4)
-    thrust: np.ndarray  # (N,) collective thrust command, N
     attitude_error: np.ndarray  # (3,) scratch
 
 
-class SimLog(NamedTuple):
-    """Decimated time series."""
+class ControllerState(NamedTuple):
+    """The controllers' own states, their commands and the last tick's outcomes."""
 
-    t: np.ndarray  # (T,)
-    x: np.ndarray  # (T, N, 3)
-    v: np.ndarray
-    u: np.ndarray
-    u_nominal: np.ndarray
-    delta_hat: np.ndarray
-    vhat: np.ndarray
-    margin: np.ndarray  # (T, P) pairwise safety margins
-    modified: np.ndarray  # (T, N) bool
-    infeasible: np.ndarray  # (T, N) bool
-    R: np.ndarray  # (T, N, 3, 3)
-    thrust: np.ndarray  # (T, N)
-    wall_margin: np.ndarray  # (T, N) each follower's clearance to its nearest wall, m
-    obstacle_margin: np.ndarray  # (T, N) ... to its nearest obstacle, m (inf: none)
+    eso: np.ndarray  # (N, 3, 3) ESO states per axis [x_hat, v_hat, Delta_hat]
+    vhat: np.ndarray  # (N, 3) FTO estimates, m/s
+    u: np.ndarray  # (N, 3) applied (held) command, m/s^2
+    u_nominal: np.ndarray  # (N, 3)
+    R_d: np.ndarray  # (N, 3, 3) desired attitude from (3)-(4)
+    thrust: np.ndarray  # (N,) collective thrust command, N
+    report: tuple  # control.team.TeamReport of the last tick
 
 
-class Disturbance(NamedTuple):
+class Bus(NamedTuple):
+    """What is broadcast for the current control period."""
+
+    x: np.ndarray  # (N, 3) measured positions
+    v: np.ndarray  # (N, 3)
+    vhat: np.ndarray  # (N, 3) FTO estimates
+    leader_p: np.ndarray  # (M, 3) leaders at the current control sample
+    leader_q: np.ndarray
+    leader_r: np.ndarray  # their accelerations (the leader script's; no follower reads it)
+
+
+class SimState(NamedTuple):
+    plant: PlantState
+    controller: ControllerState
+    bus: Bus
+    recorder: Recorder
+
+
+class Team(NamedTuple):
+    """The controllers' fixed parts: design, sensing candidates, inbox and scratch."""
+
+    design: TeamDesign
+    sensed_ptr: np.ndarray  # (N + 1,) CSR sensing candidates
+    sensed_index: np.ndarray
+    heard: tuple  # control.messages.Heard
+    scratch: tuple  # control.follower.FollowerScratch
+
+
+class Clock(NamedTuple):
+    steps: int  # plant steps of the run
+    dt: float  # plant step, s
+    control_every: int  # plant steps per control period
+    control_dt: float  # control period, s
+    log_every: int  # plant steps per log sample
+
+
+class World(NamedTuple):
+    """What acts on the team from outside: Delta(t, x) and the leaders' script."""
+
     constant: np.ndarray
     amplitude: np.ndarray
     frequency: np.ndarray
     phase: np.ndarray
     fan: tuple  # plant.disturbance.Fan
+    oscillator: tuple  # its Oscillator for the half step dt / 2, re-anchored per chunk
+    leaders: tuple  # LeaderTable
 
 
-@nb.njit(cache=True, _nrt=False)
-def control_period(t, params, leaders, state, scratch, attitude, vehicle, yaw):
-    """One control period of the whole team: leaders, bus snapshot, each follower's law.
+# --- The loop. --------------------------------------------------------------------------
 
-    Compiled on its own (not inlined into the loop): inlining it saves ~10 % of the loop's
-    time but costs ~10 s more compilation (measured: 0.080 s / 30 s against 0.092 s / 20 s
-    for paper-ecbf).
 
-    Every follower reads the same snapshot of the broadcast bus (taken here), so the order
-    in which they are computed does not matter. With ``attitude`` the thrust direction and
-    desired attitude (3)-(4) follow from each command. Returns False on a non-finite command.
+@nb.njit(cache=True, inline="always")
+def control_period(t, clock, plant, world, team, state):
+    """One control period: the leaders now, the bus snapshot, the team tick, its outcomes
+    counted, and (for a plant with attitude) the attitude map (3)-(4). Returns False on a
+    non-finite command.
+
+    Inlined into the loop. Compiled on its own, its call would pass every array of the
+    team's design, inbox, scratch and state (about 90) on each period: measured, that
+    call made paper-ecbf 1.6x slower (187 against 117 ms) than inlining, which costs
+    ~15 s more compilation per plant type.
     """
-    n = state.x.shape[0]
-    c = state.counters
-    shift = params.input_form == ACCELERATION
-    leaders_at(leaders, t, state.leader_p, state.leader_q, state.leader_r)
-    for i in range(n):
+    ps, ctrl, bus, rec = state
+    leaders_at(world.leaders, t, bus.leader_p, bus.leader_q, bus.leader_r)
+    for i in range(ps.x.shape[0]):
         for d in range(3):
-            state.bus_x[i, d] = state.x[i, d]
-            state.bus_v[i, d] = state.v[i, d]
-            state.bus_vhat[i, d] = state.vhat[i, d]
-    worst_violation = 0.0
-    finite = True
-    for i in range(n):
-        status, modified, slack, rows, fallback = follower_step(
-            i, t, params, state.bus_x, state.bus_v, state.bus_vhat, state.leader_p,
-            state.leader_q, state.eso, state.vhat, scratch, state.u[i], state.u_nominal[i],
-        )  # fmt: skip
-        for d in range(3):
-            if not np.isfinite(state.u[i, d]):
-                c[C_NONFINITE_T] = t
-                finite = False
-        state.modified[i] = modified
-        state.infeasible[i] = status != 0
-        c[C_FOLLOWER_TICKS] += 1
-        if modified:
-            c[C_QP_MODIFIED] += 1
-            state.qp_modified[i] += 1
-        if status == RELAXED:
-            c[C_QP_INFEASIBLE] += 1
-            state.qp_infeasible[i] += 1
-        elif status == FAILED:
-            c[C_QP_FAILED] += 1
-            state.qp_infeasible[i] += 1
-        if fallback:
-            c[C_QP_FALLBACK] += 1
-        c[C_MAX_SLACK] = max(c[C_MAX_SLACK], slack)
-        c[C_MAX_ROWS] = max(c[C_MAX_ROWS], rows)
-        if attitude:
-            flags = desired_attitude(state.u[i], vehicle.mass, yaw, vehicle.tilt_max, state.R_d[i])
-            if flags & TILT_SATURATED:
-                c[C_TILT_SATURATED] += 1
-        for d in range(3):
-            a = state.u[i, d] + (params.gravity[d] if shift else 0.0)
-            worst_violation = max(worst_violation, abs(a) - params.alpha[i])
-    c[C_MAX_INPUT_VIOLATION] = max(c[C_MAX_INPUT_VIOLATION], worst_violation)
+            bus.x[i, d] = ps.x[i, d]
+            bus.v[i, d] = ps.v[i, d]
+            bus.vhat[i, d] = ctrl.vhat[i, d]
+    team_tick(
+        t, clock.control_dt, team.design, bus.x, bus.v, bus.vhat, bus.leader_p, bus.leader_q,
+        team.sensed_ptr, team.sensed_index, ctrl.eso, ctrl.vhat, team.heard, team.scratch,
+        ctrl.u, ctrl.u_nominal, ctrl.report,
+    )  # fmt: skip
+    finite = record_tick(t, team.design, ctrl.report, ctrl.u, rec)
+    command_attitude(plant, ctrl, rec.counters)
     return finite
 
 
-@nb.njit(cache=True)
-def barrier_metrics(k, t, barriers, state, log, logged, log_every, scratch):
-    """Clearances of plant step k to walls and obstacles (control.barriers): the smallest
-    of each kind with when and who in the counters, each follower's nearest in the log.
-
-    Not inlined: in the loop of a run without barriers its code would cost ~20 % of the
-    loop's time (measured) even though it never runs.
-    """
-    c = state.counters
-    point, point_velocity = scratch.vec[8], scratch.vec[9]
-    for i in range(state.x.shape[0]):
-        nearest_wall = nearest_obstacle = np.inf
-        for b in range(barriers.shape[0]):
-            margin = static_margin(barriers[b], state.x[i], point, point_velocity)
-            wall = int(barriers[b, 0]) <= SEGMENT
-            slot = C_MIN_WALL if wall else C_MIN_OBSTACLE
-            if margin < c[slot]:
-                c[slot] = margin
-                c[slot + 1] = t
-                c[slot + 2] = i * barriers.shape[0] + b
-            if wall:
-                nearest_wall = min(nearest_wall, margin)
-            else:
-                nearest_obstacle = min(nearest_obstacle, margin)
-        if logged:
-            log.wall_margin[k // log_every, i] = nearest_wall
-            log.obstacle_margin[k // log_every, i] = nearest_obstacle
-
-
 @nb.njit(cache=True, inline="always")
-def step_metrics(k, t, params, state, log, log_every, pair_i, pair_j, scratch):
-    """Safety margins and collisions of plant step k (every step), and the log sample;
-    with walls or obstacles also :func:`barrier_metrics`. ``scratch`` is the
-    FollowerScratch (two of its vectors are free between control periods)."""
-    n = state.x.shape[0]
-    c = state.counters
-    collided = False
-    logged = k % log_every == 0
-    ds = params.safe_distance
-    # Compare h of (48) (a squared distance); square roots only for logs and new minima.
-    best_h = (c[C_MIN_MARGIN] + ds) ** 2 - ds * ds  # inf before the first step
-    for p in range(pair_i.shape[0]):
-        h = barrier(state.x[pair_i[p]], state.x[pair_j[p]], params.metric, ds)
-        if h < best_h:
-            best_h = h
-            c[C_MIN_MARGIN] = np.sqrt(h + ds * ds) - ds
-            c[C_MIN_MARGIN_T] = t
-            c[C_MIN_MARGIN_PAIR] = p
-        if h < 0.0:
-            collided = True
-        if logged:
-            log.margin[k // log_every, p] = np.sqrt(h + ds * ds) - ds
-    if collided:
-        c[C_COLLISION_STEPS] += 1
-        if c[C_FIRST_COLLISION_T] < 0.0:
-            c[C_FIRST_COLLISION_T] = t
-    if params.barriers.shape[0] > 0:
-        barrier_metrics(k, t, params.barriers, state, log, logged, log_every, scratch)
+def step_metrics(k, t, clock, team, state, log):
+    """Safety margins and collisions of plant step k (every step), and the log sample."""
+    ps, ctrl, _, rec = state
+    design = team.design
+    logged = k % clock.log_every == 0
+    pair_metrics(k, t, ps.x, design.metric, design.safe_distance, rec, log, logged,
+                 clock.log_every)  # fmt: skip
+    if design.barriers.shape[0] > 0:
+        point, point_velocity = team.scratch.vec[8], team.scratch.vec[9]
+        barrier_metrics(k, t, design.barriers, ps.x, rec, log, logged, clock.log_every, point,
+                        point_velocity)  # fmt: skip
     if logged:
-        s = k // log_every
-        log.t[s] = t
-        for i in range(n):
-            log.modified[s, i] = state.modified[i]
-            log.infeasible[s, i] = state.infeasible[i]
-            for d in range(3):
-                log.x[s, i, d] = state.x[i, d]
-                log.v[s, i, d] = state.v[i, d]
-                log.u[s, i, d] = state.u[i, d]
-                log.u_nominal[s, i, d] = state.u_nominal[i, d]
-                log.delta_hat[s, i, d] = state.eso[i, d, 2]
-                log.vhat[s, i, d] = state.vhat[i, d]
-                for e in range(3):
-                    log.R[s, i, d, e] = state.R[i, d, e]
-            log.thrust[s, i] = state.thrust[i]
+        log_sample(k // clock.log_every, t, ps, ctrl, log)
 
 
 @nb.njit(cache=True, inline="always")
-def thrust_commands(vehicle, state):
-    """Collective thrust of each vehicle for its command u and its current attitude."""
-    c = state.counters
-    for i in range(state.x.shape[0]):
-        thrust, saturated = collective_thrust(
-            state.u[i], vehicle.mass, state.R[i], vehicle.thrust_min, vehicle.thrust_max
-        )
-        state.thrust[i] = thrust
-        c[C_ATTITUDE_TICKS] += 1
-        if saturated:
-            c[C_THRUST_SATURATED] += 1
+def advance_disturbance(t, dt, world, ps):
+    """Delta at t is Delta at t + dt of the previous step: the two new half-step points."""
+    oscillator_advance(world.constant, world.amplitude, world.oscillator, ps.delta[1])
+    oscillator_advance(world.constant, world.amplitude, world.oscillator, ps.delta[2])
+    fan = world.fan
+    if fan.enabled:
+        # The fan's field at the step's start position, its gusts at the stage times.
+        gust_mid, gust_end = fan_gust(fan, t + 0.5 * dt), fan_gust(fan, t + dt)
+        for i in range(ps.x.shape[0]):
+            w = fan.strength * fan_profile(fan, ps.x[i])
+            for e in range(3):
+                ps.delta[1, i, e] += w * gust_mid * fan.direction[e]
+                ps.delta[2, i, e] += w * gust_end * fan.direction[e]
 
 
 @nb.njit(cache=True, _nrt=False)
-def peer_step(
-    k,
-    t,
-    control_every,
-    log_every,
-    params,
-    leaders,
-    state,
-    log,
-    scratch,
-    pair_i,
-    pair_j,
-    vehicle,
-    yaw,
-):
-    """For a plant stepped outside (a peer simulator): the controller's part of step k.
-
-    The caller has written the measured x, v and attitude R into ``state``; this runs the
-    control period when due, the metrics and the log, and the thrust commands. The caller
-    then sends ``state.thrust`` and ``state.R_d`` to the vehicles. Returns False on a
-    non-finite command.
-    """
-    if k % control_every == 0:
-        if not control_period(t, params, leaders, state, scratch, True, vehicle, yaw):
-            return False
-    step_metrics(k, t, params, state, log, log_every, pair_i, pair_j, scratch)
-    thrust_commands(vehicle, state)
-    return True
-
-
-@nb.njit(cache=True, _nrt=False)
-def run_steps(
-    k_start,
-    k_end,
-    steps,
-    dt,
-    control_every,
-    log_every,
-    integrator,
-    params,
-    dist,
-    osc,
-    leaders,
-    state,
-    log,
-    scratch,
-    pair_i,
-    pair_j,
-    plant,
-    vehicle,
-    attitude_every,
-    yaw,
-    ground,
-    rigid_ws,
-):
+def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
 
     Compiled without numba's reference counting (``_nrt=False``): nothing in the loop
-    allocates, every block is inlined, and the atomic refcount traffic on the arrays of
-    the parameter tuples would otherwise cost more than the whole control law.
-
-    Parameters
-    ----------
-    dist : Disturbance; osc : its Oscillator for the half step dt / 2, re-anchored here
-    leaders : LeaderTable, evaluated at each control sample
-    plant : TRANSLATIONAL (2) or RIGID_BODY (1) with ``vehicle`` (VehicleParams), its
-        attitude loop every ``attitude_every`` steps tracking R_d of (3)-(4) at ``yaw``,
-        ``ground`` contact at z = 0, and ``rigid_ws`` (RigidScratch)
-    state : SimState, log : SimLog, scratch : FollowerScratch
-    pair_i, pair_j : (P,) follower pairs for the metrics
+    allocates, and the atomic refcount traffic on the arrays of the parameter tuples
+    would otherwise cost more than the whole control law. Compiled once per plant type.
 
     Returns
     -------
     code : OK, or NONFINITE if a state or command stopped being finite
     k : the step reached
     """
-    n = state.x.shape[0]
-    c = state.counters
-    oscillator_reset(dist.frequency, dist.phase, osc, k_start * dt)
+    ps = state.plant
+    c = state.recorder.counters
+    dt = clock.dt
+    oscillator_reset(world.frequency, world.phase, world.oscillator, k_start * dt)
     for k in range(k_start, k_end):
         t = k * dt
-        if k % control_every == 0:
-            if not control_period(
-                t, params, leaders, state, scratch, plant != TRANSLATIONAL, vehicle, yaw
-            ):
+        if k % clock.control_every == 0:
+            if not control_period(t, clock, plant, world, team, state):
                 return NONFINITE, k
-        step_metrics(k, t, params, state, log, log_every, pair_i, pair_j, scratch)
-
-        if k >= steps:
+        step_metrics(k, t, clock, team, state, log)
+        if k >= clock.steps:
             break
-        # Delta at t is Delta at t + dt of the previous step: two new half-step points.
-        oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[1])
-        oscillator_advance(dist.constant, dist.amplitude, osc, state.delta[2])
-        if dist.fan.enabled:
-            # The fan's field at the step's start position, its gusts at the stage times.
-            fan = dist.fan
-            gust_mid, gust_end = fan_gust(fan, t + 0.5 * dt), fan_gust(fan, t + dt)
-            for i in range(n):
-                w = fan.strength * fan_profile(fan, state.x[i])
-                for e in range(3):
-                    state.delta[1, i, e] += w * gust_mid * fan.direction[e]
-                    state.delta[2, i, e] += w * gust_end * fan.direction[e]
-        if plant == RIGID_BODY and k % attitude_every == 0:
-            thrust_commands(vehicle, state)
-            for i in range(n):
-                attitude_control(
-                    state.R[i],
-                    state.omega[i],
-                    state.R_d[i],
-                    state.thrust[i],
-                    vehicle,
-                    state.attitude_error,
-                    state.rotor_cmd[i],
-                )
-        for i in range(n):
-            if plant == RIGID_BODY:
-                step_rigid_rk4(
-                    state.x[i],
-                    state.v[i],
-                    state.R[i],
-                    state.omega[i],
-                    state.rotors[i],
-                    state.rotor_cmd[i],
-                    vehicle,
-                    params.gravity,
-                    params.drag[i],
-                    state.delta[0, i],
-                    state.delta[1, i],
-                    state.delta[2, i],
-                    dt,
-                    rigid_ws,
-                )
-                if ground:
-                    ground_contact(state.x[i], state.v[i], state.R[i], state.omega[i])
-                c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], state.R[i, 2, 2])
-            elif integrator == RK4:
-                step_rk4(
-                    state.x[i],
-                    state.v[i],
-                    state.u[i],
-                    params.gravity,
-                    params.drag[i],
-                    state.delta[0, i],
-                    state.delta[1, i],
-                    state.delta[2, i],
-                    dt,
-                )
-            else:
-                step_euler(
-                    state.x[i],
-                    state.v[i],
-                    state.u[i],
-                    params.gravity,
-                    params.drag[i],
-                    state.delta[0, i],
-                    dt,
-                )
+        advance_disturbance(t, dt, world, ps)
+        advance_plant(plant, k, dt, ps, state.controller, c)
+        for i in range(ps.x.shape[0]):
             for d in range(3):
-                state.delta[0, i, d] = state.delta[2, i, d]
-                if not (np.isfinite(state.x[i, d]) and np.isfinite(state.v[i, d])):
+                ps.delta[0, i, d] = ps.delta[2, i, d]
+                if not (np.isfinite(ps.x[i, d]) and np.isfinite(ps.v[i, d])):
                     c[C_NONFINITE_T] = t + dt
                     return NONFINITE, k + 1
     return OK, k_end
+
+
+@nb.njit(cache=True, _nrt=False)
+def peer_step(k, t, clock, plant, world, team, state, log):
+    """For a plant stepped outside (a peer simulator): the controller's part of step k.
+
+    The caller has written the measured x, v and attitude R into ``state.plant``; this
+    runs the control period when due, the metrics and the log, and the thrust commands.
+    The caller then sends ``state.controller.thrust`` and ``.R_d`` to the vehicles.
+    Returns False on a non-finite command.
+    """
+    if k % clock.control_every == 0:
+        if not control_period(t, clock, plant, world, team, state):
+            return False
+    step_metrics(k, t, clock, team, state, log)
+    thrust_commands(plant.vehicle, state.plant, state.controller, state.recorder.counters)
+    return True
+
+
+# --- Setup. -----------------------------------------------------------------------------
 
 
 def initial_state(scenario) -> SimState:
@@ -468,21 +401,12 @@ def initial_state(scenario) -> SimState:
     delta[0] = total_disturbance(
         scenario.disturbance, scenario.fan, np.array([0.0]), scenario.initial_position[None]
     )[0]
-    counters = np.zeros(N_COUNTERS)
-    counters[C_MIN_MARGIN] = np.inf
-    counters[C_FIRST_COLLISION_T] = -1.0
-    counters[C_NONFINITE_T] = -1.0
-    counters[C_MIN_BODY_Z] = 1.0
-    counters[C_MIN_WALL] = counters[C_MIN_OBSTACLE] = np.inf
-    counters[C_MIN_WALL_WHO] = counters[C_MIN_OBSTACLE_WHO] = -1.0
     vp = scenario.vehicle
     yaw = scenario.yaw
-    R = np.tile(
-        np.array(
-            [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
-        ),
-        (n, 1, 1),
+    heading = np.array(
+        [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
     )
+    R = np.tile(heading, (n, 1, 1))
     rotors = np.zeros((n, 4))
     thrust = np.zeros(n)
     if vp is not None:
@@ -491,53 +415,97 @@ def initial_state(scenario) -> SimState:
         grounded = scenario.initial_position[:, 2] <= 0.0
         rotors[:] = np.where(grounded, vp.rotor_speed_min, hover)[:, None]
         thrust[:] = np.where(grounded, vp.thrust_min, vp.mass * scenario.gravity)
-    return SimState(
+    plant = PlantState(
         x=scenario.initial_position.copy(),
         v=scenario.initial_velocity.copy(),
-        eso=eso,
-        vhat=scenario.fto_initial.copy(),
-        bus_x=np.zeros((n, 3)),
-        bus_v=np.zeros((n, 3)),
-        bus_vhat=np.zeros((n, 3)),
-        u=np.zeros((n, 3)),
-        u_nominal=np.zeros((n, 3)),
-        modified=np.zeros(n, dtype=np.bool_),
-        infeasible=np.zeros(n, dtype=np.bool_),
         delta=delta,
-        counters=counters,
-        qp_modified=np.zeros(n, dtype=np.int64),
-        qp_infeasible=np.zeros(n, dtype=np.int64),
-        leader_p=np.zeros((m, 3)),
-        leader_q=np.zeros((m, 3)),
-        leader_r=np.zeros((m, 3)),
         R=R,
         omega=np.zeros((n, 3)),
         rotors=rotors,
         rotor_cmd=rotors.copy(),
-        R_d=R.copy(),
-        thrust=thrust,
         attitude_error=np.zeros(3),
     )
-
-
-def empty_log(n_samples: int, n: int, n_pairs: int) -> SimLog:
-    shape = (n_samples, n, 3)
-    return SimLog(
-        t=np.zeros(n_samples),
-        x=np.zeros(shape),
-        v=np.zeros(shape),
-        u=np.zeros(shape),
-        u_nominal=np.zeros(shape),
-        delta_hat=np.zeros(shape),
-        vhat=np.zeros(shape),
-        margin=np.zeros((n_samples, max(n_pairs, 0))),
-        modified=np.zeros((n_samples, n), dtype=np.bool_),
-        infeasible=np.zeros((n_samples, n), dtype=np.bool_),
-        R=np.zeros((n_samples, n, 3, 3)),
-        thrust=np.zeros((n_samples, n)),
-        wall_margin=np.full((n_samples, n), np.inf),
-        obstacle_margin=np.full((n_samples, n), np.inf),
+    controller = ControllerState(
+        eso=eso,
+        vhat=scenario.fto_initial.copy(),
+        u=np.zeros((n, 3)),
+        u_nominal=np.zeros((n, 3)),
+        R_d=R.copy(),
+        thrust=thrust,
+        report=make_report(n),
     )
+    bus = Bus(*(np.zeros((n, 3)) for _ in range(3)), *(np.zeros((m, 3)) for _ in range(3)))
+    return SimState(plant, controller, bus, make_recorder(n))
+
+
+def copy_state(state: SimState) -> SimState:
+    """A deep copy (for a dry run that compiles without touching the real state)."""
+
+    def copy(part):
+        return type(part)(*(copy(a) if isinstance(a, tuple) else a.copy() for a in part))
+
+    return copy(state)
+
+
+def make_team(scenario) -> Team:
+    """The controllers' fixed parts for a scenario: every follower may sense every other
+    (its law drops those beyond the sensing radius)."""
+    design = scenario.controller
+    n = scenario.n_followers
+    sensed_ptr, sensed_index = all_others(n)
+    max_neighbours = int(np.diff(design.neighbour_ptr).max(initial=0))
+    max_leaders = int(np.diff(design.leader_ptr).max(initial=0))
+    max_sensed = int(np.diff(sensed_ptr).max(initial=0))
+    return Team(
+        design, sensed_ptr, sensed_index, make_heard(max_neighbours, max_leaders, max_sensed),
+        make_scratch(max_sensed + len(design.barriers)),
+    )  # fmt: skip
+
+
+def make_plant(scenario):
+    """The plant's type and constants, chosen once."""
+    gravity = np.array([0.0, 0.0, -scenario.gravity])
+    drag = np.ascontiguousarray(scenario.drag)
+    if scenario.plant == "rotorpy":
+        return PeerVehicles(scenario.vehicle, scenario.yaw)
+    if scenario.vehicle is not None:
+        return RigidBody(gravity, drag, scenario.vehicle, scenario.attitude_every, scenario.yaw,
+                         scenario.ground, make_rigid_scratch())  # fmt: skip
+    if scenario.integrator == "rk4":
+        return PointMassRK4(gravity, drag)
+    return PointMassEuler(gravity, drag)
+
+
+def make_world(scenario) -> World:
+    d = scenario.disturbance
+    oscillator = make_oscillator(d, 0.5 * scenario.dt)
+    return World(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan, oscillator,
+                 leader_table(scenario.maneuver))  # fmt: skip
+
+
+def make_clock(scenario) -> Clock:
+    return Clock(int(scenario.steps), float(scenario.dt), int(scenario.control_every),
+                 float(scenario.control_dt), int(scenario.log_every))  # fmt: skip
+
+
+class Setup(NamedTuple):
+    """Everything a loop needs, built once from a scenario."""
+
+    clock: Clock
+    plant: tuple
+    world: World
+    team: Team
+    state: SimState
+    log: SimLog
+
+
+def setup(scenario) -> Setup:
+    clock = make_clock(scenario)
+    return Setup(
+        clock, make_plant(scenario), make_world(scenario), make_team(scenario),
+        initial_state(scenario), empty_log(clock.steps // clock.log_every + 1,
+                                           scenario.n_followers),
+    )  # fmt: skip
 
 
 class EngineRun(NamedTuple):
@@ -549,32 +517,11 @@ class EngineRun(NamedTuple):
     steps_done: int
     wall_time_s: float
     compile_time_s: float
-    pairs: np.ndarray  # (P, 2) 0-based follower pairs
 
 
-class _Setup(NamedTuple):
-    params: ControllerParams
-    state: SimState
-    log: SimLog
-    scratch: tuple
-    leaders: tuple
-    pairs: np.ndarray
-    pair_i: np.ndarray
-    pair_j: np.ndarray
-
-
-def _setup(scenario) -> _Setup:
-    """What every loop needs: controller parameters, initial state, empty log, scratch,
-    the leaders' table and the follower pairs of the metrics."""
-    n = scenario.n_followers
-    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
-    pairs = pairs.reshape(-1, 2)
-    return _Setup(
-        scenario.controller, initial_state(scenario),
-        empty_log(scenario.steps // scenario.log_every + 1, n, len(pairs)),
-        make_scratch(n - 1 + len(scenario.barriers)), leader_table(scenario.maneuver), pairs,
-        np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1]),
-    )  # fmt: skip
+def kept_samples(log: SimLog, k_reached: int, log_every: int) -> int:
+    """Log samples that hold data when a run stops at step ``k_reached``."""
+    return min(log.t.shape[0], (k_reached - 1) // log_every + 1 if k_reached > 0 else 0)
 
 
 def run_engine(
@@ -604,43 +551,16 @@ def run_engine(
         from .peer import run_peer
 
         return run_peer(scenario, progress=progress, on_compile=on_compile)
-    steps = scenario.steps
-    ce, le = scenario.control_every, scenario.log_every
-    dt = scenario.dt
-    integrator = RK4 if scenario.integrator == "rk4" else EULER
-    d = scenario.disturbance
-    dist = Disturbance(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan)
-    osc = make_oscillator(d, 0.5 * dt)
-    params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
-
+    clock, plant, world, team, state, log = setup(scenario)
     if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
-    vp = scenario.vehicle
-    rigid = vp is not None
-    if not rigid:  # numba needs a typed VehicleParams; the translational loop never reads it
-        vp = vehicle_params(
-            1.0,
-            [1, 1, 1],
-            [[1, 1], [1, -1], [-1, -1], [-1, 1]],
-            [1, -1, 1, -1],
-            1.0,
-            0.01,
-            0.0,
-            10.0,
-            0.0,
-            1.0,
-            1.0,
-            1.0,
-        )
-    plant = (RIGID_BODY if rigid else TRANSLATIONAL, vp, scenario.attitude_every, scenario.yaw,
-             scenario.ground, make_rigid_scratch())  # fmt: skip
-    loop_args = (steps, dt, ce, le, integrator, params, dist, osc, leaders, state, log, scratch,
-                 pair_i, pair_j, *plant)  # fmt: skip
+    loop_args = (clock, plant, world, team, state, log)
     run_steps(0, 0, *loop_args)
     compile_time = time.perf_counter() - t0
 
     # Chunks of at most ~20 000 steps: Ctrl-C is seen between two of them.
+    steps = clock.steps
     chunks = max(1, chunks, steps // 20000)
     bounds = np.linspace(0, steps + 1, chunks + 1).round().astype(np.int64)
     code, k_reached = OK, 0
@@ -661,6 +581,5 @@ def run_engine(
         # it finished, so the state and the log up to k_reached are consistent.
         code = INTERRUPTED
     if code != OK:
-        kept = min(log.t.shape[0], (k_reached - 1) // le + 1 if k_reached > 0 else 0)
-        log = SimLog(*(arr[:kept] for arr in log))
-    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time, pairs)
+        log = truncate_log(log, kept_samples(log, k_reached, clock.log_every))
+    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time)

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .control.ecbf import downwash_metric, ellipsoidal_distances  # noqa: E402
 from .results import Result, atomic_path  # noqa: E402
 
 FORMATS = ("png", "pdf")
@@ -139,15 +140,28 @@ def plot_trajectories(result: Result, ax=None, label_suffix: str = "", style: st
     return None
 
 
+def pair_distances(result: Result) -> tuple[np.ndarray, np.ndarray]:
+    """||Lambda^-1 x_ij|| of every follower pair from the logged positions, (T, P), and the
+    pairs (P, 2), 1-based."""
+    x = np.ascontiguousarray(result["x"], dtype=float)
+    n = x.shape[1]
+    i, j = np.triu_indices(n, k=1)
+    out = np.zeros((x.shape[0], len(i)))
+    metric = downwash_metric(float(result.params.get("downwash_scale", 1.0)))
+    ellipsoidal_distances(x, i.astype(np.int64), j.astype(np.int64), metric, out)
+    return out, np.stack([i + 1, j + 1], axis=1)
+
+
 def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: str = "-"):
     """Fig. 4: ||Lambda^-1 x_ij|| for every follower pair against D_s."""
-    t, margin, pairs = result["t"], result["margin"], result["pairs"]
+    t = result["t"]
+    distances, pairs = pair_distances(result)
     safe = result.params.get("safe_distance_m", 0.0)
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(8, 4))
     for col, (i, j) in enumerate(pairs):
-        ax.plot(t, margin[:, col] + safe, lw=1.0, ls=style, label=f"pair {i}-{j}{label_suffix}")
+        ax.plot(t, distances[:, col], lw=1.0, ls=style, label=f"pair {i}-{j}{label_suffix}")
     if own:
         ax.axhline(safe, color="k", lw=1.2, ls="--", label=f"D_s = {safe:g} m")
         ax.set_xlabel("t (s)")
@@ -246,12 +260,12 @@ def save_comparison(
     alpha = float(np.max(b.params.get("alpha", [np.nan])))
     paths += _overlay(
         runs,
-        lambda r: r["margin"].min(axis=1) + r.params.get("safe_distance_m", 0.0),
-        "min ||Λ⁻¹ (x_i − x_j)|| (m)",
+        lambda r: r["pair_margin"].min(axis=1),
+        "min ||Λ⁻¹ (x_i − x_j)|| − D_s (m)",
         "closest follower pair over time",
         directory,
         "compare_safety_margin",
-        reference=(safe, f"D_s = {safe:g} m"),
+        reference=(0.0, f"unsafe below (D_s = {safe:g} m)"),
     )
     paths += _overlay(
         runs,

@@ -66,7 +66,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     series : dict with at least t, x, x_desired, vhat_desired, v_desired, delta, delta_hat
     """
     cfg = scenario.config
-    c = run.state.counters
+    c = run.state.recorder.counters
     t = series["t"]
     n = scenario.n_followers
     status = {
@@ -87,9 +87,9 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     # Safety (7).
     min_margin = _finite(c[counters.C_MIN_MARGIN])
     out["min_safety_margin_m"] = min_margin
-    if len(run.pairs) and min_margin is not None:
-        i, j = run.pairs[int(c[counters.C_MIN_MARGIN_PAIR])]
-        out["min_safety_margin_pair"] = [int(i) + 1, int(j) + 1]
+    if c[counters.C_MIN_MARGIN_PAIR] >= 0 and min_margin is not None:
+        i, j = divmod(int(c[counters.C_MIN_MARGIN_PAIR]), n)
+        out["min_safety_margin_pair"] = [i + 1, j + 1]
         out["min_safety_margin_time_s"] = float(c[counters.C_MIN_MARGIN_T])
     # Walls and obstacles (control.barriers): the smallest clearance, when and who.
     k_barriers = len(scenario.barriers)
@@ -155,7 +155,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     ticks = max(1.0, c[counters.C_FOLLOWER_TICKS])
     out["qp_modified_fraction"] = float(c[counters.C_QP_MODIFIED] / ticks)
     out["qp_modified_fraction_per_follower"] = [
-        float(v / (ticks / n)) for v in run.state.qp_modified
+        float(v / (ticks / n)) for v in run.state.recorder.qp_modified
     ]
     out["qp_infeasible_steps"] = int(c[counters.C_QP_INFEASIBLE] + c[counters.C_QP_FAILED])
     out["qp_failed_steps"] = int(c[counters.C_QP_FAILED])

@@ -13,8 +13,9 @@ from collections.abc import Callable
 import numpy as np
 
 from .counters import C_MIN_BODY_Z, C_NONFINITE_T, INTERRUPTED, NONFINITE, OK
-from .engine import EngineRun, SimLog, SimState, _setup, peer_step
+from .engine import EngineRun, copy_state, kept_samples, peer_step, setup
 from .plant.disturbance import total_disturbance
+from .recorder import empty_log, truncate_log
 
 
 def run_peer(
@@ -35,9 +36,8 @@ def run_peer(
 
     rc = scenario.rotorpy
     n = scenario.n_followers
-    steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
-    params, state, log, scratch, leaders, pairs, pair_i, pair_j = _setup(scenario)
-    vp, yaw = scenario.vehicle, scenario.yaw
+    le = scenario.log_every
+    clock, plant, world, team, state, log = setup(scenario)
     wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
     quad = rotorpy_parameter_set(rc.parameter_set, rc.overrides)
     fleet = RotorPyFleet(quad, scenario.initial_position, aero=rc.aero, wind=wind)
@@ -47,24 +47,20 @@ def run_peer(
     if on_compile is not None and not has_cached_engine("peer_step"):
         on_compile()
     t0 = time.perf_counter()
-    dry_state = SimState(*(a.copy() for a in state))
-    dry_log = SimLog(*(a[:1].copy() for a in log))
-    peer_step(
-        0, 0.0, ce, 1 << 62, params, leaders, dry_state, dry_log, scratch, pair_i, pair_j, vp, yaw
-    )
+    dry_clock = clock._replace(log_every=1 << 62)
+    peer_step(0, 0.0, dry_clock, plant, world, team, copy_state(state), empty_log(1, n))
     compile_time = time.perf_counter() - t0
 
-    code, k_done = OK, steps
+    code, k_done = OK, clock.steps
     t0 = time.perf_counter()
     try:
-        _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress)
+        _peer_loop(scenario, fleet, (clock, plant, world, team, state, log), progress)
     except _PeerStop as stop:
         code, k_done = stop.code, stop.k_done
     wall = time.perf_counter() - t0
     if code != OK:
-        kept = min(log.t.shape[0], k_done // le + 1 if k_done > 0 else 0)
-        log = SimLog(*(arr[:kept] for arr in log))
-    return EngineRun(log, state, int(code), int(k_done), wall, compile_time, pairs)
+        log = truncate_log(log, kept_samples(log, k_done + 1 if k_done > 0 else 0, le))
+    return EngineRun(log, state, int(code), int(k_done), wall, compile_time)
 
 
 class _PeerStop(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -72,34 +68,33 @@ class _PeerStop(Exception):  # noqa: N818 - a control-flow signal, not an error
         self.code, self.k_done = code, k_done
 
 
-def _peer_loop(scenario, fleet, state, log, params, leaders, scratch, pair_i, pair_j, progress):
+def _peer_loop(scenario, fleet, loop_args, progress):
     """The lock-step loop of :func:`run_peer`; raises _PeerStop unless every step ran."""
-    steps, ce, le = scenario.steps, scenario.control_every, scenario.log_every
-    dt = scenario.dt
-    vp, yaw = scenario.vehicle, scenario.yaw
-    c = state.counters
+    state = loop_args[4]
+    ps, ctrl = state.plant, state.controller
+    steps, dt = scenario.steps, scenario.dt
+    vp = scenario.vehicle
+    c = state.recorder.counters
     report = max(1, steps // 50)
     k_done = 0
     try:
         for k in range(steps + 1):
             t = k * dt
-            state.x[:] = fleet.positions()
-            state.v[:] = fleet.velocities()
-            state.R[:] = fleet.attitudes()
-            if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.v))):
+            ps.x[:] = fleet.positions()
+            ps.v[:] = fleet.velocities()
+            ps.R[:] = fleet.attitudes()
+            if not (np.all(np.isfinite(ps.x)) and np.all(np.isfinite(ps.v))):
                 c[C_NONFINITE_T] = t
                 raise _PeerStop(NONFINITE, k_done)
-            c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(state.R[:, 2, 2].min()))
-            if not peer_step(
-                k, t, ce, le, params, leaders, state, log, scratch, pair_i, pair_j, vp, yaw
-            ):
+            c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(ps.R[:, 2, 2].min()))
+            if not peer_step(k, t, *loop_args):
                 raise _PeerStop(NONFINITE, k_done)
             k_done = k
             if k == steps:
                 break
-            x_now = state.x[None]
+            x_now = ps.x[None]
             delta = total_disturbance(scenario.disturbance, scenario.fan, np.array([t]), x_now)
-            fleet.step(state.thrust, state.R_d, dt, vp.mass * (scenario.drag * state.v + delta[0]))
+            fleet.step(ctrl.thrust, ctrl.R_d, dt, vp.mass * (scenario.drag * ps.v + delta[0]))
             if progress is not None and k % report == 0:
                 progress(k / steps)
     except KeyboardInterrupt:

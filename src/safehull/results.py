@@ -39,8 +39,8 @@ UNITS = {
     "delta": "m/s^2",
     "delta_hat": "m/s^2",
     "vhat_desired": "m/s",
-    "margin": "m",
-    "pairs": "1 (1-based follower numbers)",
+    "pair_margin": "m",
+    "nearest_follower": "1 (1-based follower number; 0: none)",
     "qp_modified": "1",
     "qp_infeasible": "1",
     "attitude": "1 (rotation matrix, body to world)",
@@ -63,8 +63,8 @@ DESCRIPTIONS = {
     "delta": "true lumped disturbance Delta_i",
     "delta_hat": "ESO estimate Delta_hat_i (17) at t_k, after that period's update",
     "vhat_desired": "FTO estimate v_hat_id (24) at t_k, after that period's update",
-    "margin": "||Lambda^-1 x_ij|| - D_s per follower pair (T, P)",
-    "pairs": "follower pairs of the margin columns (P, 2)",
+    "pair_margin": "||Lambda^-1 x_ij|| - D_s of each follower i to its nearest follower j (T, N)",
+    "nearest_follower": "that nearest follower j (T, N)",
     "qp_modified": "the filter changed u_bar_i at this sample (T, N)",
     "qp_infeasible": "the QP was infeasible at this sample (T, N)",
     "attitude": "rigid body: attitude R_i (T, N, 3, 3)",
@@ -276,10 +276,17 @@ _AXES = {
     ),  # fmt: skip
     **dict.fromkeys(("leader_p", "leader_q"), ("T", "M", 3)),
     **dict.fromkeys(
-        ("qp_modified", "qp_infeasible", "thrust", "wall_margin", "obstacle_margin"), ("T", "N")
-    ),
-    "margin": ("T", "P"),
-    "pairs": ("P", 2),
+        (
+            "qp_modified",
+            "qp_infeasible",
+            "thrust",
+            "wall_margin",
+            "obstacle_margin",
+            "pair_margin",
+            "nearest_follower",
+        ),
+        ("T", "N"),
+    ),  # fmt: skip
     "attitude": ("T", "N", 3, 3),
 }
 
@@ -393,8 +400,8 @@ def simulate(
         "delta": total_disturbance(scenario.disturbance, scenario.fan, t, log.x),
         "delta_hat": log.delta_hat,
         "vhat_desired": log.vhat,
-        "margin": log.margin,
-        "pairs": (run.pairs + 1).astype(np.int64),
+        "pair_margin": log.pair_margin,
+        "nearest_follower": log.nearest_follower + 1,
         "qp_modified": log.modified,
         "qp_infeasible": log.infeasible,
     }

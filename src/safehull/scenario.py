@@ -60,8 +60,8 @@ from .control.ecbf import (
     pole_placement_gains,
 )
 from .control.eso import eso_discretization, eso_error_bound, eso_settling_time
-from .control.follower import ControllerParams
 from .control.fto import FTO_MODES
+from .control.team import TeamDesign, team_design
 from .graph import ContainmentGraph, GraphError, containment_graph, fixed_time_bound
 from .leaders import (
     LeaderManeuver,
@@ -168,7 +168,7 @@ class Scenario:
         return self.config.team.n_followers
 
     @cached_property
-    def controller(self) -> ControllerParams:
+    def controller(self) -> TeamDesign:
         """The team's controller design (gains, graph weights, discretized ESO, ...),
         derived once."""
         return controller_params(self)
@@ -206,22 +206,23 @@ class Scenario:
         return self.config.time.dt_s * self.control_every
 
 
-def controller_params(scenario: Scenario) -> ControllerParams:
-    """The team's :class:`ControllerParams`, derived once per scenario (see
-    :attr:`Scenario.controller`): the simulator reads the design from here, not from the
-    file's configuration."""
+def controller_params(scenario: Scenario) -> TeamDesign:
+    """The team's :class:`~safehull.control.team.TeamDesign`, derived once per scenario
+    (see :attr:`Scenario.controller`): the simulator reads the design from here, not from
+    the file's configuration."""
     cfg = scenario.config
     graph = scenario.graph
     phi, gamma = eso_discretization(scenario.eso_bandwidth, scenario.control_dt)
     oc, sc = cfg.observers, cfg.safety
-    return ControllerParams(
-        adjacency_ff=np.ascontiguousarray(graph.follower_adjacency),
-        adjacency_fl=np.ascontiguousarray(graph.leader_adjacency),
-        degree=graph.adjacency[: graph.n_followers].sum(axis=1),
-        drag=np.ascontiguousarray(scenario.drag),
-        gravity=np.array([0.0, 0.0, -cfg.team.gravity]),
+    return team_design(
+        graph.adjacency,
+        graph.n_followers,
         eso_phi=phi,
         eso_gamma=gamma,
+        eso_omega=np.ascontiguousarray(scenario.eso_bandwidth, dtype=float),
+        eso_dt=float(scenario.control_dt),
+        drag=np.ascontiguousarray(scenario.drag),
+        gravity=np.array([0.0, 0.0, -cfg.team.gravity]),
         fto_k1=float(oc.fto_k1),
         fto_k2=float(oc.fto_k2),
         fto_exponent=float(oc.fto_exponent),
@@ -241,7 +242,6 @@ def controller_params(scenario: Scenario) -> ControllerParams:
         eso_error_bound=float(scenario.eso_error_bound),
         eso_settle_time=float(scenario.eso_settle_time),
         sensing_radius=float(sc.sensing_radius_m) if sc.sensing_radius_m else np.inf,
-        dt=float(scenario.control_dt),
         barriers=np.ascontiguousarray(scenario.barriers),
     )
 

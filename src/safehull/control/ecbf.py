@@ -74,6 +74,18 @@ def pair_barriers(x, v, pair_i, pair_j, metric, safe_distance, h_out, hdot_out):
         hdot_out[p] = barrier_rate(x[i], x[j], v[i], v[j], metric)
 
 
+@nb.njit(cache=True)
+def ellipsoidal_distances(x, pair_i, pair_j, metric, out):
+    """||Lambda^-1 x_ij|| of the listed pairs at every sample: sqrt of the barrier (48)
+    with D_s = 0, the same function the filter and the recorder use.
+
+    x : (T, N, 3) positions, m; pair_i, pair_j : (P,) follower indices; out : (T, P)
+    """
+    for s in range(x.shape[0]):
+        for p in range(pair_i.shape[0]):
+            out[s, p] = np.sqrt(barrier(x[s, pair_i[p]], x[s, pair_j[p]], metric, 0.0))
+
+
 @nb.njit(cache=True, inline="always")
 def barrier_curvature(v_i, v_j, metric):
     """2 v_ij^T (Lambda^-1)^2 v_ij, the input-free part of (54)."""

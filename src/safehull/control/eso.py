@@ -60,6 +60,70 @@ def eso_discretization(omega: np.ndarray, dt: float) -> tuple[np.ndarray, np.nda
     return phi, gamma
 
 
+@nb.njit(cache=True)
+def _lower_gamma_ratio(order, x):
+    """P(order, x) = (1 / (order-1)!) int_0^x s^(order-1) e^-s ds, the regularized lower
+    incomplete gamma function for a small integer order, without cancellation."""
+    if x < 1.0:
+        # e^-x sum_{m >= order} x^m / m!: every term positive, converges fast for x < 1.
+        term = 1.0
+        for m in range(1, order + 1):
+            term *= x / m
+        total = 0.0
+        m = order
+        while term > 1e-18 * total:
+            total += term
+            m += 1
+            term *= x / m
+        return np.exp(-x) * total
+    # 1 - e^-x sum_{m < order} x^m / m!: P >= P(order, 1) here, little cancellation.
+    term = 1.0
+    partial = 0.0
+    for m in range(order):
+        partial += term
+        term *= x / (m + 1)
+    return 1.0 - np.exp(-x) * partial
+
+
+@nb.njit(cache=True)
+def eso_discretize(omega, dt, phi, gamma):
+    """The zero-order-hold discretization of (17) for one follower and any period, in
+    compiled code (a real tick's dt varies; :func:`eso_discretization` is its cached
+    counterpart for a fixed period).
+
+    F has the triple eigenvalue -w, so N = F + w I is nilpotent (N^3 = 0) and
+    e^(F T) = e^(-w T) (I + N T + N^2 T^2 / 2); the input matrix is
+    int_0^T e^(F s) ds G = sum_k N^k c_k G with c_k = int_0^T e^(-w s) s^k / k! ds =
+    P(k + 1, w T) / w^(k + 1). Measured against a 60-digit ``expm`` of the augmented
+    matrix: within 3e-14 of each row's largest entry for w T <= 6 (a design has w T <= 0.2).
+
+    Parameters
+    ----------
+    omega : (3,) bandwidths per axis, rad/s (> 0)
+    dt : float, period, s
+    phi : (3, 3, 3), gamma : (3, 3, 2) receive the matrices per axis
+    """
+    for k in range(3):
+        w = 1.0 * omega[k]  # float even for an integer array
+        w2, w3 = w * w, w * w * w
+        # N and N^2 written out (no allocation: this runs inside the loop's compiled code).
+        nil = ((-2.0 * w, 1.0, 0.0), (-3.0 * w2, w, 1.0), (-w3, 0.0, w))
+        nil2 = ((w2, -w, 1.0), (2.0 * w3, -2.0 * w2, 2.0 * w), (w2 * w2, -w3, w2))
+        g_x = (3.0 * w, 3.0 * w2, w3)  # the input column of x; that of w is e_2
+        decay = np.exp(-w * dt)
+        c0 = _lower_gamma_ratio(1, w * dt) / w
+        c1 = _lower_gamma_ratio(2, w * dt) / w2
+        c2 = _lower_gamma_ratio(3, w * dt) / w3
+        for r in range(3):
+            gx = 0.0
+            for c in range(3):
+                eye = 1.0 if r == c else 0.0
+                phi[k, r, c] = decay * (eye + nil[r][c] * dt + 0.5 * nil2[r][c] * dt * dt)
+                gx += (eye * c0 + nil[r][c] * c1 + nil2[r][c] * c2) * g_x[c]
+            gamma[k, r, 0] = gx
+            gamma[k, r, 1] = (1.0 if r == 1 else 0.0) * c0 + nil[r][1] * c1 + nil2[r][1] * c2
+
+
 def eso_error_bound(rate_bound: float, omega_min: float) -> float:
     """zeta_1 of (20): ultimate bound of |Delta - Delta_hat|, m/s^2 (DESIGN erratum 6).
 

@@ -24,27 +24,27 @@ def sig(value, exponent):
 
 
 @nb.njit(cache=True, inline="always")
-def synchronization_error(i, vhat_bus, adjacency_ff, adjacency_fl, leader_q, out):
+def synchronization_error(
+    own_vhat, neighbour_vhat, neighbour_weight, n_neighbours, leader_q, leader_weight,
+    n_leaders, out,
+):  # fmt: skip
     """e_i of (23): sum_j a_ij (v_hat_id - v_hat_jd), with v_hat_jd = q_j for leaders.
 
     Parameters
     ----------
-    i : int, follower (0-based)
-    vhat_bus : (N, 3) the followers' broadcast estimates, m/s
-    adjacency_ff : (N, N), adjacency_fl : (N, M) graph weights
-    leader_q : (M, 3) leader velocities, m/s
+    own_vhat : (3,) follower i's own estimate v_hat_id, m/s
+    neighbour_vhat : (K, 3) its follower neighbours' broadcast estimates (first
+        ``n_neighbours`` rows), m/s; neighbour_weight : (K,) their a_ij
+    leader_q : (L, 3) velocities of the leaders it hears (first ``n_leaders`` rows), m/s;
+        leader_weight : (L,) their a_ij
     out : (3,) receives e_i
     """
     for k in range(3):
         acc = 0.0
-        for j in range(adjacency_ff.shape[1]):
-            a = adjacency_ff[i, j]
-            if a != 0.0:
-                acc += a * (vhat_bus[i, k] - vhat_bus[j, k])
-        for j in range(adjacency_fl.shape[1]):
-            a = adjacency_fl[i, j]
-            if a != 0.0:
-                acc += a * (vhat_bus[i, k] - leader_q[j, k])
+        for j in range(n_neighbours):
+            acc += neighbour_weight[j] * (own_vhat[k] - neighbour_vhat[j, k])
+        for j in range(n_leaders):
+            acc += leader_weight[j] * (own_vhat[k] - leader_q[j, k])
         out[k] = acc
 
 

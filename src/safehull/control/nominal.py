@@ -7,13 +7,16 @@ import numba as nb
 
 @nb.njit(cache=True, inline="always")
 def nominal_command(
-    i,
-    x_bus,
-    v_bus,
-    adjacency_ff,
-    adjacency_fl,
+    own_x,
+    own_v,
+    neighbour_x,
+    neighbour_v,
+    neighbour_weight,
+    n_neighbours,
     leader_p,
     leader_q,
+    leader_weight,
+    n_leaders,
     vhat_d,
     vhat_d_rate,
     delta_hat,
@@ -33,11 +36,11 @@ def nominal_command(
 
     Parameters
     ----------
-    i : int, follower (0-based)
-    x_bus, v_bus : (N, 3) broadcast positions (m) and velocities (m/s); row i is
-        follower i's own measurement
-    adjacency_ff : (N, N), adjacency_fl : (N, M)
-    leader_p, leader_q : (M, 3) leader positions and velocities
+    own_x, own_v : (3,) follower i's own measured position (m) and velocity (m/s)
+    neighbour_x, neighbour_v : (K, 3) its follower neighbours' broadcast positions and
+        velocities (first ``n_neighbours`` rows); neighbour_weight : (K,) their a_ij
+    leader_p, leader_q : (L, 3) positions and velocities of the leaders it hears (first
+        ``n_leaders`` rows); leader_weight : (L,) their a_ij
     vhat_d : (3,) own FTO estimate, m/s; vhat_d_rate : (3,) its rate (24) this sample
     delta_hat : (3,) own ESO disturbance estimate, m/s^2
     drag : (3,) rho_i; gravity : (3,) g_bar
@@ -47,17 +50,15 @@ def nominal_command(
     for k in range(3):
         z2 = 0.0
         z2_rate = 0.0
-        for j in range(adjacency_ff.shape[1]):
-            a = adjacency_ff[i, j]
-            if a != 0.0:
-                z2 += a * (x_bus[i, k] - x_bus[j, k])
-                z2_rate += a * (v_bus[i, k] - v_bus[j, k])
-        for j in range(adjacency_fl.shape[1]):
-            a = adjacency_fl[i, j]
-            if a != 0.0:
-                z2 += a * (x_bus[i, k] - leader_p[j, k])
-                z2_rate += a * (v_bus[i, k] - leader_q[j, k])
+        for j in range(n_neighbours):
+            a = neighbour_weight[j]
+            z2 += a * (own_x[k] - neighbour_x[j, k])
+            z2_rate += a * (own_v[k] - neighbour_v[j, k])
+        for j in range(n_leaders):
+            a = leader_weight[j]
+            z2 += a * (own_x[k] - leader_p[j, k])
+            z2_rate += a * (own_v[k] - leader_q[j, k])
         v_star = -k3 * z2 + vhat_d[k]
-        z3 = v_bus[i, k] - v_star
+        z3 = own_v[k] - v_star
         v_star_rate = -k3 * z2_rate + vhat_d_rate[k]
-        out[k] = -gravity[k] - drag[k] * v_bus[i, k] - delta_hat[k] - z2 - k4 * z3 + v_star_rate
+        out[k] = -gravity[k] - drag[k] * own_v[k] - delta_hat[k] - z2 - k4 * z3 + v_star_rate

@@ -1,0 +1,233 @@
+"""The team tick: every follower's law on one snapshot of the broadcast bus.
+
+:func:`team_tick` is what a central computer (the simulator, a ground station) runs once
+per control period: for each follower it delivers that follower's messages from the
+bus through the neighbour lists (:func:`hear`), takes its own design
+(:func:`follower_design`) and calls :func:`~safehull.control.follower.follower_law`. It
+evaluates no leader script (the caller passes the leaders' p, q) and counts nothing: the
+per-follower outcomes come back in a :class:`TeamReport` for whoever records them.
+
+The team's design is held as per-follower arrays (:class:`TeamDesign`) with the graph as
+compressed neighbour lists (CSR: follower i's links are ``ptr[i]:ptr[i + 1]``), so a tick
+costs the links it has, not N^2.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from .follower import FollowerDesign, follower_law
+from .messages import LEADERS, NEIGHBOURS, SENSED
+
+
+class TeamDesign(NamedTuple):
+    """Every follower's design (see :class:`FollowerDesign`), per-follower arrays of N rows.
+
+    Per follower: drag (N, 3), alpha (N,), degree (N,), eso_omega (N, 3), eso_phi
+    (N, 3, 3, 3), eso_gamma (N, 3, 3, 2). The graph: neighbour_ptr (N + 1,),
+    neighbour_index (E,), neighbour_weight (E,) for follower links (0-based follower
+    indices, ascending), leader_ptr / leader_index / leader_weight for leader links
+    (0-based leader indices). The rest as in FollowerDesign, shared by the team.
+    """
+
+    gravity: np.ndarray
+    drag: np.ndarray
+    alpha: np.ndarray
+    degree: np.ndarray
+    eso_omega: np.ndarray
+    eso_dt: float
+    eso_phi: np.ndarray
+    eso_gamma: np.ndarray
+    fto_k1: float
+    fto_k2: float
+    fto_exponent: float
+    fto_mode: int
+    fto_boundary: float
+    k3: float
+    k4: float
+    safety_enabled: bool
+    safe_distance: float
+    metric: np.ndarray
+    gain_h: float
+    gain_hdot: float
+    input_form: int
+    margin_mode: int
+    disturbance_bound: float
+    eso_error_bound: float
+    eso_settle_time: float
+    sensing_radius: float
+    barriers: np.ndarray
+    neighbour_ptr: np.ndarray
+    neighbour_index: np.ndarray
+    neighbour_weight: np.ndarray
+    leader_ptr: np.ndarray
+    leader_index: np.ndarray
+    leader_weight: np.ndarray
+
+
+class TeamReport(NamedTuple):
+    """Each follower's outcome of the last tick (N,): see follower_law's Returns."""
+
+    status: np.ndarray  # int64: OPTIMAL, RELAXED or FAILED
+    modified: np.ndarray  # bool
+    slack: np.ndarray  # float, m/s^2
+    rows: np.ndarray  # int64
+    fallback: np.ndarray  # bool
+    finite: np.ndarray  # bool: the command is finite
+
+
+def make_report(n: int) -> TeamReport:
+    return TeamReport(
+        status=np.zeros(n, dtype=np.int64),
+        modified=np.zeros(n, dtype=np.bool_),
+        slack=np.zeros(n),
+        rows=np.zeros(n, dtype=np.int64),
+        fallback=np.zeros(n, dtype=np.bool_),
+        finite=np.ones(n, dtype=np.bool_),
+    )
+
+
+def compressed_rows(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR lists (ptr, index, weight) of the non-zero entries of each row, ascending."""
+    weights = np.asarray(weights, dtype=float)
+    rows, cols = np.nonzero(weights)
+    ptr = np.zeros(weights.shape[0] + 1, dtype=np.int64)
+    np.add.at(ptr, rows + 1, 1)
+    return np.cumsum(ptr), cols.astype(np.int64), np.ascontiguousarray(weights[rows, cols])
+
+
+def all_others(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sensing candidates when every follower may sense every other: CSR (ptr, index)."""
+    ptr = np.arange(n + 1, dtype=np.int64) * max(n - 1, 0)
+    index = np.array([j for i in range(n) for j in range(n) if j != i], dtype=np.int64)
+    return ptr, index
+
+
+def team_design(
+    adjacency: np.ndarray, n_followers: int, *, eso_phi: np.ndarray, eso_gamma: np.ndarray,
+    **shared,
+) -> TeamDesign:  # fmt: skip
+    """A :class:`TeamDesign` from the graph's adjacency (N, N + M) (rows: followers;
+    columns: followers, then leaders), the ESO's cached discretization and the remaining
+    fields by name (per-follower arrays and shared constants of TeamDesign)."""
+    adjacency = np.asarray(adjacency, dtype=float)
+    n = n_followers
+    nb_ptr, nb_index, nb_weight = compressed_rows(adjacency[:n, :n])
+    ld_ptr, ld_index, ld_weight = compressed_rows(adjacency[:n, n:])
+    return TeamDesign(
+        eso_phi=np.ascontiguousarray(eso_phi),
+        eso_gamma=np.ascontiguousarray(eso_gamma),
+        degree=adjacency[:n].sum(axis=1),
+        neighbour_ptr=nb_ptr,
+        neighbour_index=nb_index,
+        neighbour_weight=nb_weight,
+        leader_ptr=ld_ptr,
+        leader_index=ld_index,
+        leader_weight=ld_weight,
+        **shared,
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def follower_design(team, i):
+    """Follower i's own :class:`FollowerDesign`, a view into the team's arrays."""
+    return FollowerDesign(
+        team.gravity, team.drag[i], team.alpha[i], team.degree[i], team.eso_omega[i],
+        team.eso_dt, team.eso_phi[i], team.eso_gamma[i], team.fto_k1, team.fto_k2,
+        team.fto_exponent, team.fto_mode, team.fto_boundary, team.k3, team.k4,
+        team.safety_enabled, team.safe_distance, team.metric, team.gain_h, team.gain_hdot,
+        team.input_form, team.margin_mode, team.disturbance_bound, team.eso_error_bound,
+        team.eso_settle_time, team.sensing_radius, team.barriers,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard):
+    """Deliver follower i's messages of this tick from the bus into ``heard``.
+
+    Parameters
+    ----------
+    bus_x, bus_v, bus_vhat : (N, 3) what every follower broadcast this tick
+    leader_p, leader_q : (M, 3) the leaders' broadcast positions and velocities
+    sensed_ptr, sensed_index : CSR candidates each follower senses (for safety rows)
+    """
+    h = heard
+    c = 0
+    for e in range(team.neighbour_ptr[i], team.neighbour_ptr[i + 1]):
+        j = team.neighbour_index[e]
+        h.neighbour_weight[c] = team.neighbour_weight[e]
+        for k in range(3):
+            h.neighbour_x[c, k] = bus_x[j, k]
+            h.neighbour_v[c, k] = bus_v[j, k]
+            h.neighbour_vhat[c, k] = bus_vhat[j, k]
+        c += 1
+    h.counts[NEIGHBOURS] = c
+    c = 0
+    for e in range(team.leader_ptr[i], team.leader_ptr[i + 1]):
+        j = team.leader_index[e]
+        h.leader_weight[c] = team.leader_weight[e]
+        for k in range(3):
+            h.leader_p[c, k] = leader_p[j, k]
+            h.leader_q[c, k] = leader_q[j, k]
+        c += 1
+    h.counts[LEADERS] = c
+    c = 0
+    for e in range(sensed_ptr[i], sensed_ptr[i + 1]):
+        j = sensed_index[e]
+        h.sensed_alpha[c] = team.alpha[j]
+        for k in range(3):
+            h.sensed_x[c, k] = bus_x[j, k]
+            h.sensed_v[c, k] = bus_v[j, k]
+            h.sensed_drag[c, k] = team.drag[j, k]
+        c += 1
+    h.counts[SENSED] = c
+
+
+@nb.njit(cache=True, inline="always")
+def team_tick(
+    t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, eso,
+    vhat, heard, scratch, u, u_nominal, report,
+):  # fmt: skip
+    """Every follower's law for one tick on one snapshot of the bus.
+
+    Every follower reads the same snapshot, so the order in which they are computed does
+    not matter. Compiled without reference counting: nothing here allocates.
+
+    Parameters
+    ----------
+    t, dt : time of the sample and length of the tick, s
+    team : TeamDesign
+    bus_x, bus_v, bus_vhat : (N, 3) the broadcast snapshot (row i: follower i's own
+        measurement and estimate)
+    leader_p, leader_q : (M, 3) the leaders now
+    sensed_ptr, sensed_index : CSR sensing candidates (:func:`all_others` for all pairs)
+    eso : (N, 3, 3), vhat : (N, 3) the followers' observer states, advanced in place
+    heard : Heard, scratch : FollowerScratch (reused for each follower)
+    u, u_nominal : (N, 3) receive the commands
+    report : TeamReport, receives each follower's outcome
+
+    Returns
+    -------
+    int : the number of followers whose command is not finite
+    """
+    bad = 0
+    for i in range(bus_x.shape[0]):
+        hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
+             heard)  # fmt: skip
+        status, modified, slack, rows, fallback = follower_law(
+            t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso[i], vhat[i],
+            scratch, u[i], u_nominal[i],
+        )  # fmt: skip
+        finite = np.isfinite(u[i, 0]) and np.isfinite(u[i, 1]) and np.isfinite(u[i, 2])
+        report.status[i] = status
+        report.modified[i] = modified
+        report.slack[i] = slack
+        report.rows[i] = rows
+        report.fallback[i] = fallback
+        report.finite[i] = finite
+        if not finite:
+            bad += 1
+    return bad
