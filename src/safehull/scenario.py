@@ -15,7 +15,7 @@ import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pydantic import ValidationError
@@ -306,12 +306,74 @@ def build_scenario(
         problems.append(("leaders.shape", "at least one leader offset is needed"))
 
     # Time grid and budgets first: every later check may cost up to O(steps) or O(N log N).
-    tc = cfg.time
-    grid = _time_grid(tc, n, problems)
+    grid = _time_grid(cfg.time, n, problems)
     if grid is None:
         raise ScenarioError(problems, source)
     steps, control_dt, control_every, log_every = grid
 
+    team = _team(cfg, problems)
+    graph = None
+    try:  # Sec. 2.5
+        graph = containment_graph(n, m, cfg.graph.edges, cfg.graph.mirror_follower_edges)
+    except GraphError as exc:
+        problems.append(("graph.edges", str(exc)))
+    maneuver, r_max = _leaders(cfg, problems)
+    fto_initial = _observers(cfg, team.omega, control_dt, graph, maneuver, problems)
+    _nominal(cfg, problems)
+    metric, gains, barriers, unsafe_start = _safety(cfg, team, allow_unsafe_start, problems)
+    disturbance, fan, delta_bar, delta_rate_bar = _disturbance(cfg, problems)
+    used_bound = delta_bar if cfg.safety.disturbance_bound is None else cfg.safety.disturbance_bound
+    vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
+    fto_bound = _fto_bound(cfg, graph, problems)
+
+    if problems:
+        raise ScenarioError(problems, source)
+    assert graph is not None and maneuver is not None
+    omega_min = float(team.omega.min())
+    return Scenario(
+        config=cfg,
+        text=text,
+        graph=graph,
+        maneuver=maneuver,
+        disturbance=disturbance,
+        fan=fan,
+        drag=team.drag,
+        alpha=team.alpha,
+        eso_bandwidth=team.omega,
+        initial_position=team.positions,
+        initial_velocity=team.velocities,
+        fto_initial=fto_initial,
+        ecbf_gains=gains,
+        metric=metric,
+        disturbance_bound=float(used_bound),
+        disturbance_model_bound=float(delta_bar),
+        disturbance_rate_bound=delta_rate_bar,
+        eso_error_bound=eso_error_bound(delta_rate_bar, omega_min),
+        eso_settle_time=eso_settling_time(omega_min),
+        fto_bound=float(fto_bound),
+        leader_accel_max=r_max,
+        steps=int(steps),
+        control_every=int(control_every),
+        log_every=int(log_every),
+        vehicle=vehicle,
+        attitude_every=attitude_every,
+        unsafe_start=tuple(reason for _, reason in unsafe_start),
+        barriers=barriers,
+    )
+
+
+class _Team(NamedTuple):
+    positions: np.ndarray  # (N, 3)
+    velocities: np.ndarray  # (N, 3)
+    positions_ok: bool  # both had the right shape (the safe-start check needs them)
+    drag: np.ndarray  # (N, 3)
+    alpha: np.ndarray  # (N,)
+    omega: np.ndarray  # (N, 3) ESO bandwidths
+
+
+def _team(cfg: ScenarioConfig, problems) -> _Team:
+    """The followers' initial state and per-follower constants."""
+    n = cfg.team.n_followers
     positions = np.asarray(cfg.team.initial_position, float)
     positions_ok = positions.shape == (n, 3)
     if not positions_ok:
@@ -334,41 +396,42 @@ def build_scenario(
     drag = _per_follower(cfg.team.drag, n, "team.drag", problems, width=3)
     alpha = _per_follower(cfg.safety.alpha, n, "safety.alpha", problems)
     omega = np.broadcast_to(np.asarray(cfg.observers.eso_bandwidth, float), (n, 3)).copy()
+    return _Team(positions, velocities, positions_ok, drag, alpha, omega)
 
-    # Graph (Sec. 2.5).
-    graph = None
-    try:
-        graph = containment_graph(n, m, cfg.graph.edges, cfg.graph.mirror_follower_edges)
-    except GraphError as exc:
-        problems.append(("graph.edges", str(exc)))
 
-    # Leaders (5).
+def _leaders(cfg: ScenarioConfig, problems) -> tuple[LeaderManeuver | None, float]:
+    """The leaders' maneuver (5) and its largest acceleration, checked against r_bar;
+    None when its primitives conflict (nothing that evaluates it can follow)."""
+    n, m = cfg.team.n_followers, len(cfg.leaders.shape)
     maneuver = _maneuver(cfg.leaders)
     conflicts = maneuver_conflicts(maneuver)
     for text_problem in conflicts:
         key, _, reason = text_problem.partition(": ")
         problems.append((f"leaders.{key}", reason))
-    r_max = 0.0
-    if not conflicts and m >= 1:
-        maneuver = LeaderManeuver(
-            maneuver.center, maneuver.shape, as_primitives(maneuver.primitives)
-        )
-        r_max, r_t, r_j = max_leader_acceleration(maneuver, tc.horizon_s)
-        if r_max > cfg.leaders.r_bar:
-            problems.append(
+    if conflicts or m < 1:
+        return None, 0.0
+    maneuver = LeaderManeuver(maneuver.center, maneuver.shape, as_primitives(maneuver.primitives))
+    r_max, r_t, r_j = max_leader_acceleration(maneuver, cfg.time.horizon_s)
+    if r_max > cfg.leaders.r_bar:
+        problems.append(
+            (
+                "leaders.r_bar",
                 (
-                    "leaders.r_bar",
-                    (
-                        f"leader L{r_j + 1} ({n + r_j + 1}) accelerates "
-                        f"at ||r||_inf = {r_max:.3f} m/s^2 "
-                        f"(t = {r_t:.2f} s) > r_bar = {cfg.leaders.r_bar}; "
-                        "slow the maneuver or raise "
-                        "r_bar (and observers.fto_k2)"
-                    ),
-                )
+                    f"leader L{r_j + 1} ({n + r_j + 1}) accelerates "
+                    f"at ||r||_inf = {r_max:.3f} m/s^2 "
+                    f"(t = {r_t:.2f} s) > r_bar = {cfg.leaders.r_bar}; "
+                    "slow the maneuver or raise "
+                    "r_bar (and observers.fto_k2)"
+                ),
             )
+        )
+    return maneuver, r_max
 
-    # Observers.
+
+def _observers(cfg: ScenarioConfig, omega, control_dt, graph, maneuver, problems) -> np.ndarray:
+    """The observers' conditions (Theorem 3.2, the ESO's sampling) and the FTO's initial
+    estimates."""
+    n = cfg.team.n_followers
     oc = cfg.observers
     if oc.fto_k2 <= cfg.leaders.r_bar:
         problems.append(
@@ -395,42 +458,53 @@ def build_scenario(
         if fto_initial.shape != (n, 3):
             problems.append(("observers.fto_initial", f"needs {n} velocities"))
             fto_initial = np.zeros((n, 3))
-    if graph is not None and m >= 1 and not conflicts:
+    if graph is not None and maneuver is not None:
         _check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems)
+    return fto_initial
 
-    # Nominal gains (42).
+
+def _nominal(cfg: ScenarioConfig, problems) -> None:
+    """The nominal gains' conditions (42)."""
     nc = cfg.nominal
     if nc.k3 <= nc.nu1 / 2:
         problems.append(("nominal.k3", f"= {nc.k3} must exceed nu1/2 = {nc.nu1 / 2} (42)"))
     if nc.k4 <= nc.nu2 / 2:
         problems.append(("nominal.k4", f"= {nc.k4} must exceed nu2/2 = {nc.nu2 / 2} (42)"))
 
-    # Safety.
+
+def _safety(cfg: ScenarioConfig, team: _Team, allow_unsafe_start: bool, problems):
+    """The filter's metric, gains K (51) and static barriers, and what starts outside the
+    invariant set (refused unless allowed)."""
     sc = cfg.safety
     metric = downwash_metric(sc.downwash_scale)
     gains = pole_placement_gains(sc.poles)
     barriers = _barriers(sc, metric, problems)
     unsafe_start: list[tuple[str, str]] = []
-    if sc.enabled and positions_ok:
+    if sc.enabled and team.positions_ok:
         pole = float(-min(sc.poles))
-        unsafe_start = _unsafe_start(positions, velocities, metric, sc.safe_distance_m, pole)
-        unsafe_start += _barrier_start(barriers, positions, velocities, pole, len(sc.walls))
+        x, v = team.positions, team.velocities
+        unsafe_start = _unsafe_start(x, v, metric, sc.safe_distance_m, pole)
+        unsafe_start += _barrier_start(barriers, x, v, pole, len(sc.walls))
         if not allow_unsafe_start:
             problems.extend(unsafe_start)
-    if sc.enabled:
-        if sc.input_form == "literal" and np.any(alpha < cfg.team.gravity):
-            problems.append(
+    if sc.enabled and sc.input_form == "literal" and np.any(team.alpha < cfg.team.gravity):
+        problems.append(
+            (
+                "safety.alpha",
                 (
-                    "safety.alpha",
-                    (
-                        "with input_form = 'literal' the bound "
-                        "||u||_inf <= alpha needs alpha >= g "
-                        f"= {cfg.team.gravity} to hover (u_z "
-                        "carries gravity, DESIGN erratum 5)"
-                    ),
-                )
+                    "with input_form = 'literal' the bound "
+                    "||u||_inf <= alpha needs alpha >= g "
+                    f"= {cfg.team.gravity} to hover (u_z "
+                    "carries gravity, DESIGN erratum 5)"
+                ),
             )
+        )
+    return metric, gains, barriers, unsafe_start
 
+
+def _disturbance(cfg: ScenarioConfig, problems):
+    """The disturbance model (16), the fan, and their bounds Delta_bar, Delta_dot_bar."""
+    n = cfg.team.n_followers
     rng = np.random.default_rng(cfg.seed)
     dc = cfg.disturbance
     disturbance = sinusoid_sum(
@@ -467,58 +541,25 @@ def build_scenario(
     fan_bar, fan_rate_bar = fan_bounds(fan, dc.fan.speed_bound_mps if dc.fan else 0.0)
     delta_bar = disturbance.bound() + fan_bar
     delta_rate_bar = disturbance.rate_bound() + fan_rate_bar
-    used_bound = delta_bar if sc.disturbance_bound is None else sc.disturbance_bound
+    return disturbance, fan, delta_bar, delta_rate_bar
 
-    vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
-    fto_bound = np.inf
-    if graph is not None:
-        with np.errstate(all="ignore"):
-            fto_bound = fixed_time_bound(
-                graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent, cfg.leaders.r_bar
-            )
-        if not math.isfinite(fto_bound):
-            problems.append(
-                (
-                    "observers.fto_k1",
-                    "the fixed-time bound T2 (34) is not finite for these gains "
-                    "(fto_k1, fto_k2, fto_exponent) and this graph",
-                )
-            )
 
-    if problems:
-        raise ScenarioError(problems, source)
-    assert graph is not None
-    omega_min = float(omega.min())
-    return Scenario(
-        config=cfg,
-        text=text,
-        graph=graph,
-        maneuver=maneuver,
-        disturbance=disturbance,
-        fan=fan,
-        drag=drag,
-        alpha=alpha,
-        eso_bandwidth=omega,
-        initial_position=positions,
-        initial_velocity=velocities,
-        fto_initial=fto_initial,
-        ecbf_gains=gains,
-        metric=metric,
-        disturbance_bound=float(used_bound),
-        disturbance_model_bound=float(delta_bar),
-        disturbance_rate_bound=delta_rate_bar,
-        eso_error_bound=eso_error_bound(delta_rate_bar, omega_min),
-        eso_settle_time=eso_settling_time(omega_min),
-        fto_bound=float(fto_bound),
-        leader_accel_max=r_max,
-        steps=int(steps),
-        control_every=int(control_every),
-        log_every=int(log_every),
-        vehicle=vehicle,
-        attitude_every=attitude_every,
-        unsafe_start=tuple(reason for _, reason in unsafe_start),
-        barriers=barriers,
-    )
+def _fto_bound(cfg: ScenarioConfig, graph, problems) -> float:
+    """The fixed-time bound T2 (34) of this graph and these gains (inf without a graph)."""
+    if graph is None:
+        return np.inf
+    oc = cfg.observers
+    with np.errstate(all="ignore"):
+        bound = fixed_time_bound(graph.t1, oc.fto_k1, oc.fto_k2, oc.fto_exponent, cfg.leaders.r_bar)
+    if not math.isfinite(bound):
+        problems.append(
+            (
+                "observers.fto_k1",
+                "the fixed-time bound T2 (34) is not finite for these gains "
+                "(fto_k1, fto_k2, fto_exponent) and this graph",
+            )
+        )
+    return bound
 
 
 def parse_scenario(
