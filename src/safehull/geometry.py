@@ -55,3 +55,51 @@ def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+# --- Frames at the boundary. safehull's world is ENU (x east, y north, z up) with bodies
+# FLU (x forward, y left, z up); PX4 and MAVLink use NED worlds with FRD bodies. Every
+# conversion between the two happens here, at the boundary, and nowhere else.
+
+#: Maps an ENU vector to NED (and back: the matrix is its own inverse).
+ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+#: Maps an FLU body vector to FRD (and back).
+FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def enu_to_ned(vector: np.ndarray) -> np.ndarray:
+    """A world vector (..., 3) from ENU to NED: (e, n, u) -> (n, e, -u)."""
+    return np.asarray(vector, dtype=float) @ ENU_TO_NED.T
+
+
+def ned_to_enu(vector: np.ndarray) -> np.ndarray:
+    """A world vector (..., 3) from NED to ENU: (n, e, d) -> (e, n, -d)."""
+    return np.asarray(vector, dtype=float) @ ENU_TO_NED.T
+
+
+def attitude_enu_flu_to_ned_frd(R: np.ndarray) -> np.ndarray:
+    """An attitude (..., 3, 3), body FLU to world ENU, as body FRD to world NED."""
+    return ENU_TO_NED @ np.asarray(R, dtype=float) @ FLU_TO_FRD
+
+
+def attitude_ned_frd_to_enu_flu(R: np.ndarray) -> np.ndarray:
+    """An attitude (..., 3, 3), body FRD to world NED, as body FLU to world ENU."""
+    return ENU_TO_NED @ np.asarray(R, dtype=float) @ FLU_TO_FRD
+
+
+def yaw_enu_to_ned(yaw: float) -> float:
+    """Heading from east, counter-clockwise (ENU), to heading from north, clockwise (NED),
+    in rad, wrapped to (-pi, pi]."""
+    return float(-np.angle(np.exp(-1j * (np.pi / 2 - yaw))))
+
+
+def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, MAVLink's component order."""
+    x, y, z, w = quat_xyzw_from_matrix(R)
+    return np.array([w, x, y, z])
+
+
+def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion given as (w, x, y, z)."""
+    w, x, y, z = np.asarray(q, dtype=float)
+    return matrix_from_quat_xyzw(np.array([x, y, z, w]))
