@@ -18,6 +18,7 @@ import numpy as np
 
 import safehull
 from safehull.engine import run_engine
+from safehull.peer import run_peer
 
 
 def main() -> None:
@@ -48,7 +49,7 @@ def main() -> None:
         return
     horizon = 10.0
     scenario = safehull.load_scenario("paper-ecbf-rotorpy", {"time.horizon_s": horizon})
-    runs = [run_engine(scenario) for _ in range(max(1, args.repeats // 2))]
+    runs = [run_peer(scenario) for _ in range(max(1, args.repeats // 2))]
     wall = statistics.median(r.wall_time_s for r in runs)
     steps = runs[0].steps_done
     n = scenario.n_followers

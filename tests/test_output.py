@@ -203,6 +203,16 @@ def test_crafted_result_files_are_refused_before_allocating(tmp_path, capsys):
     assert load_result(run)["x"].shape == (4, 3, 3)  # consistent: read, lazily
 
 
+def test_a_result_of_the_per_pair_log_format_is_refused_with_the_way_out(tmp_path):
+    run = tmp_path / "old"
+    run.mkdir()
+    _crafted(run / "result.h5", (4, 3, 3))
+    with h5py.File(run / "result.h5", "a") as f:
+        f.create_dataset("margin", data=np.zeros((4, 3)))
+    with pytest.raises(ResultFileError, match="per-pair 'margin' log.*re-run"):
+        load_result(run)
+
+
 def test_load_is_lazy(tmp_path):
     out = tmp_path / "run"
     safehull.simulate(safehull.load_scenario("paper-ecbf", {"time.horizon_s": 0.5})).save(out)

@@ -17,7 +17,7 @@ from .output import save_run  # noqa: E402
 from .results import Result, load_result, simulate  # noqa: E402
 from .scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 __all__ = [
     "Result",
     "Scenario",

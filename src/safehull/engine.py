@@ -548,9 +548,7 @@ def run_engine(
     from ._numba_cache import has_cached_engine
 
     if scenario.plant == "rotorpy":
-        from .peer import run_peer
-
-        return run_peer(scenario, progress=progress, on_compile=on_compile)
+        raise ValueError("a RotorPy scenario runs in lock-step: use safehull.peer.run_peer")
     clock, plant, world, team, state, log = setup(scenario)
     if on_compile is not None and not has_cached_engine():
         on_compile()

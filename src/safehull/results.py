@@ -256,7 +256,7 @@ class _LazyArrays(Mapping):
         return len(self._shapes)
 
 
-#: Expected dataset shapes by their axes: T samples, N followers, M leaders, P pairs.
+#: Expected dataset shapes by their axes: T samples, N followers, M leaders.
 _AXES = {
     **dict.fromkeys(("t",), ("T",)),
     **dict.fromkeys(
@@ -342,8 +342,11 @@ def _check_shapes(path: Path, shapes: dict, params: dict) -> None:
         if not isinstance(value, int) or value < 0:
             raise ResultFileError(f"{path}: header lacks {key}")
         sizes[axis] = value
-    if "pairs" in shapes:
-        sizes["P"] = shapes["pairs"][0][0]
+    if "margin" in shapes or "pairs" in shapes:
+        raise ResultFileError(
+            f"{path}: written by safehull 0.1 (a per-pair 'margin' log); re-run the scenario "
+            "(its resolved text is in the file) to read it with this version"
+        )
     total = 0
     for key, (shape, itemsize) in shapes.items():
         axes = _AXES.get(key)
@@ -380,7 +383,12 @@ def simulate(
     Result
         Deterministic: the same scenario gives identical arrays on the same machine.
     """
-    run = run_engine(scenario, progress=progress, on_compile=on_compile)
+    if scenario.plant == "rotorpy":
+        from .peer import run_peer  # RotorPy is an optional extra
+
+        run = run_peer(scenario, progress=progress, on_compile=on_compile)
+    else:
+        run = run_engine(scenario, progress=progress, on_compile=on_compile)
     log = run.log
     t = log.t
     p, q, _ = evaluate_leaders(scenario.maneuver, t)
