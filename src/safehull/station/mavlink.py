@@ -1,0 +1,124 @@
+"""The MAVLink boundary: PX4's offboard conventions and the ENU/FLU <-> NED/FRD conversions.
+
+Inside safehull the world is ENU and bodies are FLU; on the wire, as PX4 expects, the world
+is NED and bodies FRD (:mod:`safehull.geometry` holds the conversions, used only here).
+
+- Modes: PX4 packs its mode in ``custom_mode`` (main mode in bits 16-23, sub mode in bits
+  24-31); OFFBOARD is main mode 6, POSCTL 3, AUTO 4 with sub mode LAND 6, LOITER 3.
+- Setpoints: ``SET_ATTITUDE_TARGET`` (quaternion body FRD to NED, normalised collective
+  thrust in [0, 1], body rates ignored) or ``SET_POSITION_TARGET_LOCAL_NED`` with
+  acceleration only (or position only, for take-off and holds), at >= 2 Hz in OFFBOARD.
+- State: ``LOCAL_POSITION_NED`` and ``ATTITUDE_QUATERNION``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..geometry import (
+    attitude_enu_flu_to_ned_frd,
+    attitude_ned_frd_to_enu_flu,
+    enu_to_ned,
+    matrix_from_quat_wxyz,
+    ned_to_enu,
+    quat_wxyz_from_matrix,
+    yaw_enu_to_ned,
+)
+
+os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing) in pymavlink's mavutil
+try:  # the optional extra
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as mav
+except ImportError:  # pragma: no cover - reported by require_pymavlink
+    mavutil = mav = None
+
+MAIN_MODE_POSCTL = 3
+MAIN_MODE_AUTO = 4
+MAIN_MODE_OFFBOARD = 6
+SUB_MODE_AUTO_LOITER = 3
+SUB_MODE_AUTO_LAND = 6
+
+#: SET_ATTITUDE_TARGET: ignore the three body rates (bits 0-2).
+ATTITUDE_IGNORE_RATES = 0b0000_0111
+#: SET_POSITION_TARGET_LOCAL_NED type masks: bit set = field ignored.
+_POS, _VEL, _ACC, _YAW, _YAW_RATE = 0b111, 0b111 << 3, 0b111 << 6, 1 << 10, 1 << 11
+ACCELERATION_ONLY = _POS | _VEL | _YAW | _YAW_RATE
+POSITION_ONLY = _VEL | _ACC | _YAW_RATE  # position and yaw
+
+
+def require_pymavlink() -> None:
+    if mav is None:
+        raise ImportError("the ground station needs pymavlink: pip install 'safehull[mavlink]'")
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_of(custom_mode: int) -> tuple[int, int]:
+    """(main mode, sub mode) of a PX4 ``custom_mode``."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def attitude_setpoint(R_d_enu: np.ndarray, thrust_n: float, hover_thrust_n: float,
+                      hover_thrust: float) -> tuple[list[float], float]:  # fmt: skip
+    """SET_ATTITUDE_TARGET's (q_wxyz body FRD to NED, normalised thrust) for a desired
+    attitude R_d (body FLU to ENU) and a collective thrust (N).
+
+    The normalised thrust is linear in the force through the hover calibration: at the
+    hover force (m g) it is ``hover_thrust`` (PX4's MPC_THR_HOVER), clipped to [0, 1].
+    """
+    q = quat_wxyz_from_matrix(attitude_enu_flu_to_ned_frd(R_d_enu))
+    throttle = float(np.clip(thrust_n / hover_thrust_n * hover_thrust, 0.0, 1.0))
+    return [float(c) for c in q], throttle
+
+
+def thrust_from_setpoint(throttle: float, hover_thrust_n: float, hover_thrust: float) -> float:
+    """The inverse of the hover calibration: collective thrust (N) of a normalised one."""
+    return float(throttle) / hover_thrust * hover_thrust_n
+
+
+def attitude_from_setpoint(q_wxyz) -> np.ndarray:
+    """R_d (body FLU to ENU) of a SET_ATTITUDE_TARGET quaternion."""
+    return attitude_ned_frd_to_enu_flu(matrix_from_quat_wxyz(np.asarray(q_wxyz, float)))
+
+
+def state_from_messages(position_ned, velocity_ned, q_wxyz):
+    """(x, v, R) in ENU / FLU from LOCAL_POSITION_NED and ATTITUDE_QUATERNION fields."""
+    return (
+        ned_to_enu(position_ned),
+        ned_to_enu(velocity_ned),
+        attitude_ned_frd_to_enu_flu(matrix_from_quat_wxyz(np.asarray(q_wxyz, float))),
+    )
+
+
+def state_to_messages(x_enu, v_enu, R_enu):
+    """The inverse: (position NED, velocity NED, q_wxyz body FRD to NED)."""
+    return (
+        enu_to_ned(x_enu),
+        enu_to_ned(v_enu),
+        quat_wxyz_from_matrix(attitude_enu_flu_to_ned_frd(R_enu)),
+    )
+
+
+def open_link(
+    endpoint: str, system_id: int, component_id: int = 1, signing_key: bytes | None = None
+):
+    """A pymavlink connection (``udpin:HOST:PORT`` to listen, ``udpout:HOST:PORT`` to
+    send first) speaking MAVLink 2, signed with ``signing_key`` (32 bytes) if given."""
+    require_pymavlink()
+    link = mavutil.mavlink_connection(
+        endpoint, source_system=system_id, source_component=component_id, dialect="common",
+        autoreconnect=False,
+    )  # fmt: skip
+    link.mav.WIRE_PROTOCOL_VERSION = "2.0"
+    if signing_key is not None:
+        link.setup_signing(signing_key, sign_outgoing=True)
+    return link
+
+
+def yaw_ned(yaw_enu: float) -> float:
+    """A setpoint's yaw (NED, from north, clockwise) for an ENU yaw."""
+    return yaw_enu_to_ned(yaw_enu)

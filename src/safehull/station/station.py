@@ -1,0 +1,488 @@
+"""The ground station: ``safehull fly SCENARIO --vehicles VEHICLES.toml``.
+
+Every tick (``rate_hz``) it takes the latest state of every vehicle, runs the simulator's
+compiled team tick (:func:`safehull.control.team.team_tick`: ESO, FTO, nominal, ECBF-QP)
+with the measured dt, maps each command through (3)-(4) and sends each vehicle its
+setpoint. Around the mission, the offboard protocol as PX4 requires it: heartbeats both
+ways, setpoints streamed before the switch to OFFBOARD and always after, arm, take-off to
+the scenario's start, the mission, land, disarm; every command's COMMAND_ACK checked with
+bounded retries.
+
+Failsafes, each logged with its time: a vehicle whose state is older than
+``stale_after_s`` (or whose link died) is commanded to land, and from then on the others'
+filter treats it as a static obstacle at its last position, of radius D_s / 2 +
+``lost_margin_m`` (the barrier seam), and it leaves their sensing lists; a position that
+jumps by more than ``jump_limit_m`` in a tick is refused (the last one is kept); Ctrl-C or
+SIGTERM lands everything. Its graph neighbours keep hearing its last message (the
+containment of the others degrades gracefully; a re-planned graph is future work).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..control.attitude import collective_thrust, desired_attitude
+from ..control.barriers import static_barrier_table
+from ..control.follower import make_scratch
+from ..control.messages import make_heard
+from ..control.team import make_report, team_tick
+from ..leaders import leader_table, leaders_at
+from ..results import atomic_path
+from . import mavlink as ml
+
+
+#: The log's status of a follower whose vehicle is lost (its law's output is not sent).
+NOT_FLOWN = -1
+
+
+class StationError(RuntimeError):
+    """The flight could not start or was aborted (the message says why)."""
+
+
+@dataclass
+class VehicleTrack:
+    """What the station knows of one vehicle."""
+
+    x: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    v: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    position_at: float = -np.inf  # station time of the last position message, s
+    attitude_at: float = -np.inf
+    heartbeat_at: float = -np.inf
+    armed: bool = False
+    custom_mode: int = 0
+    acks: dict = field(default_factory=dict)  # command -> (result, station time)
+    lost: bool = False
+    jumps: int = 0
+
+
+@dataclass
+class FlightLog:
+    events: list = field(default_factory=list)  # (t, follower or None, text)
+    t: list = field(default_factory=list)
+    dt: list = field(default_factory=list)
+    x: list = field(default_factory=list)
+    u: list = field(default_factory=list)
+    status: list = field(default_factory=list)
+
+
+class GroundStation:
+    """The station for one scenario and its vehicles (see the module docstring)."""
+
+    def __init__(self, scenario, vehicles, clock=time.monotonic):
+        ml.require_pymavlink()
+        self.scenario = scenario
+        self.cfg = vehicles
+        self.clock = clock
+        self.t0 = clock()
+        self.n = scenario.n_followers
+        self.tracks = [VehicleTrack() for _ in range(self.n)]
+        self.log = FlightLog()
+        key = bytes.fromhex(vehicles.signing_key_hex) if vehicles.signing_key_hex else None
+        self.links = [
+            ml.open_link(v.endpoint, vehicles.gcs_system_id, 190, key) for v in vehicles.vehicle
+        ]
+        self.system_ids = [v.system_id for v in vehicles.vehicle]
+        self.hover_thrust = [v.hover_thrust for v in vehicles.vehicle]
+        vp = scenario.vehicle
+        g = scenario.gravity
+        self.mass = vp.mass if vp is not None else float(scenario.config.team.mass_kg)
+        self.hover_force = self.mass * g
+        self.tilt = [np.radians(v.max_tilt_deg) if v.max_tilt_deg else
+                     (vp.tilt_max if vp is not None else np.radians(35.0))
+                     for v in vehicles.vehicle]  # fmt: skip
+        self.thrust_range = (vp.thrust_min, vp.thrust_max) if vp is not None else (
+            0.0, 2.0 * self.hover_force)  # fmt: skip
+        self.gravity = np.array([0.0, 0.0, -g])
+        self.abort_reason: str | None = None
+        self._next_heartbeat = 0.0
+        self._setup_controller()
+
+    # --- the controller -----------------------------------------------------------------
+    def _setup_controller(self) -> None:
+        sc = self.scenario
+        omega_dt = float(sc.eso_bandwidth.max()) / self.cfg.rate_hz
+        if omega_dt > 0.2:
+            raise StationError(
+                f"rate_hz = {self.cfg.rate_hz}: the ESO's bandwidth needs omega * dt <= 0.2 "
+                f"(got {omega_dt:.3g}); raise rate_hz"
+            )
+        self.design = sc.controller
+        self.base_barriers = self.design.barriers
+        n, m = self.n, sc.graph.n_leaders
+        self.leaders = leader_table(sc.maneuver)
+        self.leader_prq = [np.zeros((m, 3)) for _ in range(3)]
+        self.eso = np.zeros((n, 3, 3))
+        self.vhat = sc.fto_initial.copy()
+        self.u = np.zeros((n, 3))
+        self.u_nominal = np.zeros((n, 3))
+        self.report = make_report(n)
+        self.heard = make_heard(n, m, n)
+        self.scratch = make_scratch(n - 1 + len(self.base_barriers) + n)
+        self._sensing()
+        self.R_d = np.eye(3)
+
+    def _sensing(self) -> None:
+        """Sensing candidates: every vehicle that is not lost."""
+        alive = [j for j in range(self.n) if not self.tracks[j].lost]
+        ptr, index = [0], []
+        for i in range(self.n):
+            index += [j for j in alive if j != i]
+            ptr.append(len(index))
+        self.sensed_ptr = np.array(ptr, dtype=np.int64)
+        self.sensed_index = np.array(index, dtype=np.int64)
+
+    def warm_up(self) -> None:
+        """Compile the tick once before any vehicle is armed (numba caches it on disk)."""
+        x = np.asarray(self.scenario.initial_position, float)
+        self._tick(0.0, 1.0 / self.cfg.rate_hz, x.copy(), np.zeros_like(x), dry=True)
+
+    def _tick(self, t: float, dt: float, x: np.ndarray, v: np.ndarray, dry: bool = False):
+        p, q, r = self.leader_prq
+        leaders_at(self.leaders, t, p, q, r)
+        eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
+        team_tick(t, dt, self.design, x, v, vhat.copy(), p, q, self.sensed_ptr,
+                  self.sensed_index, eso, vhat, self.heard, self.scratch, self.u,
+                  self.u_nominal, self.report)  # fmt: skip
+
+    # --- the link -----------------------------------------------------------------------
+    def now(self) -> float:
+        return self.clock() - self.t0
+
+    def event(self, follower: int | None, text: str) -> None:
+        self.log.events.append((round(self.now(), 3), follower, text))
+
+    def poll(self) -> None:
+        """Read every waiting message of every vehicle."""
+        for i, link in enumerate(self.links):
+            track = self.tracks[i]
+            while True:
+                try:
+                    msg = link.recv_match(blocking=False)
+                except (OSError, ConnectionError):
+                    break
+                if msg is None:
+                    break
+                if msg.get_srcSystem() != self.system_ids[i]:
+                    continue
+                self._update(i, track, msg)
+
+    def _update(self, i: int, track: VehicleTrack, msg) -> None:
+        kind = msg.get_type()
+        now = self.now()
+        if kind == "HEARTBEAT":
+            track.heartbeat_at = now
+            track.armed = bool(msg.base_mode & ml.mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            track.custom_mode = msg.custom_mode
+        elif kind == "LOCAL_POSITION_NED":
+            x = ml.ned_to_enu([msg.x, msg.y, msg.z])
+            v = ml.ned_to_enu([msg.vx, msg.vy, msg.vz])
+            if np.all(np.isfinite(track.x)) and np.linalg.norm(x - track.x) > self.cfg.jump_limit_m:
+                track.jumps += 1
+                self.event(i + 1, f"position jump of {np.linalg.norm(x - track.x):.2f} m refused")
+                return
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+                return
+            track.x, track.v, track.position_at = x, v, now
+        elif kind == "ATTITUDE_QUATERNION":
+            track.R = ml.attitude_from_setpoint([msg.q1, msg.q2, msg.q3, msg.q4])
+            track.attitude_at = now
+        elif kind == "COMMAND_ACK":
+            track.acks[msg.command] = (msg.result, now)
+        elif kind == "STATUSTEXT":
+            self.event(i + 1, "vehicle: " + msg.text.rstrip("\x00"))
+
+    def heartbeats(self) -> None:
+        if self.now() >= self._next_heartbeat:
+            m = ml.mav
+            for link in self.links:
+                link.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
+                                        m.MAV_STATE_ACTIVE)  # fmt: skip
+            self._next_heartbeat = self.now() + 1.0
+
+    def command(self, i: int, command: int, *params: float) -> bool:
+        """COMMAND_LONG with up to ``command_retries`` tries, each waiting for its ack."""
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(self.cfg.command_retries):
+            sent = self.now()
+            self.links[i].mav.command_long_send(self.system_ids[i], 1, command, attempt, *p)
+            while self.now() - sent < self.cfg.ack_timeout_s:
+                self.poll()
+                self.heartbeats()
+                self.hold_setpoints()
+                ack = self.tracks[i].acks.get(command)
+                if ack is not None and ack[1] >= sent:
+                    if ack[0] == ml.mav.MAV_RESULT_ACCEPTED:
+                        return True
+                    break  # refused: try again after a pause
+                time.sleep(0.01)
+            time.sleep(0.05)
+        self.event(i + 1, f"command {command} not accepted after {self.cfg.command_retries} tries")
+        return False
+
+    # --- setpoints ----------------------------------------------------------------------
+    def _hold_targets(self):
+        return [t.x.copy() for t in self.tracks]
+
+    def hold_setpoints(self, targets=None) -> None:
+        """Position setpoints (NED) at the given ENU targets, or where each vehicle is."""
+        targets = targets if targets is not None else getattr(self, "_holds", None)
+        if targets is None:
+            return
+        m = ml.mav
+        ms = int(self.now() * 1000) & 0xFFFFFFFF
+        for i, link in enumerate(self.links):
+            if self.tracks[i].lost or not np.all(np.isfinite(targets[i])):
+                continue
+            n, e, d = ml.enu_to_ned(targets[i])
+            link.mav.set_position_target_local_ned_send(
+                ms, self.system_ids[i], 1, m.MAV_FRAME_LOCAL_NED, ml.POSITION_ONLY,
+                float(n), float(e), float(d), 0, 0, 0, 0, 0, 0, ml.yaw_ned(self.scenario.yaw), 0,
+            )  # fmt: skip
+
+    def send_command(self, i: int) -> None:
+        """Follower i's command u_i as its setpoint."""
+        link, m = self.links[i], ml.mav
+        ms = int(self.now() * 1000) & 0xFFFFFFFF
+        u = self.u[i]
+        if self.cfg.setpoint == "acceleration":
+            a = ml.enu_to_ned(u + self.gravity)
+            link.mav.set_position_target_local_ned_send(
+                ms, self.system_ids[i], 1, m.MAV_FRAME_LOCAL_NED, ml.ACCELERATION_ONLY,
+                0, 0, 0, 0, 0, 0, float(a[0]), float(a[1]), float(a[2]), 0, 0,
+            )  # fmt: skip
+            return
+        desired_attitude(u, self.mass, self.scenario.yaw, self.tilt[i], self.R_d)
+        thrust, _ = collective_thrust(u, self.mass, self.tracks[i].R, *self.thrust_range)
+        q, throttle = ml.attitude_setpoint(self.R_d, thrust, self.hover_force,
+                                           self.hover_thrust[i])  # fmt: skip
+        link.mav.set_attitude_target_send(ms, self.system_ids[i], 1, ml.ATTITUDE_IGNORE_RATES,
+                                          q, 0.0, 0.0, 0.0, throttle)  # fmt: skip
+
+    # --- failsafes ----------------------------------------------------------------------
+    def _check_links(self) -> None:
+        now = self.now()
+        for i, track in enumerate(self.tracks):
+            if track.lost:
+                continue
+            age = now - track.position_at
+            if age > self.cfg.stale_after_s:
+                track.lost = True
+                self.event(i + 1, f"state {age:.2f} s old: lost; commanded to land, an "
+                                  "obstacle for the others")  # fmt: skip
+                self.links[i].mav.command_long_send(self.system_ids[i], 1,
+                                                    ml.mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0,
+                                                    0, 0)  # fmt: skip
+                self._lost_vehicles_as_obstacles()
+
+    def _lost_vehicles_as_obstacles(self) -> None:
+        sc = self.scenario
+        ds = float(sc.config.safety.safe_distance_m)
+        extra = [("sphere", self.tracks[j].x, 0.5 * ds + self.cfg.lost_margin_m)
+                 for j in range(self.n) if self.tracks[j].lost]  # fmt: skip
+        rows = static_barrier_table([], extra, ds, sc.metric)
+        self.design = self.design._replace(
+            barriers=np.ascontiguousarray(np.vstack([self.base_barriers, rows]))
+        )
+        self._sensing()
+
+    def abort(self, reason: str) -> None:
+        if self.abort_reason is None:
+            self.abort_reason = reason
+            self.event(None, f"abort: {reason}")
+
+    # --- the flight ---------------------------------------------------------------------
+    def fly(self) -> dict:
+        """Connect, arm, take off, fly the mission, land; returns the flight summary."""
+        handlers = {}
+
+        def on_signal(signum, _frame):
+            self.abort(signal.Signals(signum).name)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                handlers[sig] = signal.signal(sig, on_signal)
+            except ValueError:  # not the main thread
+                pass
+        try:
+            self._connect()
+            if self.abort_reason is None:
+                self._arm_and_offboard()
+            if self.abort_reason is None:
+                self._take_off()
+            if self.abort_reason is None:
+                self._mission()
+        finally:
+            self._land_all()
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
+        return self.summary()
+
+    def _connect(self) -> None:
+        self.event(None, "waiting for every vehicle's heartbeat and state")
+        start = self.now()
+        while self.now() - start < self.cfg.heartbeat_timeout_s and self.abort_reason is None:
+            self.heartbeats()
+            self.poll()
+            if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at)
+                   for t in self.tracks):  # fmt: skip
+                self.event(None, "all vehicles heard")
+                return
+            time.sleep(0.02)
+        missing = [i + 1 for i, t in enumerate(self.tracks) if not np.isfinite(t.position_at)]
+        self.abort(f"no heartbeat or state from followers {missing} within "
+                   f"{self.cfg.heartbeat_timeout_s} s")  # fmt: skip
+
+    def _arm_and_offboard(self) -> None:
+        self._holds = self._hold_targets()
+        end = self.now() + self.cfg.prestream_s
+        while self.now() < end:  # PX4 switches to OFFBOARD only while setpoints stream
+            self.poll()
+            self.heartbeats()
+            self.hold_setpoints()
+            time.sleep(1.0 / self.cfg.rate_hz)
+        m = ml.mav
+        for i in range(self.n):
+            if not self.command(i, m.MAV_CMD_COMPONENT_ARM_DISARM, 1.0):
+                self.abort(f"follower {i + 1} did not arm")
+                return
+            self.event(i + 1, "armed")
+        for i in range(self.n):
+            if not self.command(i, m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                ml.MAIN_MODE_OFFBOARD):  # fmt: skip
+                self.abort(f"follower {i + 1} refused OFFBOARD")
+                return
+            self.event(i + 1, "offboard")
+
+    def _take_off(self) -> None:
+        start = np.asarray(self.scenario.initial_position, float)
+        if np.all(start[:, 2] <= 0.05):
+            return  # the mission starts on the floor (its leaders take off)
+        self._holds = [s.copy() for s in start]
+        self.event(None, "taking off to the scenario's start")
+        t_end = self.now() + self.cfg.takeoff_timeout_s
+        while self.now() < t_end and self.abort_reason is None:
+            self.poll()
+            self.heartbeats()
+            self.hold_setpoints()
+            self._check_links()
+            error = max(np.linalg.norm(t.x - s) for t, s in zip(self.tracks, start, strict=True))
+            if error < 0.15 and max(np.linalg.norm(t.v) for t in self.tracks) < 0.2:
+                self.event(None, "at the start")
+                return
+            time.sleep(1.0 / self.cfg.rate_hz)
+        if self.abort_reason is None:
+            self.abort("take-off did not reach the start in time")
+
+    def _mission(self) -> None:
+        sc = self.scenario
+        horizon = sc.config.time.horizon_s
+        period = 1.0 / self.cfg.rate_hz
+        x0 = np.array([t.x for t in self.tracks])
+        v0 = np.array([t.v for t in self.tracks])
+        self.eso[:, :, 0], self.eso[:, :, 1], self.eso[:, :, 2] = x0, v0, 0.0
+        self.event(None, "mission start")
+        start = self.now()
+        last = None
+        next_tick = start
+        while self.abort_reason is None:
+            now = self.now()
+            t = now - start
+            if t > horizon:
+                break
+            dt = period if last is None else now - last
+            last = now
+            self.poll()
+            self.heartbeats()
+            self._check_links()
+            if all(track.lost for track in self.tracks):
+                self.abort("every vehicle lost")
+                break
+            x = np.array([track.x for track in self.tracks])
+            v = np.array([track.v for track in self.tracks])
+            self._tick(t, dt, x, v)
+            for i in range(self.n):
+                if not self.tracks[i].lost and self.report.finite[i]:
+                    self.send_command(i)
+            self.log.t.append(t)
+            self.log.dt.append(dt)
+            self.log.x.append(x)
+            self.log.u.append(self.u.copy())
+            status = self.report.status.copy()
+            status[[track.lost for track in self.tracks]] = NOT_FLOWN
+            self.log.status.append(status)
+            next_tick += period
+            time.sleep(max(0.0, next_tick - self.now()))
+        if self.abort_reason is None:
+            self.event(None, "mission end")
+
+    def _land_all(self) -> None:
+        m = ml.mav
+        for i in range(self.n):
+            if self.tracks[i].armed or np.isfinite(self.tracks[i].heartbeat_at):
+                self.links[i].mav.command_long_send(self.system_ids[i], 1, m.MAV_CMD_NAV_LAND,
+                                                    0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        self.event(None, "landing every vehicle")
+        end = self.now() + self.cfg.land_timeout_s
+        while self.now() < end:
+            self.poll()
+            self.heartbeats()
+            alive = [t for t in self.tracks if self.now() - t.heartbeat_at < 3.0]
+            if not any(t.armed for t in alive):
+                self.event(None, "all heard vehicles disarmed")
+                return
+            time.sleep(0.05)
+        self.event(None, "land timeout: vehicles still armed")
+
+    # --- the record ---------------------------------------------------------------------
+    def summary(self) -> dict:
+        sc = self.scenario
+        x = np.array(self.log.x) if self.log.x else np.zeros((0, self.n, 3))
+        ds = float(sc.config.safety.safe_distance_m)
+        closest = None
+        if len(x) and self.n > 1:
+            diff = x[:, :, None, :] - x[:, None, :, :]
+            dist = np.sqrt((diff**2 * sc.metric).sum(-1))
+            dist[:, np.arange(self.n), np.arange(self.n)] = np.inf
+            finite = np.isfinite(dist)
+            closest = float(dist[finite].min() - ds) if finite.any() else None
+        dts = np.array(self.log.dt) if self.log.dt else np.zeros(1)
+        status = np.array(self.log.status) if self.log.status else np.zeros((0, self.n))
+        return {
+            "scenario": sc.name,
+            "status": "aborted" if self.abort_reason else "ok",
+            "abort_reason": self.abort_reason,
+            "ticks": len(self.log.t),
+            "tick_dt_median_s": float(np.median(dts)),
+            "tick_dt_max_s": float(dts.max()),
+            "min_safety_margin_m": closest,
+            "qp_infeasible_ticks": int((status > 0).sum()),
+            "lost_followers": [i + 1 for i, t in enumerate(self.tracks) if t.lost],
+            "position_jumps_refused": int(sum(t.jumps for t in self.tracks)),
+            "events": [list(e) for e in self.log.events],
+        }
+
+    def save(self, directory: str | Path) -> Path:
+        """flight.json (summary and events) and flight.npz (t, dt, x, u, status), written
+        atomically."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        with atomic_path(directory / "flight.npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, t=np.array(self.log.t), dt=np.array(self.log.dt),
+                         x=np.array(self.log.x).reshape(-1, self.n, 3),
+                         u=np.array(self.log.u).reshape(-1, self.n, 3),
+                         status=np.array(self.log.status).reshape(-1, self.n))  # fmt: skip
+        with atomic_path(directory / "flight.json") as tmp:
+            tmp.write_text(json.dumps(self.summary(), indent=1, allow_nan=False) + "\n")
+        return directory
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()

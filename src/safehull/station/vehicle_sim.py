@@ -1,0 +1,346 @@
+"""A simulated PX4 vehicle on UDP: ``safehull vehicle-sim``.
+
+It speaks MAVLink as a PX4 vehicle in offboard mode does, close enough for the ground
+station to be tested against it unchanged:
+
+- HEARTBEAT at 1 Hz (quadrotor, PX4 autopilot, armed flag, PX4 ``custom_mode``);
+- COMMAND_LONG with COMMAND_ACK: arm/disarm (MAV_CMD_COMPONENT_ARM_DISARM), mode
+  (MAV_CMD_DO_SET_MODE; OFFBOARD only while setpoints stream, as PX4 requires), land
+  (MAV_CMD_NAV_LAND);
+- SET_ATTITUDE_TARGET (quaternion + normalised thrust) and SET_POSITION_TARGET_LOCAL_NED
+  (acceleration only, or position);
+- its own failsafe: in OFFBOARD without a setpoint for ``offboard_timeout_s`` it lands
+  (PX4's COM_OF_LOSS_T then its land action), and it disarms once landed;
+- LOCAL_POSITION_NED and ATTITUDE_QUATERNION at ``state_rate_hz`` (>= 50 Hz).
+
+It flies safehull's rigid-body model (1) in real time at 1 kHz, with the scenario's
+vehicle, attitude loop and drag. Its own position controller (holds, position setpoints,
+landing) is a PD law through the same attitude map (3)-(4). The link can be degraded:
+a delay with jitter and a loss rate both ways, and ``kill_link_at_s`` cuts it for good.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from ..control.attitude import collective_thrust, desired_attitude
+from ..plant.rigid_body import (
+    attitude_control,
+    ground_contact,
+    hover_rotor_speed,
+    make_rigid_scratch,
+    step_rigid_rk4,
+)
+from . import mavlink as ml
+
+DISARMED, ARMED_IDLE, OFFBOARD, LANDING, HOLD = range(5)
+_MODE_NAMES = {DISARMED: "disarmed", ARMED_IDLE: "armed", OFFBOARD: "offboard",
+               LANDING: "land", HOLD: "hold"}  # fmt: skip
+
+
+@nb.njit(cache=True)
+def fly_steps(n, dt, attitude_every, x, v, R, omega, rotors, rotor_cmd, R_d, thrust, vp,
+              gravity, drag, zeros, scratch, e_R):  # fmt: skip
+    """n plant steps of dt of the rigid body (1) with a held (R_d, thrust), on the floor
+    z = 0; returns whether it rests on the floor at the end."""
+    resting = False
+    for k in range(n):
+        if k % attitude_every == 0:
+            attitude_control(R, omega, R_d, thrust, vp, e_R, rotor_cmd)
+        step_rigid_rk4(x, v, R, omega, rotors, rotor_cmd, vp, gravity, drag, zeros, zeros,
+                       zeros, dt, scratch)  # fmt: skip
+        resting = ground_contact(x, v, R, omega)
+    return resting
+
+
+@dataclass
+class LinkFaults:
+    """Degradations of the vehicle's radio (both directions)."""
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    kill_link_at_s: float | None = None
+    seed: int = 0
+
+
+class SimulatedVehicle:
+    """One simulated PX4 vehicle listening on ``udpin:HOST:PORT``.
+
+    Parameters
+    ----------
+    endpoint : str, e.g. ``udpin:127.0.0.1:14601``
+    system_id : int, its MAVLink system id
+    vehicle : VehicleParams (the scenario's rigid body)
+    initial_position : (3,) ENU, m
+    drag : (3,) rho; gravity : float, m/s^2
+    hover_thrust : its MPC_THR_HOVER (normalised thrust at hover)
+    faults : LinkFaults
+    """
+
+    def __init__(self, endpoint, system_id, vehicle, initial_position, drag=(0.0, 0.0, 0.0),
+                 gravity=9.8, yaw=0.0, hover_thrust=0.5, faults=None, state_rate_hz=50.0,
+                 offboard_timeout_s=0.5, signing_key=None, attitude_every=1):  # fmt: skip
+        self.link = ml.open_link(endpoint, system_id, 1, signing_key)
+        self.system_id = system_id
+        self.vp = vehicle
+        self.g = float(gravity)
+        self.gravity = np.array([0.0, 0.0, -self.g])
+        self.drag = np.asarray(drag, float)
+        self.yaw = float(yaw)
+        self.hover_thrust = float(hover_thrust)
+        self.hover_force = vehicle.mass * self.g
+        self.faults = faults or LinkFaults()
+        self.rng = np.random.default_rng(self.faults.seed + system_id)
+        self.state_period = 1.0 / state_rate_hz
+        self.offboard_timeout = offboard_timeout_s
+        self.attitude_every = attitude_every
+        self.x = np.asarray(initial_position, float).copy()
+        self.v = np.zeros(3)
+        self.R = np.array(
+            [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+        )
+        self.omega = np.zeros(3)
+        grounded = self.x[2] <= 0.0
+        spin = vehicle.rotor_speed_min if grounded else hover_rotor_speed(vehicle, self.g)
+        self.rotors = np.full(4, spin)
+        self.rotor_cmd = self.rotors.copy()
+        self.R_d = self.R.copy()
+        self.thrust = vehicle.thrust_min if grounded else self.hover_force
+        self.scratch = make_rigid_scratch()
+        self.e_R = np.zeros(3)
+        self.zeros = np.zeros(3)
+        self.state = DISARMED if grounded else HOLD
+        self.hold_at = self.x.copy()
+        self.target = None  # ("attitude", R_d, thrust) | ("acceleration", a) | ("position", p)
+        self.last_setpoint = -np.inf
+        self.events: list[tuple[float, str]] = []
+        self.t0 = None
+        self.inbox: list = []  # (release time, seq, message) of delayed incoming messages
+        self.outbox: list = []
+        self.seq = 0
+        self.peer_address = None
+
+    # --- the link -------------------------------------------------------------------
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def _link_dead(self, t: float) -> bool:
+        k = self.faults.kill_link_at_s
+        return k is not None and t >= k
+
+    def _delay(self) -> float:
+        f = self.faults
+        return max(
+            0.0, f.delay_s + (self.rng.uniform(-f.jitter_s, f.jitter_s) if f.jitter_s else 0.0)
+        )
+
+    def _lost(self) -> bool:
+        return self.faults.loss > 0 and self.rng.random() < self.faults.loss
+
+    def send(self, msg) -> None:
+        t = self.now()
+        if self._link_dead(t) or self._lost():
+            return
+        self.seq += 1
+        heapq.heappush(self.outbox, (t + self._delay(), self.seq, msg))
+
+    def _flush(self, t: float) -> None:
+        while self.outbox and self.outbox[0][0] <= t:
+            _, _, msg = heapq.heappop(self.outbox)
+            try:  # udpin: no-op until the station has been heard (it speaks first)
+                self.link.mav.send(msg)
+            except OSError:
+                pass
+
+    def _receive(self, t: float) -> None:
+        while True:
+            try:
+                msg = self.link.recv_match(blocking=False)
+            except (OSError, ConnectionError):
+                msg = None
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA" or self._link_dead(t) or self._lost():
+                continue
+            self.seq += 1
+            heapq.heappush(self.inbox, (t + self._delay(), self.seq, msg))
+        while self.inbox and self.inbox[0][0] <= t:
+            _, _, msg = heapq.heappop(self.inbox)
+            self._handle(msg, t)
+
+    # --- PX4's behaviour ------------------------------------------------------------
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((round(t, 3), text))
+        self.send(ml.mav.MAVLink_statustext_message(6, text.encode()[:50]))
+
+    def _ack(self, command: int, result: int) -> None:
+        self.send(ml.mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+
+    def _handle(self, msg, t: float) -> None:
+        kind = msg.get_type()
+        if kind == "SET_ATTITUDE_TARGET" and msg.target_system == self.system_id:
+            R_d = ml.attitude_from_setpoint(msg.q)
+            force = ml.thrust_from_setpoint(msg.thrust, self.hover_force, self.hover_thrust)
+            self.target = ("attitude", R_d, force)
+            self.last_setpoint = t
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system == self.system_id:
+            if msg.type_mask == ml.ACCELERATION_ONLY:
+                self.target = ("acceleration", ml.ned_to_enu([msg.afx, msg.afy, msg.afz]))
+            else:
+                self.target = ("position", ml.ned_to_enu([msg.x, msg.y, msg.z]))
+            self.last_setpoint = t
+        elif kind == "COMMAND_LONG" and msg.target_system == self.system_id:
+            self._command(msg, t)
+
+    def _command(self, msg, t: float) -> None:
+        m = ml.mav
+        c = msg.command
+        if c == m.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 >= 0.5:
+                if self.state == DISARMED:
+                    self.state = ARMED_IDLE
+                    self.hold_at = self.x.copy()
+                    self._event(t, "armed")
+                self._ack(c, m.MAV_RESULT_ACCEPTED)
+            else:
+                if self.x[2] <= 0.02 or msg.param2 == 21196:  # on the ground, or forced
+                    self.state = DISARMED
+                    self._event(t, "disarmed")
+                    self._ack(c, m.MAV_RESULT_ACCEPTED)
+                else:
+                    self._ack(c, m.MAV_RESULT_DENIED)
+        elif c == m.MAV_CMD_DO_SET_MODE:
+            main = int(msg.param2)
+            if main == ml.MAIN_MODE_OFFBOARD:
+                streaming = t - self.last_setpoint < self.offboard_timeout
+                if streaming and self.state != DISARMED:
+                    self.state = OFFBOARD
+                    self._event(t, "offboard")
+                    self._ack(c, m.MAV_RESULT_ACCEPTED)
+                else:  # PX4 refuses offboard without a setpoint stream (or disarmed)
+                    self._ack(c, m.MAV_RESULT_TEMPORARILY_REJECTED)
+            elif main in (ml.MAIN_MODE_POSCTL, ml.MAIN_MODE_AUTO) and self.state != DISARMED:
+                if main == ml.MAIN_MODE_AUTO and int(msg.param3) == ml.SUB_MODE_AUTO_LAND:
+                    self.state = LANDING
+                else:
+                    self.state, self.hold_at = HOLD, self.x.copy()
+                self._ack(c, m.MAV_RESULT_ACCEPTED)
+            else:
+                self._ack(c, m.MAV_RESULT_DENIED)
+        elif c == m.MAV_CMD_NAV_LAND:
+            if self.state != DISARMED:
+                self.state = LANDING
+                self._event(t, "landing")
+            self._ack(c, m.MAV_RESULT_ACCEPTED)
+        else:
+            self._ack(c, m.MAV_RESULT_UNSUPPORTED)
+
+    def _custom_mode(self) -> int:
+        if self.state == OFFBOARD:
+            return ml.px4_custom_mode(ml.MAIN_MODE_OFFBOARD)
+        if self.state == LANDING:
+            return ml.px4_custom_mode(ml.MAIN_MODE_AUTO, ml.SUB_MODE_AUTO_LAND)
+        if self.state == HOLD:
+            return ml.px4_custom_mode(ml.MAIN_MODE_AUTO, ml.SUB_MODE_AUTO_LOITER)
+        return ml.px4_custom_mode(ml.MAIN_MODE_POSCTL)
+
+    def _heartbeat(self) -> None:
+        m = ml.mav
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.state != DISARMED:
+            base |= m.MAV_MODE_FLAG_SAFETY_ARMED
+        status = m.MAV_STATE_ACTIVE if self.state != DISARMED else m.MAV_STATE_STANDBY
+        self.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base,
+                                              self._custom_mode(), status, 3))  # fmt: skip
+
+    def _send_state(self, t: float) -> None:
+        pos, vel, q = ml.state_to_messages(self.x, self.v, self.R)
+        ms = int(t * 1000) & 0xFFFFFFFF
+        m = ml.mav
+        self.send(m.MAVLink_local_position_ned_message(ms, *map(float, pos), *map(float, vel)))
+        body_rates = self.omega * np.array([1.0, -1.0, -1.0])  # FLU -> FRD
+        self.send(m.MAVLink_attitude_quaternion_message(ms, *map(float, q),
+                                                        *map(float, body_rates)))  # fmt: skip
+
+    def _position_command(self, target: np.ndarray) -> None:
+        """A PD position law (a PX4-like position controller) through (3)-(4)."""
+        a = 1.5 * (target - self.x) - 2.5 * self.v
+        a = np.clip(a, -3.0, 3.0)
+        self._acceleration_command(a)
+
+    def _acceleration_command(self, a: np.ndarray) -> None:
+        u = np.asarray(a, float) - self.gravity
+        desired_attitude(u, self.vp.mass, self.yaw, self.vp.tilt_max, self.R_d)
+        self.thrust, _ = collective_thrust(u, self.vp.mass, self.R, self.vp.thrust_min,
+                                           self.vp.thrust_max)  # fmt: skip
+
+    def _update_command(self, t: float) -> None:
+        if self.state == OFFBOARD and t - self.last_setpoint > self.offboard_timeout:
+            self.state = LANDING
+            self._event(t, "offboard setpoints lost: landing")
+        if self.state == DISARMED:
+            self.R_d[:] = self.R
+            self.thrust = 0.0
+            self.rotors[:] = 0.0
+            self.rotor_cmd[:] = 0.0
+        elif self.state == OFFBOARD and self.target is not None:
+            kind = self.target[0]
+            if kind == "attitude":
+                self.R_d[:] = self.target[1]
+                self.thrust = float(np.clip(self.target[2], self.vp.thrust_min, self.vp.thrust_max))
+            elif kind == "acceleration":
+                self._acceleration_command(self.target[1])
+            else:
+                self._position_command(self.target[1])
+        elif self.state == LANDING:
+            down = np.array([self.x[0], self.x[1], self.x[2] - 0.5])
+            a = 1.5 * (down[:2] - self.x[:2]) - 2.5 * self.v[:2]
+            self._acceleration_command(np.array([a[0], a[1], 2.0 * (-0.5 - self.v[2])]))
+        elif self.state in (HOLD, ARMED_IDLE):
+            if self.state == ARMED_IDLE and self.x[2] <= 0.0:
+                self.R_d[:] = self.R
+                self.thrust = self.vp.thrust_min
+            else:
+                self._position_command(self.hold_at)
+
+    # --- the real-time loop ---------------------------------------------------------
+    def run(self, duration_s: float = np.inf, dt: float = 0.001, tick_s: float = 0.002) -> None:
+        """Fly in real time until ``duration_s`` (or for ever)."""
+        self.t0 = time.monotonic()
+        sim_t = 0.0
+        next_state = next_heartbeat = 0.0
+        while sim_t < duration_s:
+            t = self.now()
+            self._receive(t)
+            self._update_command(t)
+            steps = int((t - sim_t) / dt)
+            if steps > 0:
+                steps = min(steps, 200)  # behind by more than 0.2 s: let time slip
+                if self.state != DISARMED:
+                    resting = fly_steps(steps, dt, self.attitude_every, self.x, self.v, self.R,
+                                        self.omega, self.rotors, self.rotor_cmd, self.R_d,
+                                        self.thrust, self.vp, self.gravity, self.drag,
+                                        self.zeros, self.scratch, self.e_R)  # fmt: skip
+                    if self.state == LANDING and resting:
+                        self.state = DISARMED
+                        self._event(t, "landed: disarmed")
+                sim_t = max(sim_t + steps * dt, t - 0.2)
+            # Missed slots are skipped, not sent in a burst (a stalled process would
+            # otherwise flood the link on resuming, as a real autopilot does not).
+            if t >= next_heartbeat:
+                self._heartbeat()
+                next_heartbeat = max(next_heartbeat + 1.0, t)
+            if t >= next_state:
+                self._send_state(t)
+                next_state = max(next_state + self.state_period, t)
+            self._flush(t)
+            time.sleep(tick_s)
+
+    def close(self) -> None:
+        self.link.close()

@@ -1,0 +1,133 @@
+"""VEHICLES.toml: which MAVLink vehicle flies which follower, and the station's settings.
+
+    rate_hz = 100                     # the station's tick, 50-250 Hz
+    setpoint = "attitude"             # or "acceleration" (SET_POSITION_TARGET_LOCAL_NED)
+    stale_after_s = 0.2               # a vehicle's state older than this: lost
+    lost_margin_m = 0.5               # a lost vehicle is an obstacle of radius D_s/2 + this
+    # signing_key_hex = "00ff..."     # 32 bytes: MAVLink 2 signing, both ways
+
+    [[vehicle]]
+    follower = 1                      # 1-based, as in the scenario
+    endpoint = "udpout:127.0.0.1:14601"
+    system_id = 1
+    hover_thrust = 0.5                # PX4's MPC_THR_HOVER: normalised thrust at hover
+
+Validated like a scenario: one line per problem naming the key (exit 2).
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ..config import ScenarioError, _pydantic_problems
+
+_ENDPOINT = re.compile(r"^(udpin|udpout|tcp):([^:]+):(\d{1,5})$")
+_LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+
+
+class VehicleLink(_Model):
+    follower: Annotated[int, Field(ge=1)]
+    endpoint: str
+    system_id: Annotated[int, Field(ge=1, le=254)]
+    component_id: Annotated[int, Field(ge=0, le=255)] = 1
+    hover_thrust: Annotated[float, Field(gt=0.05, lt=0.95)] = 0.5
+    max_tilt_deg: Annotated[float, Field(gt=0.0, lt=80.0)] | None = None
+
+
+class VehiclesConfig(_Model):
+    rate_hz: Annotated[float, Field(ge=50.0, le=250.0)] = 100.0
+    setpoint: Literal["attitude", "acceleration"] = "attitude"
+    gcs_system_id: Annotated[int, Field(ge=1, le=255)] = 255
+    stale_after_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.2
+    lost_margin_m: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
+    jump_limit_m: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
+    heartbeat_timeout_s: Annotated[float, Field(gt=0.0, le=120.0)] = 10.0
+    command_retries: Annotated[int, Field(ge=1, le=10)] = 3
+    ack_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    prestream_s: Annotated[float, Field(ge=0.5, le=10.0)] = 1.0
+    takeoff_timeout_s: Annotated[float, Field(gt=0.0, le=120.0)] = 20.0
+    land_timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 30.0
+    signing_key_hex: str | None = None
+    allow_remote: bool = False
+    vehicle: list[VehicleLink]
+
+
+def parse_vehicles(text: str, n_followers: int, source: str = "vehicles") -> VehiclesConfig:
+    """Validate VEHICLES.toml against a scenario of ``n_followers`` followers.
+
+    Raises
+    ------
+    ScenarioError
+        One ``(key, reason)`` per problem.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([("(file)", f"not valid TOML: {exc}")], source) from None
+    try:
+        cfg = VehiclesConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_pydantic_problems(exc), source) from None
+    problems: list[tuple[str, str]] = []
+    followers = [v.follower for v in cfg.vehicle]
+    for k, link in enumerate(cfg.vehicle):
+        key = f"vehicle[{k}]"
+        if link.follower > n_followers:
+            problems.append((f"{key}.follower", f"= {link.follower}, the scenario has "
+                                                f"{n_followers} followers"))  # fmt: skip
+        match = _ENDPOINT.match(link.endpoint)
+        if match is None:
+            problems.append((f"{key}.endpoint", "expected udpin:HOST:PORT, udpout:HOST:PORT or "
+                                                "tcp:HOST:PORT"))  # fmt: skip
+        else:
+            host, port = match.group(2), int(match.group(3))
+            if not 1 <= port <= 65535:
+                problems.append((f"{key}.endpoint", f"port {port} out of range"))
+            if host not in _LOOPBACK and not cfg.allow_remote:
+                reason = f"host {host} is not loopback: set allow_remote = true for a network"
+                problems.append((f"{key}.endpoint", reason))
+    missing = sorted(set(range(1, n_followers + 1)) - set(followers))
+    if missing:
+        problems.append(("vehicle", f"no vehicle for followers {missing}"))
+    for f in sorted({f for f in followers if followers.count(f) > 1}):
+        problems.append(("vehicle", f"follower {f} has more than one vehicle"))
+    ids = [v.system_id for v in cfg.vehicle]
+    for s in sorted({s for s in ids if ids.count(s) > 1}):
+        problems.append(("vehicle", f"system_id {s} is used twice"))
+    if cfg.gcs_system_id in ids:
+        problems.append(("gcs_system_id", f"= {cfg.gcs_system_id} is also a vehicle's system_id"))
+    if cfg.signing_key_hex is not None:
+        if not re.fullmatch(r"[0-9a-fA-F]{64}", cfg.signing_key_hex):
+            problems.append(("signing_key_hex", "must be 64 hex digits (a 32-byte key)"))
+    if problems:
+        raise ScenarioError(problems, source)
+    cfg.vehicle.sort(key=lambda v: v.follower)
+    return cfg
+
+
+def load_vehicles(path: str | Path, n_followers: int) -> VehiclesConfig:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([("(file)", f"cannot read: {exc}")], str(path)) from None
+    return parse_vehicles(text, n_followers, str(path))
+
+
+def demo_vehicles(n_followers: int, base_port: int) -> str:
+    """VEHICLES.toml text for simulated vehicles on loopback ports base_port + i."""
+    lines = ["rate_hz = 100", 'setpoint = "attitude"', ""]
+    for i in range(n_followers):
+        lines += ["[[vehicle]]", f"follower = {i + 1}",
+                  f'endpoint = "udpout:127.0.0.1:{base_port + i}"', f"system_id = {i + 1}",
+                  "hover_thrust = 0.5", ""]  # fmt: skip
+    return "\n".join(lines)
