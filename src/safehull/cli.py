@@ -1,9 +1,10 @@
-"""Command line: ``safehull run | list | validate | schema | compare``.
+"""Command line: ``safehull run | list | validate | schema | compare | fly | vehicle-sim``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
-output pipe), 3 the run diverged (non-finite state), 130 interrupted (Ctrl-C; the samples
-so far are written, status "interrupted"), 143 terminated (SIGTERM), 1 an internal error
-or a failed write (set SAFEHULL_DEBUG=1 for the traceback).
+output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 130
+interrupted (Ctrl-C; the samples so far are written, status "interrupted"), 143
+terminated (SIGTERM), 1 an internal error or a failed write (set SAFEHULL_DEBUG=1 for the
+traceback).
 """
 
 from __future__ import annotations
@@ -337,6 +338,104 @@ def cmd_compare(args) -> int:
     return EXIT_OK
 
 
+def cmd_fly(args) -> int:
+    from .scenario import load_scenario
+
+    try:
+        from .station.mavlink import require_pymavlink
+        from .station.run import fly
+
+        require_pymavlink()
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
+    scenario = load_scenario(args.scenario, _parse_overrides(args.set))
+    if args.demo and scenario.vehicle is None:
+        raise UsageError(
+            "--demo flies simulated rigid-body vehicles: the scenario needs plant = "
+            "'rigid_body' (e.g. 'experiment')"
+        )
+    if not args.demo and not args.vehicles:
+        raise UsageError("give --vehicles VEHICLES.toml, or --demo for simulated vehicles")
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    name = f"fly-{safe_run_name(scenario.name)}-{stamp}"
+    out = Path(args.out) if args.out else Path("runs") / name
+    kill = None
+    if args.kill_link_at is not None:
+        if not 1 <= args.kill_follower <= scenario.n_followers:
+            raise UsageError(f"--kill-follower must be 1..{scenario.n_followers}")
+        kill = {args.kill_follower: args.kill_link_at}
+    lock = _prepare_output(out, args.force)
+    try:
+        summary = fly(
+            scenario, args.scenario, args.set, args.vehicles, args.demo, out, kill, args.setpoint
+        )
+    finally:
+        lock.release()
+    if args.json:
+        sys.stdout.write(strict_json({"out": str(out), "flight": summary}, indent=2) + "\n")
+    else:
+        print(f"{scenario.name}: flown by the ground station" + (" (demo)" if args.demo else ""))
+        margin = summary["min_safety_margin_m"]
+        print_table(
+            [
+                (
+                    "status",
+                    summary["status"]
+                    + (f" ({summary['abort_reason']})" if summary["abort_reason"] else ""),
+                ),
+                (
+                    "ticks",
+                    f"{summary['ticks']} (dt median {summary['tick_dt_median_s'] * 1e3:.2f}"
+                    f" ms, max {summary['tick_dt_max_s'] * 1e3:.2f} ms)",
+                ),
+                ("min safety margin", _fmt(margin, "m")),
+                ("QP infeasible ticks", str(summary["qp_infeasible_ticks"])),
+                ("lost followers", str(summary["lost_followers"] or "none")),
+            ]
+        )
+        for t, who, text in summary["events"]:
+            print(f"  {t:8.3f} s  {'station' if who is None else f'follower {who}':<11} {text}")
+        print(f"  written to {out}/ (flight.json, flight.npz, vehicles.toml)")
+    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+
+
+def cmd_vehicle_sim(args) -> int:
+    from .scenario import load_scenario
+
+    try:
+        from .station.mavlink import require_pymavlink
+        from .station.run import run_vehicle_sim
+
+        require_pymavlink()
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
+    scenario = load_scenario(args.scenario, _parse_overrides(args.set))
+    if scenario.vehicle is None:
+        raise UsageError(
+            "vehicle-sim flies the rigid body: use a scenario with plant = "
+            "'rigid_body' (e.g. 'experiment')"
+        )
+    if not 1 <= args.follower <= scenario.n_followers:
+        raise UsageError(f"--follower must be 1..{scenario.n_followers}")
+    if not 0.0 <= args.loss < 1.0:
+        raise UsageError("--loss must be in [0, 1)")
+    if args.host not in ("127.0.0.1", "localhost") and not args.allow_remote:
+        raise UsageError(f"--host {args.host} is not loopback: add --allow-remote")
+    run_vehicle_sim(
+        scenario,
+        args.follower,
+        args.port,
+        args.host,
+        args.system_id,
+        args.delay_ms / 1e3,
+        args.jitter_ms / 1e3,
+        args.loss,
+        args.kill_link_at,
+        args.duration,
+    )
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="safehull",
@@ -390,6 +489,48 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--out", help="where to write compare_* figures (default DIR_B)")
     cmp_.add_argument("--json", action="store_true")
     cmp_.set_defaults(func=cmd_compare)
+
+    fly = sub.add_parser("fly", help="fly a scenario with PX4 vehicles over MAVLink")
+    fly.add_argument("scenario")
+    fly.add_argument("--vehicles", help="VEHICLES.toml: followers to MAVLink endpoints")
+    fly.add_argument(
+        "--demo",
+        action="store_true",
+        help="fly simulated PX4 vehicles on loopback (safehull vehicle-sim)",
+    )
+    fly.add_argument(
+        "--setpoint",
+        choices=["attitude", "acceleration"],
+        default="attitude",
+        help="--demo only: the setpoint message",
+    )
+    fly.add_argument(
+        "--kill-link-at",
+        type=float,
+        metavar="T",
+        help="--demo: cut one vehicle's link at T s (see --kill-follower)",
+    )
+    fly.add_argument("--kill-follower", type=int, default=1)
+    fly.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    fly.add_argument("--out", help="record folder (default runs/fly-<scenario>-<timestamp>)")
+    fly.add_argument("--force", action="store_true")
+    fly.add_argument("--json", action="store_true")
+    fly.set_defaults(func=cmd_fly)
+
+    vs = sub.add_parser("vehicle-sim", help="a simulated PX4 vehicle on UDP (rigid body)")
+    vs.add_argument("scenario", help="its vehicle model and start come from this scenario")
+    vs.add_argument("--follower", type=int, required=True, help="1-based")
+    vs.add_argument("--port", type=int, required=True, help="UDP port it listens on")
+    vs.add_argument("--host", default="127.0.0.1")
+    vs.add_argument("--allow-remote", action="store_true")
+    vs.add_argument("--system-id", type=int)
+    vs.add_argument("--delay-ms", type=float, default=0.0)
+    vs.add_argument("--jitter-ms", type=float, default=0.0)
+    vs.add_argument("--loss", type=float, default=0.0, help="fraction of messages lost")
+    vs.add_argument("--kill-link-at", type=float, metavar="T", help="cut the link at T s")
+    vs.add_argument("--duration", type=float, default=float("inf"), help="s")
+    vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    vs.set_defaults(func=cmd_vehicle_sim)
     return parser
 
 

@@ -62,8 +62,9 @@ def px4_mode_of(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-def attitude_setpoint(R_d_enu: np.ndarray, thrust_n: float, hover_thrust_n: float,
-                      hover_thrust: float) -> tuple[list[float], float]:  # fmt: skip
+def attitude_setpoint(
+    R_d_enu: np.ndarray, thrust_n: float, hover_thrust_n: float, hover_thrust: float
+) -> tuple[list[float], float]:
     """SET_ATTITUDE_TARGET's (q_wxyz body FRD to NED, normalised thrust) for a desired
     attitude R_d (body FLU to ENU) and a collective thrust (N).
 
@@ -110,9 +111,12 @@ def open_link(
     send first) speaking MAVLink 2, signed with ``signing_key`` (32 bytes) if given."""
     require_pymavlink()
     link = mavutil.mavlink_connection(
-        endpoint, source_system=system_id, source_component=component_id, dialect="common",
+        endpoint,
+        source_system=system_id,
+        source_component=component_id,
+        dialect="common",
         autoreconnect=False,
-    )  # fmt: skip
+    )
     link.mav.WIRE_PROTOCOL_VERSION = "2.0"
     if signing_key is not None:
         link.setup_signing(signing_key, sign_outgoing=True)

@@ -36,7 +36,6 @@ from ..leaders import leader_table, leaders_at
 from ..results import atomic_path
 from . import mavlink as ml
 
-
 #: The log's status of a follower whose vehicle is lost (its law's output is not sent).
 NOT_FLOWN = -1
 
@@ -94,11 +93,15 @@ class GroundStation:
         g = scenario.gravity
         self.mass = vp.mass if vp is not None else float(scenario.config.team.mass_kg)
         self.hover_force = self.mass * g
-        self.tilt = [np.radians(v.max_tilt_deg) if v.max_tilt_deg else
-                     (vp.tilt_max if vp is not None else np.radians(35.0))
-                     for v in vehicles.vehicle]  # fmt: skip
-        self.thrust_range = (vp.thrust_min, vp.thrust_max) if vp is not None else (
-            0.0, 2.0 * self.hover_force)  # fmt: skip
+        self.tilt = [
+            np.radians(v.max_tilt_deg)
+            if v.max_tilt_deg
+            else (vp.tilt_max if vp is not None else np.radians(35.0))
+            for v in vehicles.vehicle
+        ]
+        self.thrust_range = (
+            (vp.thrust_min, vp.thrust_max) if vp is not None else (0.0, 2.0 * self.hover_force)
+        )
         self.gravity = np.array([0.0, 0.0, -g])
         self.abort_reason: str | None = None
         self._next_heartbeat = 0.0
@@ -147,9 +150,25 @@ class GroundStation:
         p, q, r = self.leader_prq
         leaders_at(self.leaders, t, p, q, r)
         eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
-        team_tick(t, dt, self.design, x, v, vhat.copy(), p, q, self.sensed_ptr,
-                  self.sensed_index, eso, vhat, self.heard, self.scratch, self.u,
-                  self.u_nominal, self.report)  # fmt: skip
+        team_tick(
+            t,
+            dt,
+            self.design,
+            x,
+            v,
+            vhat.copy(),
+            p,
+            q,
+            self.sensed_ptr,
+            self.sensed_index,
+            eso,
+            vhat,
+            self.heard,
+            self.scratch,
+            self.u,
+            self.u_nominal,
+            self.report,
+        )
 
     # --- the link -----------------------------------------------------------------------
     def now(self) -> float:
@@ -202,8 +221,9 @@ class GroundStation:
         if self.now() >= self._next_heartbeat:
             m = ml.mav
             for link in self.links:
-                link.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
-                                        m.MAV_STATE_ACTIVE)  # fmt: skip
+                link.mav.heartbeat_send(
+                    m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE
+                )
             self._next_heartbeat = self.now() + 1.0
 
     def command(self, i: int, command: int, *params: float) -> bool:
@@ -242,9 +262,23 @@ class GroundStation:
                 continue
             n, e, d = ml.enu_to_ned(targets[i])
             link.mav.set_position_target_local_ned_send(
-                ms, self.system_ids[i], 1, m.MAV_FRAME_LOCAL_NED, ml.POSITION_ONLY,
-                float(n), float(e), float(d), 0, 0, 0, 0, 0, 0, ml.yaw_ned(self.scenario.yaw), 0,
-            )  # fmt: skip
+                ms,
+                self.system_ids[i],
+                1,
+                m.MAV_FRAME_LOCAL_NED,
+                ml.POSITION_ONLY,
+                float(n),
+                float(e),
+                float(d),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                ml.yaw_ned(self.scenario.yaw),
+                0,
+            )
 
     def send_command(self, i: int) -> None:
         """Follower i's command u_i as its setpoint."""
@@ -254,16 +288,30 @@ class GroundStation:
         if self.cfg.setpoint == "acceleration":
             a = ml.enu_to_ned(u + self.gravity)
             link.mav.set_position_target_local_ned_send(
-                ms, self.system_ids[i], 1, m.MAV_FRAME_LOCAL_NED, ml.ACCELERATION_ONLY,
-                0, 0, 0, 0, 0, 0, float(a[0]), float(a[1]), float(a[2]), 0, 0,
-            )  # fmt: skip
+                ms,
+                self.system_ids[i],
+                1,
+                m.MAV_FRAME_LOCAL_NED,
+                ml.ACCELERATION_ONLY,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                float(a[0]),
+                float(a[1]),
+                float(a[2]),
+                0,
+                0,
+            )
             return
         desired_attitude(u, self.mass, self.scenario.yaw, self.tilt[i], self.R_d)
         thrust, _ = collective_thrust(u, self.mass, self.tracks[i].R, *self.thrust_range)
-        q, throttle = ml.attitude_setpoint(self.R_d, thrust, self.hover_force,
-                                           self.hover_thrust[i])  # fmt: skip
-        link.mav.set_attitude_target_send(ms, self.system_ids[i], 1, ml.ATTITUDE_IGNORE_RATES,
-                                          q, 0.0, 0.0, 0.0, throttle)  # fmt: skip
+        q, throttle = ml.attitude_setpoint(self.R_d, thrust, self.hover_force, self.hover_thrust[i])
+        link.mav.set_attitude_target_send(
+            ms, self.system_ids[i], 1, ml.ATTITUDE_IGNORE_RATES, q, 0.0, 0.0, 0.0, throttle
+        )
 
     # --- failsafes ----------------------------------------------------------------------
     def _check_links(self) -> None:
@@ -274,18 +322,23 @@ class GroundStation:
             age = now - track.position_at
             if age > self.cfg.stale_after_s:
                 track.lost = True
-                self.event(i + 1, f"state {age:.2f} s old: lost; commanded to land, an "
-                                  "obstacle for the others")  # fmt: skip
-                self.links[i].mav.command_long_send(self.system_ids[i], 1,
-                                                    ml.mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0,
-                                                    0, 0)  # fmt: skip
+                self.event(
+                    i + 1,
+                    f"state {age:.2f} s old: lost; commanded to land, an obstacle for the others",
+                )
+                self.links[i].mav.command_long_send(
+                    self.system_ids[i], 1, ml.mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
+                )
                 self._lost_vehicles_as_obstacles()
 
     def _lost_vehicles_as_obstacles(self) -> None:
         sc = self.scenario
         ds = float(sc.config.safety.safe_distance_m)
-        extra = [("sphere", self.tracks[j].x, 0.5 * ds + self.cfg.lost_margin_m)
-                 for j in range(self.n) if self.tracks[j].lost]  # fmt: skip
+        extra = [
+            ("sphere", self.tracks[j].x, 0.5 * ds + self.cfg.lost_margin_m)
+            for j in range(self.n)
+            if self.tracks[j].lost
+        ]
         rows = static_barrier_table([], extra, ds, sc.metric)
         self.design = self.design._replace(
             barriers=np.ascontiguousarray(np.vstack([self.base_barriers, rows]))
@@ -310,6 +363,8 @@ class GroundStation:
                 handlers[sig] = signal.signal(sig, on_signal)
             except ValueError:  # not the main thread
                 pass
+        self.t0 = self.clock()  # event times count from the start of the flight
+        self._next_heartbeat = 0.0
         try:
             self._connect()
             if self.abort_reason is None:
@@ -330,14 +385,15 @@ class GroundStation:
         while self.now() - start < self.cfg.heartbeat_timeout_s and self.abort_reason is None:
             self.heartbeats()
             self.poll()
-            if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at)
-                   for t in self.tracks):  # fmt: skip
+            if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at) for t in self.tracks):
                 self.event(None, "all vehicles heard")
                 return
             time.sleep(0.02)
         missing = [i + 1 for i, t in enumerate(self.tracks) if not np.isfinite(t.position_at)]
-        self.abort(f"no heartbeat or state from followers {missing} within "
-                   f"{self.cfg.heartbeat_timeout_s} s")  # fmt: skip
+        self.abort(
+            f"no heartbeat or state from followers {missing} within "
+            f"{self.cfg.heartbeat_timeout_s} s"
+        )
 
     def _arm_and_offboard(self) -> None:
         self._holds = self._hold_targets()
@@ -354,8 +410,9 @@ class GroundStation:
                 return
             self.event(i + 1, "armed")
         for i in range(self.n):
-            if not self.command(i, m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                ml.MAIN_MODE_OFFBOARD):  # fmt: skip
+            if not self.command(
+                i, m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ml.MAIN_MODE_OFFBOARD
+            ):
                 self.abort(f"follower {i + 1} refused OFFBOARD")
                 return
             self.event(i + 1, "offboard")
@@ -426,8 +483,9 @@ class GroundStation:
         m = ml.mav
         for i in range(self.n):
             if self.tracks[i].armed or np.isfinite(self.tracks[i].heartbeat_at):
-                self.links[i].mav.command_long_send(self.system_ids[i], 1, m.MAV_CMD_NAV_LAND,
-                                                    0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+                self.links[i].mav.command_long_send(
+                    self.system_ids[i], 1, m.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
+                )
         self.event(None, "landing every vehicle")
         end = self.now() + self.cfg.land_timeout_s
         while self.now() < end:
@@ -475,10 +533,14 @@ class GroundStation:
         directory.mkdir(parents=True, exist_ok=True)
         with atomic_path(directory / "flight.npz") as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, t=np.array(self.log.t), dt=np.array(self.log.dt),
-                         x=np.array(self.log.x).reshape(-1, self.n, 3),
-                         u=np.array(self.log.u).reshape(-1, self.n, 3),
-                         status=np.array(self.log.status).reshape(-1, self.n))  # fmt: skip
+                np.savez(
+                    f,
+                    t=np.array(self.log.t),
+                    dt=np.array(self.log.dt),
+                    x=np.array(self.log.x).reshape(-1, self.n, 3),
+                    u=np.array(self.log.u).reshape(-1, self.n, 3),
+                    status=np.array(self.log.status).reshape(-1, self.n),
+                )
         with atomic_path(directory / "flight.json") as tmp:
             tmp.write_text(json.dumps(self.summary(), indent=1, allow_nan=False) + "\n")
         return directory

@@ -39,21 +39,44 @@ from ..plant.rigid_body import (
 from . import mavlink as ml
 
 DISARMED, ARMED_IDLE, OFFBOARD, LANDING, HOLD = range(5)
-_MODE_NAMES = {DISARMED: "disarmed", ARMED_IDLE: "armed", OFFBOARD: "offboard",
-               LANDING: "land", HOLD: "hold"}  # fmt: skip
+_MODE_NAMES = {
+    DISARMED: "disarmed",
+    ARMED_IDLE: "armed",
+    OFFBOARD: "offboard",
+    LANDING: "land",
+    HOLD: "hold",
+}
 
 
 @nb.njit(cache=True)
-def fly_steps(n, dt, attitude_every, x, v, R, omega, rotors, rotor_cmd, R_d, thrust, vp,
-              gravity, drag, zeros, scratch, e_R):  # fmt: skip
+def fly_steps(
+    n,
+    dt,
+    attitude_every,
+    x,
+    v,
+    R,
+    omega,
+    rotors,
+    rotor_cmd,
+    R_d,
+    thrust,
+    vp,
+    gravity,
+    drag,
+    zeros,
+    scratch,
+    e_R,
+):
     """n plant steps of dt of the rigid body (1) with a held (R_d, thrust), on the floor
     z = 0; returns whether it rests on the floor at the end."""
     resting = False
     for k in range(n):
         if k % attitude_every == 0:
             attitude_control(R, omega, R_d, thrust, vp, e_R, rotor_cmd)
-        step_rigid_rk4(x, v, R, omega, rotors, rotor_cmd, vp, gravity, drag, zeros, zeros,
-                       zeros, dt, scratch)  # fmt: skip
+        step_rigid_rk4(
+            x, v, R, omega, rotors, rotor_cmd, vp, gravity, drag, zeros, zeros, zeros, dt, scratch
+        )
         resting = ground_contact(x, v, R, omega)
     return resting
 
@@ -83,9 +106,22 @@ class SimulatedVehicle:
     faults : LinkFaults
     """
 
-    def __init__(self, endpoint, system_id, vehicle, initial_position, drag=(0.0, 0.0, 0.0),
-                 gravity=9.8, yaw=0.0, hover_thrust=0.5, faults=None, state_rate_hz=50.0,
-                 offboard_timeout_s=0.5, signing_key=None, attitude_every=1):  # fmt: skip
+    def __init__(
+        self,
+        endpoint,
+        system_id,
+        vehicle,
+        initial_position,
+        drag=(0.0, 0.0, 0.0),
+        gravity=9.8,
+        yaw=0.0,
+        hover_thrust=0.5,
+        faults=None,
+        state_rate_hz=50.0,
+        offboard_timeout_s=0.5,
+        signing_key=None,
+        attitude_every=1,
+    ):
         self.link = ml.open_link(endpoint, system_id, 1, signing_key)
         self.system_id = system_id
         self.vp = vehicle
@@ -256,8 +292,11 @@ class SimulatedVehicle:
         if self.state != DISARMED:
             base |= m.MAV_MODE_FLAG_SAFETY_ARMED
         status = m.MAV_STATE_ACTIVE if self.state != DISARMED else m.MAV_STATE_STANDBY
-        self.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base,
-                                              self._custom_mode(), status, 3))  # fmt: skip
+        self.send(
+            m.MAVLink_heartbeat_message(
+                m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, self._custom_mode(), status, 3
+            )
+        )
 
     def _send_state(self, t: float) -> None:
         pos, vel, q = ml.state_to_messages(self.x, self.v, self.R)
@@ -265,8 +304,9 @@ class SimulatedVehicle:
         m = ml.mav
         self.send(m.MAVLink_local_position_ned_message(ms, *map(float, pos), *map(float, vel)))
         body_rates = self.omega * np.array([1.0, -1.0, -1.0])  # FLU -> FRD
-        self.send(m.MAVLink_attitude_quaternion_message(ms, *map(float, q),
-                                                        *map(float, body_rates)))  # fmt: skip
+        self.send(
+            m.MAVLink_attitude_quaternion_message(ms, *map(float, q), *map(float, body_rates))
+        )
 
     def _position_command(self, target: np.ndarray) -> None:
         """A PD position law (a PX4-like position controller) through (3)-(4)."""
@@ -277,8 +317,9 @@ class SimulatedVehicle:
     def _acceleration_command(self, a: np.ndarray) -> None:
         u = np.asarray(a, float) - self.gravity
         desired_attitude(u, self.vp.mass, self.yaw, self.vp.tilt_max, self.R_d)
-        self.thrust, _ = collective_thrust(u, self.vp.mass, self.R, self.vp.thrust_min,
-                                           self.vp.thrust_max)  # fmt: skip
+        self.thrust, _ = collective_thrust(
+            u, self.vp.mass, self.R, self.vp.thrust_min, self.vp.thrust_max
+        )
 
     def _update_command(self, t: float) -> None:
         if self.state == OFFBOARD and t - self.last_setpoint > self.offboard_timeout:
@@ -323,10 +364,25 @@ class SimulatedVehicle:
             if steps > 0:
                 steps = min(steps, 200)  # behind by more than 0.2 s: let time slip
                 if self.state != DISARMED:
-                    resting = fly_steps(steps, dt, self.attitude_every, self.x, self.v, self.R,
-                                        self.omega, self.rotors, self.rotor_cmd, self.R_d,
-                                        self.thrust, self.vp, self.gravity, self.drag,
-                                        self.zeros, self.scratch, self.e_R)  # fmt: skip
+                    resting = fly_steps(
+                        steps,
+                        dt,
+                        self.attitude_every,
+                        self.x,
+                        self.v,
+                        self.R,
+                        self.omega,
+                        self.rotors,
+                        self.rotor_cmd,
+                        self.R_d,
+                        self.thrust,
+                        self.vp,
+                        self.gravity,
+                        self.drag,
+                        self.zeros,
+                        self.scratch,
+                        self.e_R,
+                    )
                     if self.state == LANDING and resting:
                         self.state = DISARMED
                         self._event(t, "landed: disarmed")

@@ -82,12 +82,14 @@ def parse_vehicles(text: str, n_followers: int, source: str = "vehicles") -> Veh
     for k, link in enumerate(cfg.vehicle):
         key = f"vehicle[{k}]"
         if link.follower > n_followers:
-            problems.append((f"{key}.follower", f"= {link.follower}, the scenario has "
-                                                f"{n_followers} followers"))  # fmt: skip
+            problems.append(
+                (f"{key}.follower", f"= {link.follower}, the scenario has {n_followers} followers")
+            )
         match = _ENDPOINT.match(link.endpoint)
         if match is None:
-            problems.append((f"{key}.endpoint", "expected udpin:HOST:PORT, udpout:HOST:PORT or "
-                                                "tcp:HOST:PORT"))  # fmt: skip
+            problems.append(
+                (f"{key}.endpoint", "expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
+            )
         else:
             host, port = match.group(2), int(match.group(3))
             if not 1 <= port <= 65535:
@@ -123,11 +125,17 @@ def load_vehicles(path: str | Path, n_followers: int) -> VehiclesConfig:
     return parse_vehicles(text, n_followers, str(path))
 
 
-def demo_vehicles(n_followers: int, base_port: int) -> str:
-    """VEHICLES.toml text for simulated vehicles on loopback ports base_port + i."""
-    lines = ["rate_hz = 100", 'setpoint = "attitude"', ""]
-    for i in range(n_followers):
-        lines += ["[[vehicle]]", f"follower = {i + 1}",
-                  f'endpoint = "udpout:127.0.0.1:{base_port + i}"', f"system_id = {i + 1}",
-                  "hover_thrust = 0.5", ""]  # fmt: skip
+def demo_vehicles(ports: list[int], setpoint: str = "attitude") -> str:
+    """VEHICLES.toml text for simulated vehicles on the given loopback ports, follower i
+    on ``ports[i - 1]``."""
+    lines = ["rate_hz = 100", f'setpoint = "{setpoint}"', ""]
+    for i, port in enumerate(ports):
+        lines += [
+            "[[vehicle]]",
+            f"follower = {i + 1}",
+            f'endpoint = "udpout:127.0.0.1:{port}"',
+            f"system_id = {i + 1}",
+            "hover_thrust = 0.5",
+            "",
+        ]
     return "\n".join(lines)

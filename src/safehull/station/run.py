@@ -1,0 +1,176 @@
+"""What ``safehull fly`` and ``safehull vehicle-sim`` run: a flight with its record, and
+simulated vehicles on loopback for ``--demo``."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from .vehicles import demo_vehicles, load_vehicles, parse_vehicles
+
+
+def free_udp_ports(count: int) -> list[int]:
+    """Loopback UDP ports free right now (the OS picks them)."""
+    sockets, ports = [], []
+    for _ in range(count):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        sockets.append(s)
+        ports.append(s.getsockname()[1])
+    for s in sockets:
+        s.close()
+    return ports
+
+
+def start_simulated_vehicles(
+    scenario_arg: str,
+    overrides: list[str],
+    ports: list[int],
+    kill_link: dict[int, float] | None = None,
+    duration_s: float = 600.0,
+) -> list[subprocess.Popen]:
+    """One ``safehull vehicle-sim`` process per follower, listening on ``ports``; returns
+    once each has said it is ready (its compiled model loaded)."""
+    procs = []
+    for i, port in enumerate(ports):
+        cmd = [
+            sys.executable,
+            "-m",
+            "safehull",
+            "vehicle-sim",
+            scenario_arg,
+            "--follower",
+            str(i + 1),
+            "--port",
+            str(port),
+            "--duration",
+            str(duration_s),
+        ]
+        for item in overrides:
+            cmd += ["--set", item]
+        if kill_link and (i + 1) in kill_link:
+            cmd += ["--kill-link-at", str(kill_link[i + 1])]
+        procs.append(
+            subprocess.Popen(
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ)
+            )
+        )
+    deadline = time.monotonic() + 120.0
+    for i, proc in enumerate(procs):
+        line = proc.stdout.readline() if time.monotonic() < deadline else ""
+        if "ready" not in line:
+            for p in procs:
+                p.kill()
+            err = proc.stderr.read()[-500:] if proc.poll() is not None else ""
+            raise RuntimeError(f"simulated vehicle {i + 1} did not start: {line.strip()} {err}")
+    return procs
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def fly(
+    scenario,
+    scenario_arg: str,
+    overrides: list[str],
+    vehicles_path: str | None,
+    demo: bool,
+    out: Path,
+    kill_link: dict[int, float] | None = None,
+    setpoint: str = "attitude",
+) -> dict:
+    """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
+    and write the record to ``out``; returns the flight summary."""
+    from .station import GroundStation
+
+    procs: list[subprocess.Popen] = []
+    if demo:
+        ports = free_udp_ports(scenario.n_followers)
+        text = demo_vehicles(ports, setpoint)
+        vehicles = parse_vehicles(text, scenario.n_followers, "demo vehicles")
+    else:
+        text = Path(vehicles_path).read_text(encoding="utf-8")
+        vehicles = load_vehicles(vehicles_path, scenario.n_followers)
+    station = GroundStation(scenario, vehicles)
+    try:
+        station.warm_up()  # compile before any vehicle is armed
+        if demo:
+            procs = start_simulated_vehicles(scenario_arg, overrides, ports, kill_link)
+        summary = station.fly()
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "vehicles.toml").write_text(text)
+        station.save(out)
+        return summary
+    finally:
+        station.close()
+        stop(procs)
+
+
+def run_vehicle_sim(
+    scenario,
+    follower: int,
+    port: int,
+    host: str = "127.0.0.1",
+    system_id: int | None = None,
+    delay_s: float = 0.0,
+    jitter_s: float = 0.0,
+    loss: float = 0.0,
+    kill_link_at_s: float | None = None,
+    duration_s: float = float("inf"),
+    hover_thrust: float = 0.5,
+) -> None:
+    """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``."""
+    import numpy as np
+
+    from .vehicle_sim import LinkFaults, SimulatedVehicle, fly_steps
+
+    i = follower - 1
+    vehicle = SimulatedVehicle(
+        f"udpin:{host}:{port}",
+        system_id or follower,
+        scenario.vehicle,
+        scenario.initial_position[i],
+        drag=scenario.drag[i],
+        gravity=scenario.gravity,
+        yaw=scenario.yaw,
+        hover_thrust=hover_thrust,
+        faults=LinkFaults(delay_s, jitter_s, loss, kill_link_at_s, seed=follower),
+        attitude_every=scenario.attitude_every,
+    )
+    v = vehicle  # load the compiled model before saying ready
+    fly_steps(
+        0,
+        0.001,
+        1,
+        v.x,
+        v.v,
+        v.R,
+        v.omega,
+        v.rotors,
+        v.rotor_cmd,
+        v.R_d,
+        v.thrust,
+        v.vp,
+        v.gravity,
+        v.drag,
+        np.zeros(3),
+        v.scratch,
+        v.e_R,
+    )
+    print("ready", flush=True)
+    try:
+        vehicle.run(duration_s)
+    finally:
+        vehicle.close()

@@ -1,0 +1,145 @@
+"""The ground station (issue 8): the MAVLink boundary, VEHICLES.toml, and the experiment
+flown end to end against simulated PX4 vehicles on loopback, with a link cut."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import safehull
+from safehull.cli import main
+from safehull.geometry import rotation_about
+
+pytest.importorskip("pymavlink")
+
+from safehull.station import mavlink as ml  # noqa: E402
+from safehull.station.vehicles import parse_vehicles  # noqa: E402
+
+
+def test_attitude_setpoint_round_trip_and_hover_calibration(rng):
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        R = rotation_about(axis / np.linalg.norm(axis), rng.uniform(-1.0, 1.0))
+        q, throttle = ml.attitude_setpoint(R, 14.7, 14.7, 0.42)
+        assert throttle == pytest.approx(0.42)  # the hover force is the hover throttle
+        assert q[0] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
+        np.testing.assert_allclose(ml.attitude_from_setpoint(q), R, atol=1e-12)
+    assert ml.attitude_setpoint(np.eye(3), 1e3, 14.7, 0.5)[1] == 1.0  # clipped
+    assert ml.thrust_from_setpoint(0.42, 14.7, 0.42) == pytest.approx(14.7)
+
+
+def test_state_messages_round_trip(rng):
+    x, v = rng.normal(size=3), rng.normal(size=3)
+    R = rotation_about(np.array([0.0, 0.0, 1.0]), 0.7)
+    pos, vel, q = ml.state_to_messages(x, v, R)
+    np.testing.assert_allclose(pos, [x[1], x[0], -x[2]])  # NED
+    x2, v2, R2 = ml.state_from_messages(pos, vel, q)
+    np.testing.assert_allclose(x2, x)
+    np.testing.assert_allclose(v2, v)
+    np.testing.assert_allclose(R2, R, atol=1e-12)
+
+
+def test_px4_custom_mode():
+    mode = ml.px4_custom_mode(ml.MAIN_MODE_AUTO, ml.SUB_MODE_AUTO_LAND)
+    assert mode == (4 << 16) | (6 << 24)
+    assert ml.px4_mode_of(mode) == (ml.MAIN_MODE_AUTO, ml.SUB_MODE_AUTO_LAND)
+    assert ml.px4_mode_of(ml.px4_custom_mode(ml.MAIN_MODE_OFFBOARD)) == (6, 0)
+
+
+GOOD = """
+rate_hz = 100
+[[vehicle]]
+follower = 1
+endpoint = "udpout:127.0.0.1:14601"
+system_id = 1
+[[vehicle]]
+follower = 2
+endpoint = "udpout:127.0.0.1:14602"
+system_id = 2
+"""
+
+
+def test_vehicles_file_is_validated_naming_each_key():
+    cfg = parse_vehicles(GOOD, 2)
+    assert [v.follower for v in cfg.vehicle] == [1, 2] and cfg.gcs_system_id == 255
+    with pytest.raises(safehull.ScenarioError, match="rate_hz_typo: unknown key"):
+        parse_vehicles("rate_hz_typo = 3\n" + GOOD, 2)
+    with pytest.raises(safehull.ScenarioError, match="rate_hz"):
+        parse_vehicles(GOOD.replace("rate_hz = 100", "rate_hz = 1000"), 2)
+    bad = GOOD.replace("14602", "99999").replace("system_id = 2", "system_id = 1")
+    bad = bad.replace('"udpout:127.0.0.1:14601"', '"udpout:10.0.0.5:14601"')
+    with pytest.raises(safehull.ScenarioError) as err:
+        parse_vehicles('signing_key_hex = "abc"\n' + bad, 3)
+    text = str(err.value)
+    assert "vehicle[0].endpoint: host 10.0.0.5 is not loopback" in text
+    assert "vehicle[1].endpoint: port 99999 out of range" in text
+    assert "no vehicle for followers [3]" in text
+    assert "system_id 1 is used twice" in text
+    assert "signing_key_hex: must be 64 hex digits" in text
+
+
+def test_fly_refuses_bad_input_with_exit_2(tmp_path, capsys):
+    path = tmp_path / "vehicles.toml"
+    path.write_text(GOOD)
+    assert main(["fly", "experiment", "--vehicles", str(path), "--out", str(tmp_path / "r")]) == 2
+    assert "no vehicle for followers [3]" in capsys.readouterr().err
+    assert main(["fly", "paper-ecbf", "--demo"]) == 2  # no rigid body to simulate
+    assert "rigid_body" in capsys.readouterr().err
+    assert main(["fly", "experiment", "--out", str(tmp_path / "r2")]) == 2
+
+
+def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
+    from safehull.station.run import free_udp_ports
+
+    ports = free_udp_ports(3)
+    text = "heartbeat_timeout_s = 1.0\n" + "".join(
+        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
+        for i, p in enumerate(ports)
+    )
+    path = tmp_path / "vehicles.toml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    assert main(["fly", "experiment", "--vehicles", str(path), "--out", str(out), "--json"]) == 3
+    flight = json.loads((out / "flight.json").read_text())
+    assert flight["status"] == "aborted" and "no heartbeat" in flight["abort_reason"]
+    assert flight["ticks"] == 0
+    assert not any(e[2] in ("armed", "offboard") for e in flight["events"])
+
+
+@pytest.mark.parametrize("setpoint", ["attitude", "acceleration"])
+def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
+    """Three simulated PX4 vehicles on loopback fly the experiment's take-off. Follower 3's
+    link is cut at 5 s: the station loses it within stale_after_s, commands it to land and
+    makes it an obstacle; the vehicle's own failsafe lands it; the others fly on; every
+    vehicle ends disarmed. Until the cut the flight follows the simulator's run of the same
+    scenario (a different plant rate and no disturbance in the vehicle simulator)."""
+    horizon, cut = 8.0, 5.0
+    out = tmp_path / "flight"
+    code = main(["fly", "experiment", "--demo", "--setpoint", setpoint,
+                 "--set", f"time.horizon_s={horizon}", "--kill-link-at", str(cut),
+                 "--kill-follower", "3", "--out", str(out), "--json"])  # fmt: skip
+    assert code == 0
+    flight = json.loads((out / "flight.json").read_text())
+    assert flight["status"] == "ok" and flight["lost_followers"] == [3]
+    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_ticks"] == 0
+    assert abs(flight["tick_dt_median_s"] - 0.01) < 0.001
+    assert flight["ticks"] == pytest.approx(horizon * 100, rel=0.05)
+    events = [(t, who, text) for t, who, text in flight["events"]]
+    lost = [t for t, who, text in events if who == 3 and "lost" in text]
+    start = next(t for t, who, text in events if text == "mission start")
+    assert len(lost) == 1
+    assert any(text == "all heard vehicles disarmed" for _, _, text in events)
+    record = np.load(out / "flight.npz")
+    t, x = record["t"], record["x"]
+    assert np.all(record["status"][t < lost[0] - start - 0.5] >= 0)
+    assert np.all(record["status"][t > lost[0] - start + 0.05, 2] == -1)  # not flown
+    reference = safehull.simulate(safehull.load_scenario("experiment",
+                                                         {"time.horizon_s": horizon}))  # fmt: skip
+    before = t < cut - 1.5
+    for k in np.nonzero(before)[0][::50]:
+        s = np.argmin(np.abs(reference["t"] - t[k]))
+        assert np.linalg.norm(x[k] - reference["x"][s], axis=1).max() < 0.35
+    # the two others climbed with the leaders (take-off 2-8 s to 1.5 m), around the lost one
+    assert np.all(x[-1, :2, 2] > 0.5)
