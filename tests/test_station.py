@@ -122,7 +122,7 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
                  "--kill-follower", "3", "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     flight = json.loads((out / "flight.json").read_text())
-    assert flight["status"] == "ok" and flight["lost_followers"] == [3]
+    assert flight["status"] == "ok" and flight["lost_followers"] == [3], flight["events"]
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_ticks"] == 0
     assert abs(flight["tick_dt_median_s"] - 0.01) < 0.001
     assert flight["ticks"] == pytest.approx(horizon * 100, rel=0.05)
@@ -143,3 +143,73 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
         assert np.linalg.norm(x[k] - reference["x"][s], axis=1).max() < 0.35
     # the two others climbed with the leaders (take-off 2-8 s to 1.5 m), around the lost one
     assert np.all(x[-1, :2, 2] > 0.5)
+
+
+def test_signed_links_refuse_a_vehicle_with_another_key(tmp_path):
+    """With MAVLink 2 signing the station hears only vehicles signed with its key."""
+    from safehull.station.run import free_udp_ports, start_simulated_vehicles, stop
+
+    ports = free_udp_ports(3)
+    theirs, ours = "ab" * 32, "cd" * 32
+    text = f'signing_key_hex = "{ours}"\nheartbeat_timeout_s = 2.0\n' + "".join(
+        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
+        for i, p in enumerate(ports)
+    )
+    path = tmp_path / "vehicles.toml"
+    path.write_text(text)
+    procs = start_simulated_vehicles("experiment", [], ports, extra=["--signing-key-hex", theirs])
+    try:
+        out = tmp_path / "run"
+        assert main(["fly", "experiment", "--vehicles", str(path), "--out", str(out)]) == 3
+        flight = json.loads((out / "flight.json").read_text())
+        assert flight["status"] == "aborted" and "no heartbeat" in flight["abort_reason"]
+        assert ours not in (out / "vehicles.toml").read_text()  # the record keeps no key
+    finally:
+        stop(procs)
+
+
+def test_a_leader_script_leaving_the_arena_is_refused(tmp_path, capsys):
+    from safehull.station.run import free_udp_ports
+
+    ports = free_udp_ports(3)
+    text = "arena = [[-5.0, -6.0, 0.0], [5.0, 1.0, 3.0]]\n" + "".join(
+        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
+        for i, p in enumerate(ports)
+    )
+    path = tmp_path / "vehicles.toml"
+    path.write_text(text)
+    # the experiment's leaders move 4 m forward (to y = 1.5 + 4 ...): beyond y = 1
+    code = main(["fly", "experiment", "--vehicles", str(path), "--out", str(tmp_path / "r")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "arena: leader L" in err and "leaves the arena" in err
+
+
+def test_take_off_to_an_airborne_start_then_operator_abort_lands_everything(tmp_path):
+    """Vehicles on the ground below an airborne start: the station takes them there with
+    position setpoints, starts the mission, and on SIGINT lands and disarms everyone
+    (exit 130)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "flight"
+    start = "[[7.0, 0.1, 2.0], [4.5, 0.1, 2.0], [1.0, -0.1, 2.3]]"
+    cmd = [sys.executable, "-m", "safehull", "fly", "paper-ecbf-rigid", "--demo",
+           "--start-on-ground", "--set", f"team.initial_position={start}",
+           "--set", "time.horizon_s=60", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    for line in proc.stderr:  # the events, live
+        if "mission start" in line or time.monotonic() > deadline:
+            break
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    flight = json.loads((out / "flight.json").read_text())
+    events = [text for _, _, text in flight["events"]]
+    assert "taking off to the scenario's start" in events and "at the start" in events
+    assert flight["abort_reason"].startswith("operator (SIGINT)")
+    assert "all heard vehicles disarmed" in events

@@ -338,12 +338,19 @@ def cmd_compare(args) -> int:
     return EXIT_OK
 
 
+def _print_event(t: float, who: int | None, text: str) -> None:
+    """A flight event, as it happens, on stderr (the operator's log)."""
+    sys.stderr.write(f"{t:8.3f} s  {'station' if who is None else f'follower {who}':<11} {text}\n")
+    sys.stderr.flush()
+
+
 def cmd_fly(args) -> int:
     from .scenario import load_scenario
 
     try:
         from .station.mavlink import require_pymavlink
         from .station.run import fly
+        from .station.station import StationError
 
         require_pymavlink()
     except ImportError as exc:
@@ -364,11 +371,16 @@ def cmd_fly(args) -> int:
         if not 1 <= args.kill_follower <= scenario.n_followers:
             raise UsageError(f"--kill-follower must be 1..{scenario.n_followers}")
         kill = {args.kill_follower: args.kill_link_at}
+    if (args.start_on_ground or args.signing) and not args.demo:
+        raise UsageError("--start-on-ground and --signing are for --demo vehicles")
     lock = _prepare_output(out, args.force)
     try:
         summary = fly(
-            scenario, args.scenario, args.set, args.vehicles, args.demo, out, kill, args.setpoint
-        )
+            scenario, args.scenario, args.set, args.vehicles, args.demo, out, kill,
+            args.setpoint, args.start_on_ground, args.signing, on_event=_print_event,
+        )  # fmt: skip
+    except StationError as exc:
+        raise UsageError(str(exc)) from None
     finally:
         lock.release()
     if args.json:
@@ -393,9 +405,9 @@ def cmd_fly(args) -> int:
                 ("lost followers", str(summary["lost_followers"] or "none")),
             ]
         )
-        for t, who, text in summary["events"]:
-            print(f"  {t:8.3f} s  {'station' if who is None else f'follower {who}':<11} {text}")
-        print(f"  written to {out}/ (flight.json, flight.npz, vehicles.toml)")
+        print(f"  written to {out}/ (flight.json with every event, flight.npz, vehicles.toml)")
+    if summary.get("signal") is not None:
+        return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
     return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
 
 
@@ -432,6 +444,8 @@ def cmd_vehicle_sim(args) -> int:
         args.loss,
         args.kill_link_at,
         args.duration,
+        start_on_ground=args.start_on_ground,
+        signing_key_hex=args.signing_key_hex,
     )
     return EXIT_OK
 
@@ -511,6 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="--demo: cut one vehicle's link at T s (see --kill-follower)",
     )
     fly.add_argument("--kill-follower", type=int, default=1)
+    fly.add_argument(
+        "--start-on-ground", action="store_true", help="--demo: vehicles start below the start"
+    )
+    fly.add_argument(
+        "--signing", action="store_true", help="--demo: sign every message (MAVLink 2)"
+    )
     fly.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     fly.add_argument("--out", help="record folder (default runs/fly-<scenario>-<timestamp>)")
     fly.add_argument("--force", action="store_true")
@@ -530,6 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
     vs.add_argument("--kill-link-at", type=float, metavar="T", help="cut the link at T s")
     vs.add_argument("--duration", type=float, default=float("inf"), help="s")
     vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    vs.add_argument("--start-on-ground", action="store_true")
+    vs.add_argument("--signing-key-hex", help="64 hex digits: accept and send only signed")
     vs.set_defaults(func=cmd_vehicle_sim)
     return parser
 

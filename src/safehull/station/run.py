@@ -4,6 +4,7 @@ simulated vehicles on loopback for ``--demo``."""
 from __future__ import annotations
 
 import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -32,6 +33,7 @@ def start_simulated_vehicles(
     ports: list[int],
     kill_link: dict[int, float] | None = None,
     duration_s: float = 600.0,
+    extra: list[str] = (),
 ) -> list[subprocess.Popen]:
     """One ``safehull vehicle-sim`` process per follower, listening on ``ports``; returns
     once each has said it is ready (its compiled model loaded)."""
@@ -52,6 +54,7 @@ def start_simulated_vehicles(
         ]
         for item in overrides:
             cmd += ["--set", item]
+        cmd += list(extra)
         if kill_link and (i + 1) in kill_link:
             cmd += ["--kill-link-at", str(kill_link[i + 1])]
         procs.append(
@@ -90,6 +93,9 @@ def fly(
     out: Path,
     kill_link: dict[int, float] | None = None,
     setpoint: str = "attitude",
+    start_on_ground: bool = False,
+    signing: bool = False,
+    on_event=None,
 ) -> dict:
     """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
     and write the record to ``out``; returns the flight summary."""
@@ -98,18 +104,24 @@ def fly(
     procs: list[subprocess.Popen] = []
     if demo:
         ports = free_udp_ports(scenario.n_followers)
-        text = demo_vehicles(ports, setpoint)
+        key = secrets.token_hex(32) if signing else None
+        text = demo_vehicles(ports, setpoint, key)
+        extra = (["--start-on-ground"] if start_on_ground else []) + (
+            ["--signing-key-hex", key] if key else []
+        )
         vehicles = parse_vehicles(text, scenario.n_followers, "demo vehicles")
     else:
         text = Path(vehicles_path).read_text(encoding="utf-8")
         vehicles = load_vehicles(vehicles_path, scenario.n_followers)
-    station = GroundStation(scenario, vehicles)
+    station = GroundStation(scenario, vehicles, on_event=on_event)
     try:
         station.warm_up()  # compile before any vehicle is armed
         if demo:
-            procs = start_simulated_vehicles(scenario_arg, overrides, ports, kill_link)
+            procs = start_simulated_vehicles(scenario_arg, overrides, ports, kill_link, extra=extra)
         summary = station.fly()
         out.mkdir(parents=True, exist_ok=True)
+        if vehicles.signing_key_hex:  # the record does not keep the key
+            text = text.replace(vehicles.signing_key_hex, "<key>")
         (out / "vehicles.toml").write_text(text)
         station.save(out)
         return summary
@@ -130,6 +142,8 @@ def run_vehicle_sim(
     kill_link_at_s: float | None = None,
     duration_s: float = float("inf"),
     hover_thrust: float = 0.5,
+    start_on_ground: bool = False,
+    signing_key_hex: str | None = None,
 ) -> None:
     """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``."""
     import numpy as np
@@ -137,17 +151,21 @@ def run_vehicle_sim(
     from .vehicle_sim import LinkFaults, SimulatedVehicle, fly_steps
 
     i = follower - 1
+    start = np.array(scenario.initial_position[i], float)
+    if start_on_ground:
+        start[2] = 0.0
     vehicle = SimulatedVehicle(
         f"udpin:{host}:{port}",
         system_id or follower,
         scenario.vehicle,
-        scenario.initial_position[i],
+        start,
         drag=scenario.drag[i],
         gravity=scenario.gravity,
         yaw=scenario.yaw,
         hover_thrust=hover_thrust,
         faults=LinkFaults(delay_s, jitter_s, loss, kill_link_at_s, seed=follower),
         attitude_every=scenario.attitude_every,
+        signing_key=bytes.fromhex(signing_key_hex) if signing_key_hex else None,
     )
     v = vehicle  # load the compiled model before saying ready
     fly_steps(
@@ -169,6 +187,11 @@ def run_vehicle_sim(
         v.scratch,
         v.e_R,
     )
+    from ..control.attitude import collective_thrust, desired_attitude
+
+    u = np.array([0.0, 0.0, scenario.gravity])
+    desired_attitude(u, v.vp.mass, 0.0, v.vp.tilt_max, np.eye(3))
+    collective_thrust(u, v.vp.mass, np.eye(3), v.vp.thrust_min, v.vp.thrust_max)
     print("ready", flush=True)
     try:
         vehicle.run(duration_s)

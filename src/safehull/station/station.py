@@ -32,7 +32,7 @@ from ..control.barriers import static_barrier_table
 from ..control.follower import make_scratch
 from ..control.messages import make_heard
 from ..control.team import make_report, team_tick
-from ..leaders import leader_table, leaders_at
+from ..leaders import evaluate_leaders, leader_table, leaders_at
 from ..results import atomic_path
 from . import mavlink as ml
 
@@ -74,7 +74,7 @@ class FlightLog:
 class GroundStation:
     """The station for one scenario and its vehicles (see the module docstring)."""
 
-    def __init__(self, scenario, vehicles, clock=time.monotonic):
+    def __init__(self, scenario, vehicles, clock=time.monotonic, on_event=None):
         ml.require_pymavlink()
         self.scenario = scenario
         self.cfg = vehicles
@@ -83,6 +83,7 @@ class GroundStation:
         self.n = scenario.n_followers
         self.tracks = [VehicleTrack() for _ in range(self.n)]
         self.log = FlightLog()
+        self.on_event = on_event  # called with (t, follower or None, text) as it happens
         key = bytes.fromhex(vehicles.signing_key_hex) if vehicles.signing_key_hex else None
         self.links = [
             ml.open_link(v.endpoint, vehicles.gcs_system_id, 190, key) for v in vehicles.vehicle
@@ -104,8 +105,32 @@ class GroundStation:
         )
         self.gravity = np.array([0.0, 0.0, -g])
         self.abort_reason: str | None = None
+        self.signal: int | None = None
         self._next_heartbeat = 0.0
+        self._check_arena()
         self._setup_controller()
+
+    def _check_arena(self) -> None:
+        """Refuse a scenario whose leaders (hence every x_d, a convex combination of them)
+        or whose start leave the arena."""
+        arena = self.cfg.arena
+        if arena is None:
+            return
+        lo, hi = np.asarray(arena[0], float), np.asarray(arena[1], float)
+        sc = self.scenario
+        t = np.arange(0.0, sc.config.time.horizon_s + 1e-9, 0.05)
+        p, _, _ = evaluate_leaders(sc.maneuver, t)
+        outside = np.any((p < lo) | (p > hi), axis=-1)
+        if outside.any():
+            k, j = np.argwhere(outside)[0]
+            raise StationError(
+                f"arena: leader L{j + 1} leaves the arena at t = {t[k]:.2f} s "
+                f"(at {np.round(p[k, j], 2).tolist()}); the flight is refused"
+            )
+        start = np.asarray(sc.initial_position, float)
+        bad = np.nonzero(np.any((start < lo) | (start > hi), axis=1))[0]
+        if len(bad):
+            raise StationError(f"arena: followers {(bad + 1).tolist()} start outside it")
 
     # --- the controller -----------------------------------------------------------------
     def _setup_controller(self) -> None:
@@ -142,9 +167,13 @@ class GroundStation:
         self.sensed_index = np.array(index, dtype=np.int64)
 
     def warm_up(self) -> None:
-        """Compile the tick once before any vehicle is armed (numba caches it on disk)."""
+        """Compile everything a tick calls before any vehicle is armed (numba caches it on
+        disk): a compilation inside the mission would stall the ticks for seconds."""
         x = np.asarray(self.scenario.initial_position, float)
         self._tick(0.0, 1.0 / self.cfg.rate_hz, x.copy(), np.zeros_like(x), dry=True)
+        u = np.array([0.0, 0.0, self.scenario.gravity])
+        desired_attitude(u, self.mass, self.scenario.yaw, self.tilt[0], np.eye(3))
+        collective_thrust(u, self.mass, np.eye(3), *self.thrust_range)
 
     def _tick(self, t: float, dt: float, x: np.ndarray, v: np.ndarray, dry: bool = False):
         p, q, r = self.leader_prq
@@ -175,7 +204,10 @@ class GroundStation:
         return self.clock() - self.t0
 
     def event(self, follower: int | None, text: str) -> None:
-        self.log.events.append((round(self.now(), 3), follower, text))
+        entry = (round(self.now(), 3), follower, text)
+        self.log.events.append(entry)
+        if self.on_event is not None:
+            self.on_event(*entry)
 
     def poll(self) -> None:
         """Read every waiting message of every vehicle."""
@@ -316,16 +348,22 @@ class GroundStation:
     # --- failsafes ----------------------------------------------------------------------
     def _check_links(self) -> None:
         now = self.now()
+        arena = self.cfg.arena
         for i, track in enumerate(self.tracks):
             if track.lost:
                 continue
             age = now - track.position_at
+            reason = None
             if age > self.cfg.stale_after_s:
+                reason = f"state {age:.2f} s old"
+            elif arena is not None:
+                margin = self.cfg.arena_margin_m
+                lo, hi = np.asarray(arena[0]) - margin, np.asarray(arena[1]) + margin
+                if np.any(track.x < lo) or np.any(track.x > hi):
+                    reason = f"outside the arena at {np.round(track.x, 2).tolist()}"
+            if reason is not None:
                 track.lost = True
-                self.event(
-                    i + 1,
-                    f"state {age:.2f} s old: lost; commanded to land, an obstacle for the others",
-                )
+                self.event(i + 1, f"{reason}: lost; commanded to land, an obstacle for the others")
                 self.links[i].mav.command_long_send(
                     self.system_ids[i], 1, ml.mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
                 )
@@ -356,7 +394,8 @@ class GroundStation:
         handlers = {}
 
         def on_signal(signum, _frame):
-            self.abort(signal.Signals(signum).name)
+            self.signal = signum
+            self.abort(f"operator ({signal.Signals(signum).name})")
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -516,6 +555,7 @@ class GroundStation:
             "scenario": sc.name,
             "status": "aborted" if self.abort_reason else "ok",
             "abort_reason": self.abort_reason,
+            "signal": self.signal,
             "ticks": len(self.log.t),
             "tick_dt_median_s": float(np.median(dts)),
             "tick_dt_max_s": float(dts.max()),

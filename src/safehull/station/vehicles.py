@@ -5,6 +5,7 @@
     stale_after_s = 0.2               # a vehicle's state older than this: lost
     lost_margin_m = 0.5               # a lost vehicle is an obstacle of radius D_s/2 + this
     # signing_key_hex = "00ff..."     # 32 bytes: MAVLink 2 signing, both ways
+    # arena = [[-4, -6, 0], [4, 4, 3]] # the flight volume (ENU, m)
 
     [[vehicle]]
     follower = 1                      # 1-based, as in the scenario
@@ -58,6 +59,10 @@ class VehiclesConfig(_Model):
     land_timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 30.0
     signing_key_hex: str | None = None
     allow_remote: bool = False
+    #: [[x, y, z] min, [x, y, z] max] of the flight volume (ENU, m): the leaders' script
+    #: must stay inside; a vehicle outside by more than ``arena_margin_m`` is landed.
+    arena: list[list[float]] | None = None
+    arena_margin_m: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
     vehicle: list[VehicleLink]
 
 
@@ -110,6 +115,12 @@ def parse_vehicles(text: str, n_followers: int, source: str = "vehicles") -> Veh
     if cfg.signing_key_hex is not None:
         if not re.fullmatch(r"[0-9a-fA-F]{64}", cfg.signing_key_hex):
             problems.append(("signing_key_hex", "must be 64 hex digits (a 32-byte key)"))
+    if cfg.arena is not None:
+        shape_ok = len(cfg.arena) == 2 and all(len(c) == 3 for c in cfg.arena)
+        if not shape_ok or any(lo >= hi for lo, hi in zip(*cfg.arena, strict=False)):
+            problems.append(
+                ("arena", "expected [[xmin, ymin, zmin], [xmax, ymax, zmax]], min < max")
+            )
     if problems:
         raise ScenarioError(problems, source)
     cfg.vehicle.sort(key=lambda v: v.follower)
@@ -125,10 +136,13 @@ def load_vehicles(path: str | Path, n_followers: int) -> VehiclesConfig:
     return parse_vehicles(text, n_followers, str(path))
 
 
-def demo_vehicles(ports: list[int], setpoint: str = "attitude") -> str:
+def demo_vehicles(ports: list[int], setpoint: str = "attitude", signing_key_hex=None) -> str:
     """VEHICLES.toml text for simulated vehicles on the given loopback ports, follower i
     on ``ports[i - 1]``."""
-    lines = ["rate_hz = 100", f'setpoint = "{setpoint}"', ""]
+    lines = ["rate_hz = 100", f'setpoint = "{setpoint}"']
+    if signing_key_hex:
+        lines.append(f'signing_key_hex = "{signing_key_hex}"')
+    lines.append("")
     for i, port in enumerate(ports):
         lines += [
             "[[vehicle]]",
