@@ -123,18 +123,22 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
     assert code == 0
     flight = json.loads((out / "flight.json").read_text())
     assert flight["status"] == "ok" and flight["lost_followers"] == [3], flight["events"]
-    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_ticks"] == 0
+    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
     assert abs(flight["tick_dt_median_s"] - 0.01) < 0.001
     assert flight["ticks"] == pytest.approx(horizon * 100, rel=0.05)
     events = [(t, who, text) for t, who, text in flight["events"]]
     lost = [t for t, who, text in events if who == 3 and "lost" in text]
     start = next(t for t, who, text in events if text == "mission start")
-    assert len(lost) == 1
+    # the vehicle's clock starts just before the station's: the cut is at <= 5 s station
+    # time, seen within stale_after_s (0.2 s)
+    assert len(lost) == 1 and cut - 1.0 < lost[0] < cut + 0.5 and lost[0] > start
     assert any(text == "all heard vehicles disarmed" for _, _, text in events)
-    record = np.load(out / "flight.npz")
+    record = safehull.load_result(out)  # result.h5, as a simulation's
     t, x = record["t"], record["x"]
-    assert np.all(record["status"][t < lost[0] - start - 0.5] >= 0)
-    assert np.all(record["status"][t > lost[0] - start + 0.05, 2] == -1)  # not flown
+    assert record.metrics["lost_followers"] == [3] and record.params["plant"] == "flight"
+    assert not record["qp_infeasible"].any()
+    assert 0.0 < flight["simulation_difference_rms_m"] < flight["simulation_difference_max_m"]
+    assert flight["deadline_misses"] <= 0.02 * flight["ticks"]
     reference = safehull.simulate(safehull.load_scenario("experiment",
                                                          {"time.horizon_s": horizon}))  # fmt: skip
     before = t < cut - 1.5
@@ -143,6 +147,12 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
         assert np.linalg.norm(x[k] - reference["x"][s], axis=1).max() < 0.35
     # the two others climbed with the leaders (take-off 2-8 s to 1.5 m), around the lost one
     assert np.all(x[-1, :2, 2] > 0.5)
+    if setpoint == "attitude":  # a flight and a simulation overlay like two simulations
+        sim = tmp_path / "sim"
+        assert main(["run", "experiment", "--set", f"time.horizon_s={horizon}", "--no-figures",
+                     "--quiet", "--out", str(sim)]) == 0  # fmt: skip
+        assert main(["compare", str(sim), str(out), "--out", str(tmp_path / "cmp")]) == 0
+        assert (tmp_path / "cmp" / "compare_safety_margin.png").stat().st_size > 10_000
 
 
 def test_signed_links_refuse_a_vehicle_with_another_key(tmp_path):

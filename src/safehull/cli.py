@@ -401,11 +401,15 @@ def cmd_fly(args) -> int:
                     f" ms, max {summary['tick_dt_max_s'] * 1e3:.2f} ms)",
                 ),
                 ("min safety margin", _fmt(margin, "m")),
-                ("QP infeasible ticks", str(summary["qp_infeasible_ticks"])),
+                ("QP infeasible ticks", str(summary["qp_infeasible_steps"])),
                 ("lost followers", str(summary["lost_followers"] or "none")),
             ]
         )
-        print(f"  written to {out}/ (flight.json with every event, flight.npz, vehicles.toml)")
+        if summary.get("simulation_difference_max_m") is not None:
+            print(f"  against the simulation: max {summary['simulation_difference_max_m']:.3f} m, "
+                  f"rms {summary['simulation_difference_rms_m']:.3f} m")  # fmt: skip
+        print(f"  written to {out}/ (result.h5, metrics.json, flight.json with every event, "
+              "vehicles.toml)")  # fmt: skip
     if summary.get("signal") is not None:
         return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
     return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED

@@ -362,6 +362,25 @@ def _check_shapes(path: Path, shapes: dict, params: dict) -> None:
         raise ResultFileError(f"{path}: datasets would take {total / 2**30:.3g} GiB")
 
 
+def scenario_params(scenario) -> dict:
+    """What a result records of the scenario's design (for figures and comparisons)."""
+    cfg = scenario.config
+    return {
+        "safe_distance_m": cfg.safety.safe_distance_m,
+        "downwash_scale": cfg.safety.downwash_scale,
+        "alpha": scenario.alpha.tolist(),
+        "safety_enabled": cfg.safety.enabled,
+        "input_form": cfg.safety.input_form,
+        "n_followers": scenario.n_followers,
+        "n_leaders": scenario.graph.n_leaders,
+        "gravity": cfg.team.gravity,
+        "ecbf_gains": scenario.ecbf_gains.tolist(),
+        "plant": scenario.config.plant,
+        "walls": [w.model_dump(exclude_none=True) for w in cfg.safety.walls],
+        "obstacles": [o.model_dump() for o in cfg.safety.obstacles],
+    }
+
+
 def simulate(
     scenario,
     progress: Callable[[float], None] | None = None,
@@ -420,19 +439,5 @@ def simulate(
         arrays["wall_margin"] = log.wall_margin
         arrays["obstacle_margin"] = log.obstacle_margin
     metrics = compute_metrics(scenario, run, arrays)
-    cfg = scenario.config
-    params = {
-        "safe_distance_m": cfg.safety.safe_distance_m,
-        "downwash_scale": cfg.safety.downwash_scale,
-        "alpha": scenario.alpha.tolist(),
-        "safety_enabled": cfg.safety.enabled,
-        "input_form": cfg.safety.input_form,
-        "n_followers": scenario.n_followers,
-        "n_leaders": scenario.graph.n_leaders,
-        "gravity": cfg.team.gravity,
-        "ecbf_gains": scenario.ecbf_gains.tolist(),
-        "plant": scenario.config.plant,
-        "walls": [w.model_dump(exclude_none=True) for w in cfg.safety.walls],
-        "obstacles": [o.model_dump() for o in cfg.safety.obstacles],
-    }
+    params = scenario_params(scenario)
     return Result(scenario.name, scenario.text, arrays, metrics, params)

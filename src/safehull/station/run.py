@@ -3,6 +3,7 @@ simulated vehicles on loopback for ``--demo``."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import socket
@@ -11,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from .._textio import strict_json
 from .vehicles import demo_vehicles, load_vehicles, parse_vehicles
 
 
@@ -118,16 +120,26 @@ def fly(
         station.warm_up()  # compile before any vehicle is armed
         if demo:
             procs = start_simulated_vehicles(scenario_arg, overrides, ports, kill_link, extra=extra)
-        summary = station.fly()
-        out.mkdir(parents=True, exist_ok=True)
-        if vehicles.signing_key_hex:  # the record does not keep the key
-            text = text.replace(vehicles.signing_key_hex, "<key>")
-        (out / "vehicles.toml").write_text(text)
-        station.save(out)
-        return summary
+        station.fly()
     finally:
         station.close()
         stop(procs)
+    # The vehicles are down: the simulator's run of the same scenario, for the record.
+    reference = None
+    with contextlib.suppress(Exception):
+        from ..results import simulate
+
+        reference = simulate(scenario)
+    result = station.result(reference)
+    if vehicles.signing_key_hex:  # the record does not keep the key
+        text = text.replace(vehicles.signing_key_hex, "<key>")
+
+    def extra_files(_result, folder: Path) -> None:
+        (folder / "vehicles.toml").write_text(text)
+        (folder / "flight.json").write_text(strict_json(result.metrics, indent=1) + "\n")
+
+    result.save(out, replace=True, writers=(extra_files,))
+    return result.metrics
 
 
 def run_vehicle_sim(

@@ -19,11 +19,9 @@ containment of the others degrades gracefully; a re-planned graph is future work
 
 from __future__ import annotations
 
-import json
 import signal
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -33,11 +31,23 @@ from ..control.follower import make_scratch
 from ..control.messages import make_heard
 from ..control.team import make_report, team_tick
 from ..leaders import evaluate_leaders, leader_table, leaders_at
-from ..results import atomic_path
 from . import mavlink as ml
 
 #: The log's status of a follower whose vehicle is lost (its law's output is not sent).
 NOT_FLOWN = -1
+
+
+def nearest_margins(x: np.ndarray, metric: np.ndarray, safe_distance: float):
+    """Each follower's ||Lambda^-1 x_ij|| - D_s to its nearest follower, and which (0-based),
+    at every sample of positions x (T, N, 3); inf / -1 where alone or unknown."""
+    n = x.shape[1]
+    if n < 2 or len(x) == 0:
+        return np.full(x.shape[:2], np.inf), np.full(x.shape[:2], -1, dtype=np.int64)
+    diff = x[:, :, None, :] - x[:, None, :, :]
+    dist = np.sqrt((diff**2 * metric).sum(-1))
+    dist[:, np.arange(n), np.arange(n)] = np.inf
+    dist = np.where(np.isfinite(dist), dist, np.inf)
+    return dist.min(axis=2) - safe_distance, dist.argmin(axis=2).astype(np.int64)
 
 
 class StationError(RuntimeError):
@@ -63,12 +73,20 @@ class VehicleTrack:
 
 @dataclass
 class FlightLog:
+    """One row per mission tick (and the events)."""
+
     events: list = field(default_factory=list)  # (t, follower or None, text)
-    t: list = field(default_factory=list)
-    dt: list = field(default_factory=list)
-    x: list = field(default_factory=list)
-    u: list = field(default_factory=list)
-    status: list = field(default_factory=list)
+    t: list = field(default_factory=list)  # mission time, s
+    dt: list = field(default_factory=list)  # measured tick length, s
+    compute: list = field(default_factory=list)  # the tick's computation, s
+    x: list = field(default_factory=list)  # (N, 3) measured
+    v: list = field(default_factory=list)
+    u: list = field(default_factory=list)  # (N, 3) commands
+    u_nominal: list = field(default_factory=list)
+    delta_hat: list = field(default_factory=list)
+    vhat: list = field(default_factory=list)
+    modified: list = field(default_factory=list)  # (N,)
+    status: list = field(default_factory=list)  # (N,) QP status; NOT_FLOWN when lost
 
 
 class GroundStation:
@@ -502,14 +520,22 @@ class GroundStation:
                 break
             x = np.array([track.x for track in self.tracks])
             v = np.array([track.v for track in self.tracks])
+            began = time.perf_counter()
             self._tick(t, dt, x, v)
             for i in range(self.n):
                 if not self.tracks[i].lost and self.report.finite[i]:
                     self.send_command(i)
-            self.log.t.append(t)
-            self.log.dt.append(dt)
-            self.log.x.append(x)
-            self.log.u.append(self.u.copy())
+            log = self.log
+            log.compute.append(time.perf_counter() - began)
+            log.t.append(t)
+            log.dt.append(dt)
+            log.x.append(x)
+            log.v.append(v)
+            log.u.append(self.u.copy())
+            log.u_nominal.append(self.u_nominal.copy())
+            log.delta_hat.append(self.eso[:, :, 2].copy())
+            log.vhat.append(self.vhat.copy())
+            log.modified.append(self.report.modified.copy())
             status = self.report.status.copy()
             status[[track.lost for track in self.tracks]] = NOT_FLOWN
             self.log.status.append(status)
@@ -538,52 +564,109 @@ class GroundStation:
         self.event(None, "land timeout: vehicles still armed")
 
     # --- the record ---------------------------------------------------------------------
-    def summary(self) -> dict:
+    def _series(self, name: str, shape: tuple) -> np.ndarray:
+        values = getattr(self.log, name)
+        return np.array(values, dtype=float).reshape((len(values), *shape))
+
+    def summary(self, reference=None) -> dict:
+        """The flight's metrics (the names of a simulation's where they mean the same),
+        with how far it went from ``reference`` (a simulated Result) if given."""
         sc = self.scenario
-        x = np.array(self.log.x) if self.log.x else np.zeros((0, self.n, 3))
-        ds = float(sc.config.safety.safe_distance_m)
-        closest = None
-        if len(x) and self.n > 1:
-            diff = x[:, :, None, :] - x[:, None, :, :]
-            dist = np.sqrt((diff**2 * sc.metric).sum(-1))
-            dist[:, np.arange(self.n), np.arange(self.n)] = np.inf
-            finite = np.isfinite(dist)
-            closest = float(dist[finite].min() - ds) if finite.any() else None
-        dts = np.array(self.log.dt) if self.log.dt else np.zeros(1)
-        status = np.array(self.log.status) if self.log.status else np.zeros((0, self.n))
-        return {
+        n = self.n
+        t = np.array(self.log.t, dtype=float)
+        x = self._series("x", (n, 3))
+        u = self._series("u", (n, 3))
+        status = np.array(self.log.status, dtype=np.int64).reshape(len(t), n)
+        flown = status != NOT_FLOWN
+        margin, nearest = nearest_margins(x, sc.metric, float(sc.config.safety.safe_distance_m))
+        out = {
             "scenario": sc.name,
             "status": "aborted" if self.abort_reason else "ok",
             "abort_reason": self.abort_reason,
             "signal": self.signal,
-            "ticks": len(self.log.t),
-            "tick_dt_median_s": float(np.median(dts)),
-            "tick_dt_max_s": float(dts.max()),
-            "min_safety_margin_m": closest,
-            "qp_infeasible_ticks": int((status > 0).sum()),
-            "lost_followers": [i + 1 for i, t in enumerate(self.tracks) if t.lost],
-            "position_jumps_refused": int(sum(t.jumps for t in self.tracks)),
-            "events": [list(e) for e in self.log.events],
+            "plant": "flight",
+            "ticks": len(t),
+            "rate_hz": self.cfg.rate_hz,
         }
+        dts = np.array(self.log.dt) if self.log.dt else np.zeros(1)
+        compute = np.array(self.log.compute) if self.log.compute else np.zeros(1)
+        period = 1.0 / self.cfg.rate_hz
+        out["tick_dt_median_s"] = float(np.median(dts))
+        out["tick_dt_p99_s"] = float(np.percentile(dts, 99))
+        out["tick_dt_max_s"] = float(dts.max())
+        out["tick_jitter_p99_s"] = float(np.percentile(np.abs(dts - period), 99))
+        out["deadline_misses"] = int((dts > 1.5 * period).sum())
+        out["tick_compute_median_s"] = float(np.median(compute))
+        out["tick_compute_p99_s"] = float(np.percentile(compute, 99))
+        finite = np.isfinite(margin)
+        if finite.any():
+            s, i = np.unravel_index(np.argmin(np.where(finite, margin, np.inf)), margin.shape)
+            out["min_safety_margin_m"] = float(margin[s, i])
+            out["min_safety_margin_pair"] = sorted([int(i) + 1, int(nearest[s, i]) + 1])
+            out["min_safety_margin_time_s"] = float(t[s])
+        else:
+            out["min_safety_margin_m"] = None
+        out["collision_steps"] = int((np.where(finite, margin, np.inf) < 0).any(axis=1).sum())
+        gravity = self.gravity if sc.config.safety.input_form == "acceleration" else 0.0
+        excess = np.abs(u + gravity).max(axis=2) - sc.alpha[None, :]
+        out["max_input_violation"] = float(max(0.0, np.where(flown, excess, -np.inf).max(
+            initial=0.0)))  # fmt: skip
+        out["qp_infeasible_steps"] = int((status > 0).sum())
+        ticks = max(1, int(flown.sum()))
+        modified = np.array(self.log.modified, dtype=bool).reshape(len(t), n)
+        out["qp_modified_fraction"] = float((modified & flown).sum() / ticks)
+        if len(t):
+            p, _, _ = evaluate_leaders(sc.maneuver, t)
+            x_d = np.einsum("nm,tmk->tnk", sc.graph.weights, p)
+            error = np.linalg.norm(x - x_d, axis=-1)
+            out["containment_error_final_max_m"] = float(error[-1][flown[-1]].max(initial=0.0))
+        out["lost_followers"] = [i + 1 for i, tr in enumerate(self.tracks) if tr.lost]
+        out["position_jumps_refused"] = int(sum(tr.jumps for tr in self.tracks))
+        if reference is not None and len(t):
+            ref_x = np.stack(
+                [np.stack([np.interp(t, reference["t"], reference["x"][:, i, k]) for k in range(3)],
+                          axis=-1) for i in range(n)], axis=1)  # fmt: skip
+            gap = np.linalg.norm(x - ref_x, axis=-1)[flown]
+            out["simulation_difference_max_m"] = float(gap.max(initial=0.0))
+            out["simulation_difference_rms_m"] = (
+                float(np.sqrt(np.mean(gap**2))) if gap.size else 0.0
+            )
+        out["events"] = [list(e) for e in self.log.events]
+        return out
 
-    def save(self, directory: str | Path) -> Path:
-        """flight.json (summary and events) and flight.npz (t, dt, x, u, status), written
-        atomically."""
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        with atomic_path(directory / "flight.npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(
-                    f,
-                    t=np.array(self.log.t),
-                    dt=np.array(self.log.dt),
-                    x=np.array(self.log.x).reshape(-1, self.n, 3),
-                    u=np.array(self.log.u).reshape(-1, self.n, 3),
-                    status=np.array(self.log.status).reshape(-1, self.n),
-                )
-        with atomic_path(directory / "flight.json") as tmp:
-            tmp.write_text(json.dumps(self.summary(), indent=1, allow_nan=False) + "\n")
-        return directory
+    def result(self, reference=None):
+        """The flight as a :class:`~safehull.results.Result` (result.h5 like a simulation's,
+        so ``safehull compare`` overlays a flight and a simulation)."""
+        from ..results import Result, scenario_params
+
+        sc = self.scenario
+        n = self.n
+        t = np.array(self.log.t, dtype=float)
+        x = self._series("x", (n, 3))
+        p, q, _ = evaluate_leaders(sc.maneuver, t)
+        margin, nearest = nearest_margins(x, sc.metric, float(sc.config.safety.safe_distance_m))
+        status = np.array(self.log.status, dtype=np.int64).reshape(len(t), n)
+        u = self._series("u", (n, 3))
+        arrays = {
+            "t": t,
+            "x": x,
+            "v": self._series("v", (n, 3)),
+            "u": u,
+            "u_nominal": self._series("u_nominal", (n, 3)),
+            "a": u + self.gravity,
+            "x_desired": np.einsum("nm,tmk->tnk", sc.graph.weights, p),
+            "v_desired": np.einsum("nm,tmk->tnk", sc.graph.weights, q),
+            "leader_p": p,
+            "leader_q": q,
+            "delta_hat": self._series("delta_hat", (n, 3)),
+            "vhat_desired": self._series("vhat", (n, 3)),
+            "pair_margin": margin,
+            "nearest_follower": nearest + 1,
+            "qp_modified": np.array(self.log.modified, dtype=bool).reshape(len(t), n),
+            "qp_infeasible": status > 0,
+        }
+        params = scenario_params(sc) | {"plant": "flight", "rate_hz": self.cfg.rate_hz}
+        return Result(sc.name, sc.text, arrays, self.summary(reference), params)
 
     def close(self) -> None:
         for link in self.links:
