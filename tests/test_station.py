@@ -205,10 +205,12 @@ def test_take_off_to_an_airborne_start_then_operator_abort_lands_everything(tmp_
     import time
 
     out = tmp_path / "flight"
-    start = "[[7.0, 0.1, 2.0], [4.5, 0.1, 2.0], [1.0, -0.1, 2.3]]"
-    cmd = [sys.executable, "-m", "safehull", "fly", "paper-ecbf-rigid", "--demo",
+    # the experiment lifted by 1 m: its start and its leaders in the air
+    start = "[[1.9, -2.9, 1.0], [0.4, -3.4, 1.0], [-1.6, -2.1, 1.0]]"
+    cmd = [sys.executable, "-m", "safehull", "fly", "experiment", "--demo",
            "--start-on-ground", "--set", f"team.initial_position={start}",
-           "--set", "time.horizon_s=60", "--out", str(out)]  # fmt: skip
+           "--set", "leaders.center=[0.0, -2.5, 1.0]", "--set", "time.horizon_s=60",
+           "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240
     for line in proc.stderr:  # the events, live
