@@ -41,8 +41,7 @@ def isolated_tick_cost(scenario, repeats: int = 2000) -> tuple[float, float]:
     for k in range(repeats):
         t0 = time.perf_counter()
         station._tick(0.01 * k, 0.01, x, v)
-        for i in range(n):
-            station.send_command(i)
+        station.send_commands()
         costs.append(time.perf_counter() - t0)
     station.close()
     return float(np.median(costs)), float(np.percentile(costs, 99))

@@ -19,18 +19,27 @@ import safehull
 from safehull.control.eso import eso_discretization
 from safehull.control.follower import FollowerDesign, follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
-from safehull.control.team import all_others, make_report, team_tick
+from safehull.control.team import PER_FOLLOWER, all_others, make_report, team_tick
 
 
 def _design(team, i) -> FollowerDesign:
     """Follower i's design, picked by field name from the team's arrays."""
-    per_follower = {"drag", "alpha", "degree", "eso_omega", "eso_phi", "eso_gamma"}
     return FollowerDesign(
         **{
-            name: (getattr(team, name)[i] if name in per_follower else getattr(team, name))
+            name: (getattr(team, name)[i] if name in PER_FOLLOWER else getattr(team, name))
             for name in FollowerDesign._fields
         }
     )
+
+
+def test_the_compiled_design_view_picks_every_field_by_name():
+    from safehull.control.team import follower_design
+
+    team = safehull.load_scenario("obstacle-field").controller
+    for i in (0, 3):
+        compiled, by_name = follower_design(team, i), _design(team, i)
+        for name, a, b in zip(FollowerDesign._fields, compiled, by_name, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def _inbox(scenario, i, x, v, vhat_bus, leader_p, leader_q):

@@ -30,6 +30,27 @@ def test_attitude_setpoint_round_trip_and_hover_calibration(rng):
     assert ml.thrust_from_setpoint(0.42, 14.7, 0.42) == pytest.approx(14.7)
 
 
+def test_compiled_attitude_setpoints_equal_the_step_by_step_map(rng):
+    """The station's one-call setpoints: (3)-(4), the frames and the hover calibration, as
+    desired_attitude + collective_thrust + attitude_setpoint give them one by one."""
+    from safehull.control.attitude import collective_thrust, desired_attitude
+
+    n, mass, yaw, f_min, f_max, hover_force = 5, 1.5, 0.3, 0.6, 33.9, 14.7
+    u = rng.normal(scale=4.0, size=(n, 3)) + [0.0, 0.0, 9.8]
+    R = np.array([rotation_about(a / np.linalg.norm(a), 0.4) for a in rng.normal(size=(n, 3))])
+    tilt, hover = np.full(n, 0.6), rng.uniform(0.3, 0.7, n)
+    q, throttle = np.zeros((n, 4)), np.zeros(n)
+    ml.attitude_setpoints(u, R, mass, yaw, tilt, f_min, f_max, hover_force, hover, np.eye(3), q,
+                          throttle)  # fmt: skip
+    for i in range(n):
+        R_d = np.eye(3)
+        desired_attitude(u[i], mass, yaw, tilt[i], R_d)
+        thrust, _ = collective_thrust(u[i], mass, R[i], f_min, f_max)
+        q_ref, throttle_ref = ml.attitude_setpoint(R_d, thrust, hover_force, hover[i])
+        np.testing.assert_allclose(q[i], q_ref, atol=1e-12)
+        assert throttle[i] == pytest.approx(throttle_ref, abs=1e-12)
+
+
 def test_state_messages_round_trip(rng):
     x, v = rng.normal(size=3), rng.normal(size=3)
     R = rotation_about(np.array([0.0, 0.0, 1.0]), 0.7)
@@ -46,6 +67,14 @@ def test_px4_custom_mode():
     assert mode == (4 << 16) | (6 << 24)
     assert ml.px4_mode_of(mode) == (ml.MAIN_MODE_AUTO, ml.SUB_MODE_AUTO_LAND)
     assert ml.px4_mode_of(ml.px4_custom_mode(ml.MAIN_MODE_OFFBOARD)) == (6, 0)
+
+
+def _vehicle_tables(ports) -> str:
+    """[[vehicle]] tables for followers 1..len(ports) on those loopback ports."""
+    return "".join(
+        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
+        for i, p in enumerate(ports)
+    )
 
 
 GOOD = """
@@ -94,10 +123,7 @@ def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
     from safehull.station.run import free_udp_ports
 
     ports = free_udp_ports(3)
-    text = "heartbeat_timeout_s = 1.0\n" + "".join(
-        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
-        for i, p in enumerate(ports)
-    )
+    text = "heartbeat_timeout_s = 1.0\n" + _vehicle_tables(ports)
     path = tmp_path / "vehicles.toml"
     path.write_text(text)
     out = tmp_path / "run"
@@ -161,10 +187,7 @@ def test_signed_links_refuse_a_vehicle_with_another_key(tmp_path):
 
     ports = free_udp_ports(3)
     theirs, ours = "ab" * 32, "cd" * 32
-    text = f'signing_key_hex = "{ours}"\nheartbeat_timeout_s = 2.0\n' + "".join(
-        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
-        for i, p in enumerate(ports)
-    )
+    text = f'signing_key_hex = "{ours}"\nheartbeat_timeout_s = 2.0\n' + _vehicle_tables(ports)
     path = tmp_path / "vehicles.toml"
     path.write_text(text)
     procs = start_simulated_vehicles("experiment", [], ports, extra=["--signing-key-hex", theirs])
@@ -182,10 +205,7 @@ def test_a_leader_script_leaving_the_arena_is_refused(tmp_path, capsys):
     from safehull.station.run import free_udp_ports
 
     ports = free_udp_ports(3)
-    text = "arena = [[-5.0, -6.0, 0.0], [5.0, 1.0, 3.0]]\n" + "".join(
-        f'[[vehicle]]\nfollower = {i + 1}\nendpoint = "udpout:127.0.0.1:{p}"\nsystem_id = {i + 1}\n'
-        for i, p in enumerate(ports)
-    )
+    text = "arena = [[-5.0, -6.0, 0.0], [5.0, 1.0, 3.0]]\n" + _vehicle_tables(ports)
     path = tmp_path / "vehicles.toml"
     path.write_text(text)
     # the experiment's leaders move 4 m forward (to y = 1.5 + 4 ...): beyond y = 1

@@ -103,3 +103,50 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion given as (w, x, y, z)."""
     w, x, y, z = np.asarray(q, dtype=float)
     return matrix_from_quat_xyzw(np.array([x, y, z, w]))
+
+
+@nb.njit(cache=True)
+def quat_wxyz_into(R, out):
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix into ``out`` (4,), in
+    compiled code (Shepperd's method, as :func:`quat_xyzw_from_matrix`)."""
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    if trace > 0.0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        w, x, y, z = (
+            0.25 * s,
+            (R[2, 1] - R[1, 2]) / s,
+            (R[0, 2] - R[2, 0]) / s,
+            (R[1, 0] - R[0, 1]) / s,
+        )
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (
+            (R[2, 1] - R[1, 2]) / s,
+            0.25 * s,
+            (R[0, 1] + R[1, 0]) / s,
+            (R[0, 2] + R[2, 0]) / s,
+        )
+    elif R[1, 1] >= R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        w, x, y, z = (
+            (R[0, 2] - R[2, 0]) / s,
+            (R[0, 1] + R[1, 0]) / s,
+            0.25 * s,
+            (R[1, 2] + R[2, 1]) / s,
+        )
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        w, x, y, z = (
+            (R[1, 0] - R[0, 1]) / s,
+            (R[0, 2] + R[2, 0]) / s,
+            (R[1, 2] + R[2, 1]) / s,
+            0.25 * s,
+        )
+    norm = np.sqrt(w * w + x * x + y * y + z * z)
+    sign = 1.0 if w >= 0.0 else -1.0
+    out[0], out[1], out[2], out[3] = (
+        sign * w / norm,
+        sign * x / norm,
+        sign * y / norm,
+        sign * z / norm,
+    )

@@ -22,50 +22,24 @@ import numpy as np
 from .follower import FollowerDesign, follower_law
 from .messages import LEADERS, NEIGHBOURS, SENSED
 
+#: The FollowerDesign fields that differ per follower: the team holds them as arrays
+#: with one row per follower (the others are shared).
+PER_FOLLOWER = ("drag", "alpha", "degree", "eso_omega", "eso_phi", "eso_gamma")
 
-class TeamDesign(NamedTuple):
-    """Every follower's design (see :class:`FollowerDesign`), per-follower arrays of N rows.
-
-    Per follower: drag (N, 3), alpha (N,), degree (N,), eso_omega (N, 3), eso_phi
-    (N, 3, 3, 3), eso_gamma (N, 3, 3, 2). The graph: neighbour_ptr (N + 1,),
-    neighbour_index (E,), neighbour_weight (E,) for follower links (0-based follower
-    indices, ascending), leader_ptr / leader_index / leader_weight for leader links
-    (0-based leader indices). The rest as in FollowerDesign, shared by the team.
-    """
-
-    gravity: np.ndarray
-    drag: np.ndarray
-    alpha: np.ndarray
-    degree: np.ndarray
-    eso_omega: np.ndarray
-    eso_dt: float
-    eso_phi: np.ndarray
-    eso_gamma: np.ndarray
-    fto_k1: float
-    fto_k2: float
-    fto_exponent: float
-    fto_mode: int
-    fto_boundary: float
-    k3: float
-    k4: float
-    safety_enabled: bool
-    safe_distance: float
-    metric: np.ndarray
-    gain_h: float
-    gain_hdot: float
-    input_form: int
-    margin_mode: int
-    disturbance_bound: float
-    eso_error_bound: float
-    eso_settle_time: float
-    sensing_radius: float
-    barriers: np.ndarray
-    neighbour_ptr: np.ndarray
-    neighbour_index: np.ndarray
-    neighbour_weight: np.ndarray
-    leader_ptr: np.ndarray
-    leader_index: np.ndarray
-    leader_weight: np.ndarray
+#: Every follower's design: the fields of :class:`FollowerDesign` (those in PER_FOLLOWER as
+#: per-follower arrays: drag (N, 3), alpha (N,), degree (N,), eso_omega (N, 3), eso_phi
+#: (N, 3, 3, 3), eso_gamma (N, 3, 3, 2)), then the graph as CSR lists: neighbour_ptr
+#: (N + 1,), neighbour_index (E,) 0-based followers ascending, neighbour_weight (E,); the
+#: same for leader links (0-based leader indices).
+TeamDesign = NamedTuple(
+    "TeamDesign",
+    [
+        *FollowerDesign.__annotations__.items(),
+        *((name, np.ndarray) for name in ("neighbour_ptr", "neighbour_index", "neighbour_weight",
+                                          "leader_ptr", "leader_index", "leader_weight")),
+    ],
+)  # fmt: skip
+TeamDesign.__module__ = __name__
 
 
 class TeamReport(NamedTuple):
@@ -133,7 +107,8 @@ def team_design(
 
 @nb.njit(cache=True, inline="always")
 def follower_design(team, i):
-    """Follower i's own :class:`FollowerDesign`, a view into the team's arrays."""
+    """Follower i's own :class:`FollowerDesign`, a view into the team's arrays (the fields
+    in the order of FollowerDesign; a test checks it against the names)."""
     return FollowerDesign(
         team.gravity, team.drag[i], team.alpha[i], team.degree[i], team.eso_omega[i],
         team.eso_dt, team.eso_phi[i], team.eso_gamma[i], team.fto_k1, team.fto_k2,

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import os
 
+import numba as nb
 import numpy as np
 
+from ..control.attitude import collective_thrust, desired_attitude
 from ..geometry import (
     attitude_enu_flu_to_ned_frd,
     attitude_ned_frd_to_enu_flu,
@@ -24,6 +26,7 @@ from ..geometry import (
     matrix_from_quat_wxyz,
     ned_to_enu,
     quat_wxyz_from_matrix,
+    quat_wxyz_into,
     yaw_enu_to_ned,
 )
 
@@ -126,3 +129,38 @@ def open_link(
 def yaw_ned(yaw_enu: float) -> float:
     """A setpoint's yaw (NED, from north, clockwise) for an ENU yaw."""
     return yaw_enu_to_ned(yaw_enu)
+
+
+@nb.njit(cache=True)
+def attitude_setpoints(
+    u,
+    R_measured,
+    mass,
+    yaw,
+    tilt_max,
+    f_min,
+    f_max,
+    hover_force,
+    hover_thrust,
+    R_d,
+    q_out,
+    throttle_out,
+):
+    """Every vehicle's SET_ATTITUDE_TARGET (q body FRD to NED, normalised thrust) for its
+    command u (N, 3), in one compiled call: R_d and the thrust of (3)-(4) (the thrust along
+    the measured body z axis), then :func:`attitude_setpoint`'s frames and calibration.
+
+    tilt_max, hover_thrust : (N,); R_d : (3, 3) scratch; q_out : (N, 4); throttle_out : (N,)
+    """
+    ned = np.empty((3, 3))
+    for i in range(u.shape[0]):
+        desired_attitude(u[i], mass, yaw, tilt_max[i], R_d)
+        thrust, _ = collective_thrust(u[i], mass, R_measured[i], f_min, f_max)
+        # ENU_TO_NED @ R_d @ FLU_TO_FRD: rows (y, x, -z), columns (x, -y, -z)
+        for c in range(3):
+            sign = 1.0 if c == 0 else -1.0
+            ned[0, c] = sign * R_d[1, c]
+            ned[1, c] = sign * R_d[0, c]
+            ned[2, c] = -sign * R_d[2, c]
+        quat_wxyz_into(ned, q_out[i])
+        throttle_out[i] = min(1.0, max(0.0, thrust / hover_force * hover_thrust[i]))

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.attitude import collective_thrust, desired_attitude
 from ..control.barriers import static_barrier_table
 from ..control.follower import make_scratch
 from ..control.messages import make_heard
@@ -173,6 +172,10 @@ class GroundStation:
         self.scratch = make_scratch(n - 1 + len(self.base_barriers) + n)
         self._sensing()
         self.R_d = np.eye(3)
+        self.q = np.zeros((n, 4))
+        self.throttle = np.zeros(n)
+        self.tilt_array = np.asarray(self.tilt, float)
+        self.hover_array = np.asarray(self.hover_thrust, float)
 
     def _sensing(self) -> None:
         """Sensing candidates: every vehicle that is not lost."""
@@ -189,9 +192,7 @@ class GroundStation:
         disk): a compilation inside the mission would stall the ticks for seconds."""
         x = np.asarray(self.scenario.initial_position, float)
         self._tick(0.0, 1.0 / self.cfg.rate_hz, x.copy(), np.zeros_like(x), dry=True)
-        u = np.array([0.0, 0.0, self.scenario.gravity])
-        desired_attitude(u, self.mass, self.scenario.yaw, self.tilt[0], np.eye(3))
-        collective_thrust(u, self.mass, np.eye(3), *self.thrust_range)
+        self._attitude_setpoints(np.tile(np.eye(3), (self.n, 1, 1)))
 
     def _tick(self, t: float, dt: float, x: np.ndarray, v: np.ndarray, dry: bool = False):
         p, q, r = self.leader_prq
@@ -356,12 +357,33 @@ class GroundStation:
                 0,
             )
             return
-        desired_attitude(u, self.mass, self.scenario.yaw, self.tilt[i], self.R_d)
-        thrust, _ = collective_thrust(u, self.mass, self.tracks[i].R, *self.thrust_range)
-        q, throttle = ml.attitude_setpoint(self.R_d, thrust, self.hover_force, self.hover_thrust[i])
         link.mav.set_attitude_target_send(
-            ms, self.system_ids[i], 1, ml.ATTITUDE_IGNORE_RATES, q, 0.0, 0.0, 0.0, throttle
+            ms,
+            self.system_ids[i],
+            1,
+            ml.ATTITUDE_IGNORE_RATES,
+            self.q[i].tolist(),
+            0.0,
+            0.0,
+            0.0,
+            float(self.throttle[i]),
         )
+
+    def _attitude_setpoints(self, R: np.ndarray) -> None:
+        """q and throttle of every vehicle for its command and measured attitude R."""
+        ml.attitude_setpoints(
+            self.u, R, self.mass, self.scenario.yaw, self.tilt_array, *self.thrust_range,
+            self.hover_force, self.hover_array, self.R_d, self.q, self.throttle,
+        )  # fmt: skip
+
+    def send_commands(self) -> None:
+        """Every flying follower's command as its setpoint (attitude setpoints computed for
+        all in one compiled call)."""
+        if self.cfg.setpoint == "attitude":
+            self._attitude_setpoints(np.array([track.R for track in self.tracks]))
+        for i in range(self.n):
+            if not self.tracks[i].lost and self.report.finite[i]:
+                self.send_command(i)
 
     # --- failsafes ----------------------------------------------------------------------
     def _check_links(self) -> None:
@@ -522,9 +544,7 @@ class GroundStation:
             v = np.array([track.v for track in self.tracks])
             began = time.perf_counter()
             self._tick(t, dt, x, v)
-            for i in range(self.n):
-                if not self.tracks[i].lost and self.report.finite[i]:
-                    self.send_command(i)
+            self.send_commands()
             log = self.log
             log.compute.append(time.perf_counter() - began)
             log.t.append(t)
@@ -609,8 +629,9 @@ class GroundStation:
         out["collision_steps"] = int((np.where(finite, margin, np.inf) < 0).any(axis=1).sum())
         gravity = self.gravity if sc.config.safety.input_form == "acceleration" else 0.0
         excess = np.abs(u + gravity).max(axis=2) - sc.alpha[None, :]
-        out["max_input_violation"] = float(max(0.0, np.where(flown, excess, -np.inf).max(
-            initial=0.0)))  # fmt: skip
+        out["max_input_violation"] = float(
+            max(0.0, np.where(flown, excess, -np.inf).max(initial=0.0))
+        )
         out["qp_infeasible_steps"] = int((status > 0).sum())
         ticks = max(1, int(flown.sum()))
         modified = np.array(self.log.modified, dtype=bool).reshape(len(t), n)
@@ -624,8 +645,15 @@ class GroundStation:
         out["position_jumps_refused"] = int(sum(tr.jumps for tr in self.tracks))
         if reference is not None and len(t):
             ref_x = np.stack(
-                [np.stack([np.interp(t, reference["t"], reference["x"][:, i, k]) for k in range(3)],
-                          axis=-1) for i in range(n)], axis=1)  # fmt: skip
+                [
+                    np.stack(
+                        [np.interp(t, reference["t"], reference["x"][:, i, k]) for k in range(3)],
+                        axis=-1,
+                    )
+                    for i in range(n)
+                ],
+                axis=1,
+            )
             gap = np.linalg.norm(x - ref_x, axis=-1)[flown]
             out["simulation_difference_max_m"] = float(gap.max(initial=0.0))
             out["simulation_difference_rms_m"] = (
