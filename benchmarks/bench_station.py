@@ -20,7 +20,7 @@ from safehull.station.run import fly
 
 
 def isolated_tick_cost(scenario, repeats: int = 2000) -> tuple[float, float]:
-    """Median and p99 (s) of one tick's computation (team tick and the three setpoints,
+    """Median and p99 (s) of one tick's computation (team tick and every setpoint,
     sent to closed loopback ports) with nothing else running: the station's own cost."""
     import time
 
@@ -50,15 +50,16 @@ def isolated_tick_cost(scenario, repeats: int = 2000) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--horizon", type=float, default=42.0)
+    parser.add_argument("--scenario", default="experiment", help="e.g. experiment-10")
     parser.add_argument("--setpoint", default="attitude", choices=["attitude", "acceleration"])
     args = parser.parse_args()
     overrides = [f"time.horizon_s={args.horizon}"]
-    scenario = safehull.load_scenario("experiment", {"time.horizon_s": args.horizon})
+    scenario = safehull.load_scenario(args.scenario, {"time.horizon_s": args.horizon})
     alone = isolated_tick_cost(scenario)
     with tempfile.TemporaryDirectory() as tmp:
         m = fly(
             scenario,
-            "experiment",
+            args.scenario,
             overrides,
             None,
             True,
@@ -71,7 +72,8 @@ def main() -> None:
         f" p99 {alone[1] * 1e6:.0f} us"
     )
     print(
-        f"experiment, {args.horizon:.0f} s at {m['rate_hz']:.0f} Hz, 3 simulated vehicles, "
+        f"{args.scenario}, {args.horizon:.0f} s at {m['rate_hz']:.0f} Hz, "
+        f"{scenario.n_followers} simulated vehicles, "
         f"{args.setpoint} setpoints: status {m['status']}"
     )
     print(

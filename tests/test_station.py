@@ -245,3 +245,18 @@ def test_take_off_to_an_airborne_start_then_operator_abort_lands_everything(tmp_
     assert "taking off to the scenario's start" in events and "at the start" in events
     assert flight["abort_reason"].startswith("operator (SIGINT)")
     assert "all heard vehicles disarmed" in events
+
+
+def test_ten_vehicles_on_loopback(tmp_path):
+    """The load test: experiment-10's take-off flown with ten simulated vehicles (ten
+    processes beside the station on this machine's cores): no vehicle lost, no pair below
+    D_s, the ticks on time."""
+    out = tmp_path / "flight"
+    code = main(["fly", "experiment-10", "--demo", "--set", "time.horizon_s=6", "--out",
+                 str(out), "--json"])  # fmt: skip
+    assert code == 0
+    flight = json.loads((out / "flight.json").read_text())
+    assert flight["status"] == "ok" and flight["lost_followers"] == []
+    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
+    assert flight["deadline_misses"] <= 0.02 * flight["ticks"]
+    assert flight["simulation_difference_max_m"] < 0.5
