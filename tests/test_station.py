@@ -260,3 +260,32 @@ def test_ten_vehicles_on_loopback(tmp_path):
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
     assert flight["deadline_misses"] <= 0.02 * flight["ticks"]
     assert flight["simulation_difference_max_m"] < 0.5
+
+
+def test_a_lost_vehicle_becomes_a_cylinder_for_the_others_and_leaves_their_sensing():
+    from safehull.control.barriers import CYLINDER, static_h_hdot
+    from safehull.station.run import free_udp_ports
+    from safehull.station.station import GroundStation
+    from safehull.station.vehicles import demo_vehicles
+
+    scenario = safehull.load_scenario("experiment")
+    station = GroundStation(scenario, parse_vehicles(demo_vehicles(free_udp_ports(3)), 3))
+    try:
+        before = len(station.design.barriers)
+        station.tracks[2].x = np.array([1.0, 2.0, 1.2])
+        station.tracks[2].lost = True
+        station._lost_vehicles_as_obstacles()
+        row = station.design.barriers[-1]
+        assert len(station.design.barriers) == before + 1 and int(row[0]) == CYLINDER
+        ds = scenario.config.safety.safe_distance_m
+        # on its descent path (below it) the others' barrier is negative, beside it positive
+        point, rate = np.zeros(3), np.zeros(3)
+        below, _ = static_h_hdot(row, np.array([1.0, 2.0, 0.2]), np.zeros(3), point, rate)
+        beside, _ = static_h_hdot(row, np.array([1.0 + ds + 0.6, 2.0, 0.2]), np.zeros(3),
+                                  point, rate)  # fmt: skip
+        assert below < 0.0 < beside
+        sensed = {i: station.sensed_index[station.sensed_ptr[i]:station.sensed_ptr[i + 1]]
+                  for i in range(3)}  # fmt: skip
+        assert 2 not in sensed[0] and 2 not in sensed[1] and list(sensed[0]) == [1]
+    finally:
+        station.close()

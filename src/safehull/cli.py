@@ -344,17 +344,23 @@ def _print_event(t: float, who: int | None, text: str) -> None:
     sys.stderr.flush()
 
 
-def cmd_fly(args) -> int:
-    from .scenario import load_scenario
-
+def _require_station() -> None:
+    """The station's optional extra, or one line and exit 2."""
     try:
         from .station.mavlink import require_pymavlink
-        from .station.run import fly
-        from .station.station import StationError
 
         require_pymavlink()
     except ImportError as exc:
         raise UsageError(str(exc)) from None
+
+
+def cmd_fly(args) -> int:
+    from .scenario import load_scenario
+
+    _require_station()
+    from .station.run import fly
+    from .station.station import StationError
+
     scenario = load_scenario(args.scenario, _parse_overrides(args.set))
     if args.demo and scenario.vehicle is None:
         raise UsageError(
@@ -418,13 +424,9 @@ def cmd_fly(args) -> int:
 def cmd_vehicle_sim(args) -> int:
     from .scenario import load_scenario
 
-    try:
-        from .station.mavlink import require_pymavlink
-        from .station.run import run_vehicle_sim
+    _require_station()
+    from .station.run import run_vehicle_sim
 
-        require_pymavlink()
-    except ImportError as exc:
-        raise UsageError(str(exc)) from None
     scenario = load_scenario(args.scenario, _parse_overrides(args.set))
     if scenario.vehicle is None:
         raise UsageError(

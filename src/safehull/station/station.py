@@ -10,8 +10,8 @@ bounded retries.
 
 Failsafes, each logged with its time: a vehicle whose state is older than
 ``stale_after_s`` (or whose link died) is commanded to land, and from then on the others'
-filter treats it as a static obstacle at its last position, of radius D_s / 2 +
-``lost_margin_m`` (the barrier seam), and it leaves their sensing lists; a position that
+filter treats it as a static obstacle, a vertical cylinder through its last position (it
+lands straight down) of radius D_s / 2 + ``lost_margin_m`` (the barrier seam), and it leaves their sensing lists; a position that
 jumps by more than ``jump_limit_m`` in a tick is refused (the last one is kept); Ctrl-C or
 SIGTERM lands everything. Its graph neighbours keep hearing its last message (the
 containment of the others degrades gracefully; a re-planned graph is future work).
@@ -412,8 +412,10 @@ class GroundStation:
     def _lost_vehicles_as_obstacles(self) -> None:
         sc = self.scenario
         ds = float(sc.config.safety.safe_distance_m)
+        # A vertical cylinder, not a sphere: the lost vehicle is landing straight down from
+        # its last position, and the obstacle must cover that whole path.
         extra = [
-            ("sphere", self.tracks[j].x, 0.5 * ds + self.cfg.lost_margin_m)
+            ("cylinder", self.tracks[j].x, 0.5 * ds + self.cfg.lost_margin_m)
             for j in range(self.n)
             if self.tracks[j].lost
         ]
