@@ -38,6 +38,8 @@ RULES = [
                "safehull.results", "pydantic")),
     ("engine.py", ("safehull.scenario", "safehull.config", "safehull.load", "pydantic",
                    "safehull.results", "safehull.metrics", "safehull.peer")),
+    ("plants.py", ("safehull.scenario", "safehull.config", "pydantic", "safehull.engine")),
+    ("station/record.py", ("safehull.station.station", "pydantic")),
     ("recorder.py", ("safehull.scenario", "safehull.config", "pydantic", "safehull.engine")),
     ("metrics.py", ("safehull.engine",)),
     ("results.py", ("safehull.figures", "matplotlib")),

@@ -25,18 +25,12 @@ from typing import NamedTuple
 
 import numba as nb
 import numpy as np
-from numba.extending import overload
 
-from .control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
 from .control.follower import make_scratch
 from .control.messages import make_heard
 from .control.team import TeamDesign, all_others, make_report, team_tick
 from .counters import (  # noqa: F401 - re-exported: the loop's counters and end codes
-    C_ATTITUDE_TICKS,
-    C_MIN_BODY_Z,
     C_NONFINITE_T,
-    C_THRUST_SATURATED,
-    C_TILT_SATURATED,
     INTERRUPTED,
     N_COUNTERS,
     NONFINITE,
@@ -51,14 +45,16 @@ from .plant.disturbance import (
     oscillator_reset,
     total_disturbance,
 )
-from .plant.rigid_body import (
-    attitude_control,
-    ground_contact,
-    hover_rotor_speed,
-    make_rigid_scratch,
-    step_rigid_rk4,
+from .plant.rigid_body import hover_rotor_speed, make_rigid_scratch
+from .plants import (  # noqa: F401 - re-exported: the plant types
+    PeerVehicles,
+    PointMassEuler,
+    PointMassRK4,
+    RigidBody,
+    advance_plant,
+    command_attitude,
+    thrust_commands,
 )
-from .plant.translational import step_euler, step_rk4
 from .recorder import (
     Recorder,
     SimLog,
@@ -70,128 +66,6 @@ from .recorder import (
     record_tick,
     truncate_log,
 )
-
-# --- The plants, one type each: the loop is compiled per type. --------------------------
-
-
-class PointMassRK4(NamedTuple):
-    """The translational model (2), classical RK4 with Delta at the stage times."""
-
-    gravity: np.ndarray  # (3,) g_bar
-    drag: np.ndarray  # (N, 3) rho
-
-
-class PointMassEuler(NamedTuple):
-    """The translational model (2), explicit Euler (for comparison with the paper)."""
-
-    gravity: np.ndarray
-    drag: np.ndarray
-
-
-class RigidBody(NamedTuple):
-    """The rigid body (1) with rotors and its attitude loop tracking R_d of (3)-(4)."""
-
-    gravity: np.ndarray
-    drag: np.ndarray
-    vehicle: tuple  # VehicleParams
-    attitude_every: int  # plant steps per attitude-loop update
-    yaw: float  # commanded yaw, rad
-    ground: bool  # contact at z = 0
-    scratch: tuple  # RigidScratch
-
-
-class PeerVehicles(NamedTuple):
-    """Vehicles stepped by a peer simulator: only their commands (thrust, R_d) are ours."""
-
-    vehicle: tuple
-    yaw: float
-
-
-def _plant_class(plant):
-    return getattr(plant, "instance_class", None)
-
-
-def command_attitude(plant, ctrl, counters):
-    """Thrust direction and desired attitude (3)-(4) of every follower's command (for a
-    plant with attitude; nothing for a point mass). Compiled per plant type."""
-    raise NotImplementedError  # the compiled overload below is what runs
-
-
-@overload(command_attitude)
-def _command_attitude(plant, ctrl, counters):
-    if _plant_class(plant) in (RigidBody, PeerVehicles):
-
-        def impl(plant, ctrl, counters):
-            vp = plant.vehicle
-            for i in range(ctrl.u.shape[0]):
-                flags = desired_attitude(ctrl.u[i], vp.mass, plant.yaw, vp.tilt_max, ctrl.R_d[i])
-                if flags & TILT_SATURATED:
-                    counters[C_TILT_SATURATED] += 1
-
-        return impl
-    return lambda plant, ctrl, counters: None
-
-
-@nb.njit(cache=True, inline="always")
-def thrust_commands(vehicle, plant_state, ctrl, counters):
-    """Collective thrust of each vehicle for its command u and its current attitude."""
-    for i in range(plant_state.x.shape[0]):
-        thrust, saturated = collective_thrust(
-            ctrl.u[i], vehicle.mass, plant_state.R[i], vehicle.thrust_min, vehicle.thrust_max
-        )
-        ctrl.thrust[i] = thrust
-        counters[C_ATTITUDE_TICKS] += 1
-        if saturated:
-            counters[C_THRUST_SATURATED] += 1
-
-
-def advance_plant(plant, k, dt, ps, ctrl, counters):
-    """Advance every vehicle by one plant step of dt with the held commands, in place
-    (``ps.delta`` holds Delta at t, t + dt/2, t + dt). Compiled per plant type."""
-    raise NotImplementedError  # the compiled overload below is what runs
-
-
-@overload(advance_plant)
-def _advance_plant(plant, k, dt, ps, ctrl, counters):
-    cls = _plant_class(plant)
-    if cls is PointMassRK4:
-
-        def impl(plant, k, dt, ps, ctrl, counters):
-            for i in range(ps.x.shape[0]):
-                step_rk4(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
-                         ps.delta[0, i], ps.delta[1, i], ps.delta[2, i], dt)  # fmt: skip
-
-        return impl
-    if cls is PointMassEuler:
-
-        def impl(plant, k, dt, ps, ctrl, counters):
-            for i in range(ps.x.shape[0]):
-                step_euler(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
-                           ps.delta[0, i], dt)  # fmt: skip
-
-        return impl
-    if cls is RigidBody:
-
-        def impl(plant, k, dt, ps, ctrl, counters):
-            vp = plant.vehicle
-            n = ps.x.shape[0]
-            if k % plant.attitude_every == 0:
-                thrust_commands(vp, ps, ctrl, counters)
-                for i in range(n):
-                    attitude_control(ps.R[i], ps.omega[i], ctrl.R_d[i], ctrl.thrust[i], vp,
-                                     ps.attitude_error, ps.rotor_cmd[i])  # fmt: skip
-            for i in range(n):
-                step_rigid_rk4(ps.x[i], ps.v[i], ps.R[i], ps.omega[i], ps.rotors[i],
-                               ps.rotor_cmd[i], vp, plant.gravity, plant.drag[i],
-                               ps.delta[0, i], ps.delta[1, i], ps.delta[2, i], dt,
-                               plant.scratch)  # fmt: skip
-                if plant.ground:
-                    ground_contact(ps.x[i], ps.v[i], ps.R[i], ps.omega[i])
-                counters[C_MIN_BODY_Z] = min(counters[C_MIN_BODY_Z], ps.R[i, 2, 2])
-
-        return impl
-    return None
-
 
 # --- State, in three parts. -------------------------------------------------------------
 
