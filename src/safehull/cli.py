@@ -1,4 +1,5 @@
-"""Command line: ``safehull run | list | validate | schema | compare | fly | vehicle-sim``.
+"""Command line: ``safehull run | list | validate | schema | compare | fly | follower |
+vehicle-sim``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
 output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 130
@@ -372,18 +373,28 @@ def cmd_fly(args) -> int:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     name = f"fly-{safe_run_name(scenario.name)}-{stamp}"
     out = Path(args.out) if args.out else Path("runs") / name
-    kill = None
-    if args.kill_link_at is not None:
+    kill = kill_process = None
+    if args.kill_link_at is not None or args.kill_process_at is not None:
         if not 1 <= args.kill_follower <= scenario.n_followers:
             raise UsageError(f"--kill-follower must be 1..{scenario.n_followers}")
+    if args.kill_link_at is not None:
         kill = {args.kill_follower: args.kill_link_at}
-    if (args.start_on_ground or args.signing) and not args.demo:
-        raise UsageError("--start-on-ground and --signing are for --demo vehicles")
+    if args.kill_process_at is not None:
+        if not args.per_vehicle:
+            raise UsageError("--kill-process-at needs --per-vehicle")
+        kill_process = {args.kill_follower: args.kill_process_at}
+    if (args.start_on_ground or args.signing or args.kill_link_at is not None) and not args.demo:
+        raise UsageError("--start-on-ground, --signing and --kill-link-at are for --demo")
+    peer_faults = _peer_faults(args)
+    if any(peer_faults) and not args.per_vehicle:
+        raise UsageError("--peer-delay-ms, --peer-jitter-ms and --peer-loss need --per-vehicle")
     lock = _prepare_output(out, args.force)
     try:
         summary = fly(
             scenario, args.scenario, args.set, args.vehicles, args.demo, out, kill,
-            args.setpoint, args.start_on_ground, args.signing, on_event=_print_event,
+            args.setpoint, args.start_on_ground, args.signing,
+            on_event=None if args.quiet else _print_event, per_vehicle=args.per_vehicle,
+            peer_faults=peer_faults, kill_follower_at=kill_process,
         )  # fmt: skip
     except StationError as exc:
         raise UsageError(str(exc)) from None
@@ -392,7 +403,8 @@ def cmd_fly(args) -> int:
     if args.json:
         sys.stdout.write(strict_json({"out": str(out), "flight": summary}, indent=2) + "\n")
     else:
-        print(f"{scenario.name}: flown by the ground station" + (" (demo)" if args.demo else ""))
+        how = "per-vehicle follower processes" if args.per_vehicle else "the ground station"
+        print(f"{scenario.name}: flown by {how}" + (" (demo)" if args.demo else ""))
         margin = summary["min_safety_margin_m"]
         print_table(
             [
@@ -419,6 +431,51 @@ def cmd_fly(args) -> int:
     if summary.get("signal") is not None:
         return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
     return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+
+
+def _peer_faults(args) -> tuple[float, float, float]:
+    if args.peer_delay_ms < 0 or args.peer_jitter_ms < 0:
+        raise UsageError("--peer-delay-ms and --peer-jitter-ms must be >= 0")
+    if not 0.0 <= args.peer_loss < 1.0:
+        raise UsageError("--peer-loss must be in [0, 1)")
+    return args.peer_delay_ms / 1e3, args.peer_jitter_ms / 1e3, args.peer_loss
+
+
+def cmd_follower(args) -> int:
+    from .scenario import load_scenario
+
+    _require_station()
+    from .station.run import run_follower
+    from .station.station import StationError
+
+    scenario = load_scenario(args.scenario, _parse_overrides(args.set))
+    if not 1 <= args.id <= scenario.n_followers:
+        raise UsageError(f"--id must be 1..{scenario.n_followers}")
+    peer_faults = _peer_faults(args)
+    try:
+        summary = run_follower(
+            scenario, args.vehicles, args.id, args.log_out, peer_faults,
+            on_event=None if args.quiet else _print_event,
+        )  # fmt: skip
+    except StationError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        sys.stdout.write(strict_json(summary, indent=2) + "\n")
+    if summary.get("signal") is not None:
+        return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
+    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+
+
+def _add_peer_faults(parser) -> None:
+    parser.add_argument(
+        "--peer-delay-ms",
+        type=float,
+        default=0.0,
+        help="emulated delay of each follower's messages to its peers",
+    )
+    parser.add_argument("--peer-jitter-ms", type=float, default=0.0)
+    parser.add_argument("--peer-loss", type=float, default=0.0,
+                        help="fraction of peer messages lost (each link alone)")  # fmt: skip
 
 
 def cmd_vehicle_sim(args) -> int:
@@ -532,6 +589,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.add_argument("--kill-follower", type=int, default=1)
     fly.add_argument(
+        "--per-vehicle",
+        action="store_true",
+        help="each follower's law in its own process (safehull follower), over UDP",
+    )
+    fly.add_argument(
+        "--kill-process-at",
+        type=float,
+        metavar="T",
+        help="--per-vehicle: kill one follower's process T s into its mission",
+    )
+    _add_peer_faults(fly)
+    fly.add_argument("--quiet", action="store_true", help="no event log on stderr")
+    fly.add_argument(
         "--start-on-ground", action="store_true", help="--demo: vehicles start below the start"
     )
     fly.add_argument(
@@ -542,6 +612,17 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--force", action="store_true")
     fly.add_argument("--json", action="store_true")
     fly.set_defaults(func=cmd_fly)
+
+    fo = sub.add_parser("follower", help="one follower's law as its own process (per vehicle)")
+    fo.add_argument("scenario")
+    fo.add_argument("--vehicles", required=True, help="VEHICLES.toml, with each peer address")
+    fo.add_argument("--id", type=int, required=True, help="the follower, 1-based")
+    fo.add_argument("--log-out", help="write this follower's flight log (.npz) here")
+    _add_peer_faults(fo)
+    fo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    fo.add_argument("--quiet", action="store_true")
+    fo.add_argument("--json", action="store_true")
+    fo.set_defaults(func=cmd_follower)
 
     vs = sub.add_parser("vehicle-sim", help="a simulated PX4 vehicle on UDP (rigid body)")
     vs.add_argument("scenario", help="its vehicle model and start come from this scenario")

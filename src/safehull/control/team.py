@@ -161,6 +161,24 @@ def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed
     h.counts[SENSED] = c
 
 
+@nb.njit(cache=True)
+def follower_tick(
+    i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
+    eso_i, vhat_i, heard, scratch, u_i, u_nominal_i,
+):  # fmt: skip
+    """Follower i's law alone on its own copy of the bus: what a follower running on its
+    own computer runs each tick (:func:`team_tick` is this for every follower on one
+    snapshot). Rows j != i of the bus are what follower i last heard from follower j.
+
+    Returns follower_law's (status, modified, slack, rows, fallback).
+    """
+    hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
+    return follower_law(
+        t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, scratch,
+        u_i, u_nominal_i,
+    )  # fmt: skip
+
+
 @nb.njit(cache=True, inline="always")
 def team_tick(
     t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, eso,

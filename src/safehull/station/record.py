@@ -4,7 +4,12 @@ they mean the same), and the flight as a :class:`~safehull.results.Result`, so t
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -117,6 +122,7 @@ def flight_summary(self, reference=None) -> dict:
         gap = np.linalg.norm(x - ref_x, axis=-1)[flown]
         out["simulation_difference_max_m"] = float(gap.max(initial=0.0))
         out["simulation_difference_rms_m"] = float(np.sqrt(np.mean(gap**2))) if gap.size else 0.0
+    out.update(getattr(self, "extra_metrics", None) or {"architecture": "central"})
     out["events"] = [list(e) for e in self.log.events]
     return out
 
@@ -154,3 +160,153 @@ def flight_result(self, reference=None):
     }
     params = scenario_params(sc) | {"plant": "flight", "rate_hz": self.cfg.rate_hz}
     return Result(sc.name, sc.text, arrays, flight_summary(self, reference), params)
+
+
+# --- per-vehicle flights: one log per follower process, merged -----------------------
+_SERIES = ("t", "dt", "compute", "x", "v", "u", "u_nominal", "delta_hat", "vhat", "modified",
+           "status", "x_known")  # fmt: skip
+
+
+def save_follower_log(station, path: str | Path) -> None:
+    """Follower process ``station.own[0]``'s flight, atomically as one .npz: its own rows of
+    the per-tick log, and its events, outcome and peer-link statistics as JSON."""
+    i = station.own[0]
+    log, n = station.log, station.n
+    arrays = {
+        "t": np.array(log.t, dtype=float),
+        "dt": np.array(log.dt, dtype=float),
+        "compute": np.array(log.compute, dtype=float),
+    }
+    for name in ("x", "v", "u", "u_nominal", "delta_hat", "vhat"):
+        arrays[name] = _series(log, name, (n, 3))[:, i]
+    # where it last heard each other follower: the team's record if a process dies
+    arrays["x_known"] = _series(log, "x", (n, 3))
+    arrays["modified"] = np.array(log.modified, dtype=bool).reshape(len(log.t), n)[:, i]
+    arrays["status"] = np.array(log.status, dtype=np.int64).reshape(len(log.t), n)[:, i]
+    peers = station.peers
+    delays = np.array(peers.delays if peers is not None else [], dtype=float)
+    meta = {
+        "follower": i,
+        "t0_wall_s": station.t0,
+        "abort_reason": station.abort_reason,
+        "signal": station.signal,
+        "lost": station.tracks[i].lost,
+        "jumps": station.tracks[i].jumps,
+        "peers_lost": [j + 1 for j, tr in enumerate(station.tracks) if tr.lost and j != i],
+        "peer_messages": int(delays.size),
+        "peer_rejected": int(peers.rejected) if peers is not None else 0,
+        "peer_dropped_by_faults": int(peers.out.dropped) if peers is not None else 0,
+        "peer_delay_median_s": float(np.median(delays)) if delays.size else None,
+        "peer_delay_p99_s": float(np.percentile(delays, 99)) if delays.size else None,
+        "events": [list(e) for e in log.events],
+    }
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_follower_log(path: str | Path) -> tuple[dict, dict]:
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+        return meta, {name: data[name] for name in _SERIES}
+
+
+def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None):
+    """One flight from the follower processes' logs, on a common time grid.
+
+    Parameters
+    ----------
+    logs : {follower (0-based): (meta, arrays)} from :func:`load_follower_log`
+    failures : {follower: reason} for processes that left no log
+
+    Returns
+    -------
+    An object :func:`flight_summary` and :func:`flight_result` take, as a station. The
+    grid is the mission's period from 0 to the last tick of any process (mission times
+    agree: the processes share the start); positions, velocities and estimates are
+    interpolated linearly, commands and statuses held from the follower's latest tick.
+    A follower after its last tick is NOT_FLOWN at its last position; one whose process
+    left no log, NOT_FLOWN throughout, at the positions the others last heard from it.
+    """
+    failures = dict(failures or {})
+    n = scenario.n_followers
+    period = 1.0 / cfg.rate_hz
+    ends = [a["t"][-1] for _, a in logs.values() if len(a["t"])]
+    grid = np.arange(0.0, (max(ends) if ends else -1.0) + 0.5 * period, period)
+    merged = FlightLog()
+    T = len(grid)
+    x = np.full((T, n, 3), np.nan)
+    series = {name: np.zeros((T, n, 3)) for name in ("v", "u", "u_nominal", "delta_hat", "vhat")}
+    modified = np.zeros((T, n), dtype=bool)
+    status = np.full((T, n), NOT_FLOWN, dtype=np.int64)
+    t0 = min((m["t0_wall_s"] for m, _ in logs.values()), default=0.0)
+    processes, aborts, signal_ = [], [], None
+    tracks = [SimpleNamespace(lost=True, jumps=0) for _ in range(n)]
+    for i in range(n):
+        if i not in logs:
+            failures.setdefault(i, "left no log")
+            continue
+        meta, a = logs[i]
+        tracks[i] = SimpleNamespace(lost=bool(meta["lost"]), jumps=int(meta["jumps"]))
+        shift = meta["t0_wall_s"] - t0
+        for when, who, text in meta["events"]:
+            merged.events.append((round(when + shift, 3), who if who is not None else i + 1, text))
+        if meta["abort_reason"]:
+            aborts.append(f"follower {i + 1}: {meta['abort_reason']}")
+        signal_ = signal_ if signal_ is not None else meta["signal"]
+        merged.dt += a["dt"].tolist()
+        merged.compute += a["compute"].tolist()
+        processes.append(
+            {"follower": i + 1, "ticks": len(a["t"])}
+            | {k: meta[k] for k in ("peer_messages", "peer_rejected", "peer_dropped_by_faults",
+                                    "peer_delay_median_s", "peer_delay_p99_s", "peers_lost")}
+            | {"compute_p99_s": float(np.percentile(a["compute"], 99)) if len(a["t"]) else None}
+        )  # fmt: skip
+        if not len(a["t"]):
+            continue
+        ti = a["t"]
+        for k in range(3):
+            x[:, i, k] = np.interp(grid, ti, a["x"][:, k])
+            for name in ("v", "delta_hat", "vhat"):
+                series[name][:, i, k] = np.interp(grid, ti, a[name][:, k])
+        held = np.clip(np.searchsorted(ti, grid, side="right") - 1, 0, len(ti) - 1)
+        for name in ("u", "u_nominal"):
+            series[name][:, i] = a[name][held]
+        modified[:, i] = a["modified"][held]
+        status[:, i] = np.where(grid <= ti[-1] + period, a["status"][held], NOT_FLOWN)
+    for i, reason in sorted(failures.items()):
+        aborts.append(f"follower {i + 1}: process {reason}")
+        for _meta, a in (logs[j] for j in sorted(logs)):
+            if len(a["t"]) and np.isfinite(a["x_known"][:, i]).all():
+                for k in range(3):
+                    x[:, i, k] = np.interp(grid, a["t"], a["x_known"][:, i, k])
+                break
+    merged.events.sort(key=lambda e: e[0])
+    merged.t = grid.tolist()
+    merged.x, merged.v = list(x), list(series["v"])
+    merged.u, merged.u_nominal = list(series["u"]), list(series["u_nominal"])
+    merged.delta_hat, merged.vhat = list(series["delta_hat"]), list(series["vhat"])
+    merged.modified, merged.status = list(modified), list(status)
+    delays = [p["peer_delay_p99_s"] for p in processes if p["peer_delay_p99_s"] is not None]
+    g = scenario.gravity
+    return SimpleNamespace(
+        scenario=scenario,
+        n=n,
+        cfg=cfg,
+        log=merged,
+        tracks=tracks,
+        abort_reason="; ".join(aborts) or None,
+        signal=signal_,
+        gravity=np.array([0.0, 0.0, -g]),
+        extra_metrics={
+            "architecture": "per-vehicle",
+            "peer_delay_p99_s": max(delays) if delays else None,
+            "processes": processes,
+        },
+    )

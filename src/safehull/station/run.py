@@ -6,9 +6,12 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -98,16 +101,25 @@ def fly(
     start_on_ground: bool = False,
     signing: bool = False,
     on_event=None,
+    per_vehicle: bool = False,
+    peer_faults: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    kill_follower_at: dict[int, float] | None = None,
 ) -> dict:
     """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
-    and write the record to ``out``; returns the flight summary."""
+    and write the record to ``out``; returns the flight summary.
+
+    ``per_vehicle``: each follower's law runs in its own ``safehull follower`` process
+    (hearing the others over the peer link, ``peer_faults`` = (delay, jitter, loss) on
+    what each sends); ``kill_follower_at`` {follower: T} kills that process T s into its
+    flight (its vehicle's own failsafe then lands it)."""
     from .station import GroundStation
 
     procs: list[subprocess.Popen] = []
     if demo:
         ports = free_udp_ports(scenario.n_followers)
         key = secrets.token_hex(32) if signing else None
-        text = demo_vehicles(ports, setpoint, key)
+        peer_ports = free_udp_ports(scenario.n_followers) if per_vehicle else None
+        text = demo_vehicles(ports, setpoint, key, peer_ports)
         extra = (["--start-on-ground"] if start_on_ground else []) + (
             ["--signing-key-hex", key] if key else []
         )
@@ -115,22 +127,46 @@ def fly(
     else:
         text = Path(vehicles_path).read_text(encoding="utf-8")
         vehicles = load_vehicles(vehicles_path, scenario.n_followers)
-    station = GroundStation(scenario, vehicles, on_event=on_event)
-    try:
-        station.warm_up()  # compile before any vehicle is armed
-        if demo:
-            procs = start_simulated_vehicles(scenario_arg, overrides, ports, kill_link, extra=extra)
-        station.fly()
-    finally:
-        station.close()
-        stop(procs)
+    if per_vehicle:
+        # compile the per-follower tick here, once, before the processes load it
+        warm = GroundStation(scenario, vehicles, own=[0], clock=time.monotonic)
+        try:
+            warm.warm_up()
+        finally:
+            warm.close()
+        try:
+            if demo:
+                procs = start_simulated_vehicles(
+                    scenario_arg, overrides, ports, kill_link, extra=extra
+                )
+            flight = fly_followers(
+                scenario, scenario_arg, overrides, text, vehicles, on_event, peer_faults,
+                kill_follower_at or {},
+            )  # fmt: skip
+        finally:
+            stop(procs)
+    else:
+        station = GroundStation(scenario, vehicles, on_event=on_event)
+        try:
+            station.warm_up()  # compile before any vehicle is armed
+            if demo:
+                procs = start_simulated_vehicles(
+                    scenario_arg, overrides, ports, kill_link, extra=extra
+                )
+            station.fly()
+        finally:
+            station.close()
+            stop(procs)
+        flight = station
     # The vehicles are down: the simulator's run of the same scenario, for the record.
     reference = None
     with contextlib.suppress(Exception):
         from ..results import simulate
 
         reference = simulate(scenario)
-    result = station.result(reference)
+    from .record import flight_result
+
+    result = flight_result(flight, reference)
     if vehicles.signing_key_hex:  # the record does not keep the key
         text = text.replace(vehicles.signing_key_hex, "<key>")
 
@@ -140,6 +176,141 @@ def fly(
 
     result.save(out, replace=True, writers=(extra_files,))
     return result.metrics
+
+
+def fly_followers(
+    scenario, scenario_arg, overrides, vehicles_text, vehicles, on_event, peer_faults,
+    kill_at,
+):  # fmt: skip
+    """One ``safehull follower`` process per follower, on this machine; waits for them all
+    (an operator's Ctrl-C or SIGTERM is passed on: each lands its vehicle) and merges
+    their logs (:func:`~safehull.station.record.merge_follower_logs`)."""
+    from .record import load_follower_log, merge_follower_logs
+
+    n = scenario.n_followers
+    cfg = vehicles
+    limit = (
+        cfg.heartbeat_timeout_s + cfg.prestream_s + 2 * cfg.command_retries * cfg.ack_timeout_s
+        + cfg.takeoff_timeout_s + cfg.ready_timeout_s + cfg.start_lead_s
+        + scenario.config.time.horizon_s + cfg.land_timeout_s + 30.0
+    )  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="safehull-followers-") as folder:
+        folder = Path(folder)
+        path = folder / "vehicles.toml"
+        path.write_text(vehicles_text)
+        procs, readers = [], []
+        delay, jitter, loss = peer_faults
+        for i in range(n):
+            cmd = [sys.executable, "-m", "safehull", "follower", scenario_arg, "--vehicles",
+                   str(path), "--id", str(i + 1), "--log-out", str(folder / f"f{i + 1}.npz"),
+                   "--peer-delay-ms", str(delay * 1e3), "--peer-jitter-ms", str(jitter * 1e3),
+                   "--peer-loss", str(loss)]  # fmt: skip
+            for item in overrides:
+                cmd += ["--set", item]
+            proc = subprocess.Popen(
+                cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, bufsize=1
+            )
+            proc.tail, proc.started, proc.follower = [], None, i + 1
+            procs.append(proc)
+            reader = threading.Thread(target=_relay, args=(proc, on_event), daemon=True)
+            reader.start()
+            readers.append(reader)
+        handlers = {}
+
+        def forward(signum, _frame):
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(signum)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError):  # not the main thread
+                handlers[sig] = signal.signal(sig, forward)
+        began = time.monotonic()
+        killed = set()
+        try:
+            while any(p.poll() is None for p in procs):
+                elapsed = time.monotonic() - began
+                for f, at in kill_at.items():
+                    p = procs[f - 1]
+                    due = p.started is not None and time.monotonic() - p.started >= at
+                    if f not in killed and due and p.poll() is None:
+                        p.kill()
+                        killed.add(f)
+                if elapsed > limit:
+                    forward(signal.SIGTERM, None)
+                    break
+                time.sleep(0.05)
+            for p in procs:
+                try:
+                    p.wait(timeout=cfg.land_timeout_s + 10.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        finally:
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+        for reader in readers:
+            reader.join(timeout=5)
+        logs, failures = {}, {}
+        for i, p in enumerate(procs):
+            log = folder / f"f{i + 1}.npz"
+            if log.exists():
+                logs[i] = load_follower_log(log)
+            else:
+                why = "killed" if (i + 1) in killed else f"exited with {p.returncode}"
+                failures[i] = f"{why}, no log" + (
+                    f" (last: {proc_tail(p)})" if p.tail and (i + 1) not in killed else ""
+                )
+        return merge_follower_logs(scenario, cfg, logs, failures)
+
+
+def proc_tail(proc) -> str:
+    return " | ".join(line.strip() for line in proc.tail[-3:])[-400:]
+
+
+def _relay(proc, on_event) -> None:
+    """Pass a follower process's operator log on (when the flight prints events), note
+    when its mission started (for ``kill_follower_at``), keep its last lines."""
+    for line in proc.stderr:
+        if proc.started is None and "mission start" in line:
+            proc.started = time.monotonic()
+        proc.tail = (proc.tail + [line])[-20:]
+        if on_event is not None:
+            sys.stderr.write(f"[F{proc.follower}] {line}")
+            sys.stderr.flush()
+
+
+def run_follower(scenario, vehicles_path, follower, log_out, peer_faults, on_event=None) -> dict:
+    """Follower ``follower`` (1-based) alone: its vehicle, its law, its peers; the flight's
+    log to ``log_out``; returns its own summary."""
+    from .faults import LinkFaults
+    from .record import save_follower_log
+    from .station import GroundStation
+
+    vehicles = load_vehicles(vehicles_path, scenario.n_followers)
+    delay, jitter, loss = peer_faults
+    if on_event is not None:  # this process's own events are its follower's
+        report = on_event
+
+        def on_event(t, who, text):
+            report(t, follower if who is None else who, text)
+
+    station = GroundStation(
+        scenario, vehicles, own=[follower - 1], on_event=on_event,
+        peer_faults=LinkFaults(delay, jitter, loss, seed=follower),
+    )  # fmt: skip
+    try:
+        station.warm_up()
+        station.fly()
+    finally:
+        station.close()
+    if log_out is not None:
+        save_follower_log(station, log_out)
+    return {"status": "aborted" if station.abort_reason else "ok", "signal": station.signal,
+            "abort_reason": station.abort_reason}  # fmt: skip
 
 
 def run_vehicle_sim(
@@ -160,7 +331,8 @@ def run_vehicle_sim(
     """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``."""
     import numpy as np
 
-    from .vehicle_sim import LinkFaults, SimulatedVehicle, fly_steps
+    from .faults import LinkFaults
+    from .vehicle_sim import SimulatedVehicle, fly_steps
 
     i = follower - 1
     start = np.array(scenario.initial_position[i], float)

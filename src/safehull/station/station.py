@@ -17,6 +17,16 @@ is refused (the last one is kept); Ctrl-C or SIGTERM lands everything. Its graph
 neighbours keep hearing its last message (the containment of the others degrades
 gracefully; a re-planned graph is future work).
 
+Per-vehicle mode (``own=[i]``, run by ``safehull follower --id I``): the station flies
+only follower i's vehicle and computes only its law
+(:func:`~safehull.control.team.follower_tick`), on what it hears from the other followers'
+processes over UDP (:mod:`safehull.station.peers`) instead of a shared snapshot: their
+last announced x_j, v_j and v_hat_jd. After its own take-off it announces that it holds at
+the start; when it has heard every follower do so, the mission starts at the latest of
+those times plus ``start_lead_s`` (the same instant for all: each computes it from the
+same announcements), on the shared wall clock. A peer not heard for ``stale_after_s``, or
+that announces it is landing, becomes an obstacle as a lost vehicle does.
+
 The flight's record (metrics, Result) is in :mod:`safehull.station.record`.
 """
 
@@ -31,9 +41,10 @@ import numpy as np
 from ..control.barriers import static_barrier_table
 from ..control.follower import make_scratch
 from ..control.messages import make_heard
-from ..control.team import make_report, team_tick
+from ..control.team import follower_tick, make_report, team_tick
 from ..leaders import evaluate_leaders, leader_table, leaders_at
 from . import mavlink as ml
+from . import peers as pr
 from .record import NOT_FLOWN, FlightLog, flight_result, flight_summary
 
 
@@ -61,20 +72,43 @@ class VehicleTrack:
 class GroundStation:
     """The station for one scenario and its vehicles (see the module docstring)."""
 
-    def __init__(self, scenario, vehicles, clock=time.monotonic, on_event=None):
+    def __init__(self, scenario, vehicles, clock=None, on_event=None, own=None, peer_faults=None):
+        """``own``: the 0-based followers this process flies (None: all, the central
+        station; a list: per-vehicle mode, hearing the others over the peer link, with
+        ``peer_faults`` emulated on what it sends)."""
         ml.require_pymavlink()
         self.scenario = scenario
         self.cfg = vehicles
-        self.clock = clock
-        self.t0 = clock()
         self.n = scenario.n_followers
+        self.per_vehicle = own is not None
+        self.own = sorted(own) if own is not None else list(range(self.n))
+        # per-vehicle processes share the wall clock (the agreed start, message ages)
+        self.clock = clock or (time.time if self.per_vehicle else time.monotonic)
+        self.t0 = self.clock()
         self.tracks = [VehicleTrack() for _ in range(self.n)]
         self.log = FlightLog()
         self.on_event = on_event  # called with (t, follower or None, text) as it happens
         key = bytes.fromhex(vehicles.signing_key_hex) if vehicles.signing_key_hex else None
-        self.links = [
-            ml.open_link(v.endpoint, vehicles.gcs_system_id, 190, key) for v in vehicles.vehicle
-        ]
+        self.links = {
+            i: ml.open_link(vehicles.vehicle[i].endpoint, vehicles.gcs_system_id, 190, key)
+            for i in self.own
+        }
+        self.peers = None
+        if self.per_vehicle:
+            missing = [v.follower for v in vehicles.vehicle if v.peer is None]
+            if missing:
+                raise StationError(f"vehicle.peer: followers {missing} have no peer address")
+            addresses = [pr.parse_address(v.peer) for v in vehicles.vehicle]
+            try:
+                self.peers = pr.PeerLink(self.own[0], addresses, key, peer_faults, self.clock)
+            except OSError as exc:
+                where = vehicles.vehicle[self.own[0]].peer
+                raise StationError(f"peer address {where}: {exc}") from None
+        self.phase = pr.CONNECTING
+        self.ready_at = np.nan  # wall clock when this follower held at its start
+        self.peer_phase = [pr.CONNECTING] * self.n
+        self.peer_ready = np.full(self.n, np.nan)
+        self._next_announce = 0.0
         self.system_ids = [v.system_id for v in vehicles.vehicle]
         self.hover_thrust = [v.hover_thrust for v in vehicles.vehicle]
         vp = scenario.vehicle
@@ -135,6 +169,7 @@ class GroundStation:
         self.leader_prq = [np.zeros((m, 3)) for _ in range(3)]
         self.eso = np.zeros((n, 3, 3))
         self.vhat = sc.fto_initial.copy()
+        self.peer_vhat = sc.fto_initial.copy()  # the others' last announced v_hat_jd
         self.u = np.zeros((n, 3))
         self.u_nominal = np.zeros((n, 3))
         self.report = make_report(n)
@@ -168,6 +203,21 @@ class GroundStation:
         p, q, r = self.leader_prq
         leaders_at(self.leaders, t, p, q, r)
         eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
+        if self.per_vehicle:
+            bus_vhat = self.peer_vhat.copy()
+            for i in self.own:
+                bus_vhat[i] = vhat[i]
+            for i in self.own:
+                status, modified, slack, rows, fallback = follower_tick(
+                    i, t, dt, self.design, x, v, bus_vhat, p, q, self.sensed_ptr,
+                    self.sensed_index, eso[i], vhat[i], self.heard, self.scratch, self.u[i],
+                    self.u_nominal[i],
+                )  # fmt: skip
+                report = self.report
+                report.status[i], report.modified[i], report.slack[i] = status, modified, slack
+                report.rows[i], report.fallback[i] = rows, fallback
+                report.finite[i] = bool(np.all(np.isfinite(self.u[i])))
+            return
         team_tick(
             t,
             dt,
@@ -199,8 +249,8 @@ class GroundStation:
             self.on_event(*entry)
 
     def poll(self) -> None:
-        """Read every waiting message of every vehicle."""
-        for i, link in enumerate(self.links):
+        """Read every waiting message of every vehicle (and of every peer)."""
+        for i, link in self.links.items():
             track = self.tracks[i]
             while True:
                 try:
@@ -212,6 +262,34 @@ class GroundStation:
                 if msg.get_srcSystem() != self.system_ids[i]:
                     continue
                 self._update(i, track, msg)
+        if self.peers is not None:
+            self._hear_peers()
+
+    def _hear_peers(self) -> None:
+        now = self.now()
+        for msg in self.peers.receive():
+            j = msg.follower
+            if j in self.links:
+                continue
+            track = self.tracks[j]
+            if np.all(np.isfinite(msg.x)) and np.all(np.isfinite(msg.v)):
+                track.x, track.v = msg.x, msg.v
+                track.position_at = track.heartbeat_at = now
+            if np.all(np.isfinite(msg.vhat)):
+                self.peer_vhat[j] = msg.vhat
+            if msg.phase != self.peer_phase[j]:
+                self.event(j + 1, f"announces {pr.PHASE_NAMES[msg.phase]}")
+            self.peer_phase[j] = msg.phase
+            self.peer_ready[j] = msg.ready_at_s
+
+    def announce(self) -> None:
+        """Tell the other followers this one's state, estimate and phase."""
+        if self.peers is None:
+            return
+        i = self.own[0]
+        track = self.tracks[i]
+        self.peers.send(self.phase, self.ready_at, track.x, track.v, self.vhat[i])
+        self._next_announce = self.now() + 0.05
 
     def _update(self, i: int, track: VehicleTrack, msg) -> None:
         kind = msg.get_type()
@@ -239,13 +317,16 @@ class GroundStation:
             self.event(i + 1, "vehicle: " + msg.text.rstrip("\x00"))
 
     def heartbeats(self) -> None:
+        """GCS heartbeats at 1 Hz; between mission ticks, announcements to peers at 20 Hz."""
         if self.now() >= self._next_heartbeat:
             m = ml.mav
-            for link in self.links:
+            for link in self.links.values():
                 link.mav.heartbeat_send(
                     m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE
                 )
             self._next_heartbeat = self.now() + 1.0
+        if self.peers is not None and self.now() >= self._next_announce:
+            self.announce()
 
     def command(self, i: int, command: int, *params: float) -> bool:
         """COMMAND_LONG with up to ``command_retries`` tries, each waiting for its ack."""
@@ -278,7 +359,7 @@ class GroundStation:
             return
         m = ml.mav
         ms = int(self.now() * 1000) & 0xFFFFFFFF
-        for i, link in enumerate(self.links):
+        for i, link in self.links.items():
             if self.tracks[i].lost or not np.all(np.isfinite(targets[i])):
                 continue
             n, e, d = ml.enu_to_ned(targets[i])
@@ -351,18 +432,33 @@ class GroundStation:
         all in one compiled call)."""
         if self.cfg.setpoint == "attitude":
             self._attitude_setpoints(np.array([track.R for track in self.tracks]))
-        for i in range(self.n):
+        for i in self.own:
             if not self.tracks[i].lost and self.report.finite[i]:
                 self.send_command(i)
 
     # --- failsafes ----------------------------------------------------------------------
-    def _check_links(self) -> None:
+    def _check_links(self, peers: bool = False) -> None:
+        """Own vehicles: stale state or outside the arena -> lost, landed. With ``peers``
+        (during the mission): a peer not heard for stale_after_s or landing -> lost."""
         now = self.now()
         arena = self.cfg.arena
         for i, track in enumerate(self.tracks):
             if track.lost:
                 continue
             age = now - track.position_at
+            if i not in self.links:
+                if not peers:
+                    continue
+                reason = None
+                if age > self.cfg.stale_after_s:
+                    reason = f"peer not heard for {age:.2f} s"
+                elif self.peer_phase[i] == pr.LANDING:
+                    reason = "peer landing"
+                if reason is not None:
+                    track.lost = True
+                    self.event(i + 1, f"{reason}: lost; an obstacle from now on")
+                    self._lost_vehicles_as_obstacles()
+                continue
             reason = None
             if age > self.cfg.stale_after_s:
                 reason = f"state {age:.2f} s old"
@@ -377,6 +473,9 @@ class GroundStation:
                 self.links[i].mav.command_long_send(
                     self.system_ids[i], 1, ml.mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
                 )
+                if self.per_vehicle:
+                    self.phase = pr.LANDING
+                    self.announce()
                 self._lost_vehicles_as_obstacles()
 
     def _lost_vehicles_as_obstacles(self) -> None:
@@ -399,6 +498,7 @@ class GroundStation:
         if self.abort_reason is None:
             self.abort_reason = reason
             self.event(None, f"abort: {reason}")
+            self.phase = pr.LANDING
 
     # --- the flight ---------------------------------------------------------------------
     def fly(self) -> dict:
@@ -433,14 +533,15 @@ class GroundStation:
     def _connect(self) -> None:
         self.event(None, "waiting for every vehicle's heartbeat and state")
         start = self.now()
+        own = [self.tracks[i] for i in self.own]
         while self.now() - start < self.cfg.heartbeat_timeout_s and self.abort_reason is None:
             self.heartbeats()
             self.poll()
-            if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at) for t in self.tracks):
+            if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at) for t in own):
                 self.event(None, "all vehicles heard")
                 return
             time.sleep(0.02)
-        missing = [i + 1 for i, t in enumerate(self.tracks) if not np.isfinite(t.position_at)]
+        missing = [i + 1 for i in self.own if not np.isfinite(self.tracks[i].position_at)]
         self.abort(
             f"no heartbeat or state from followers {missing} within "
             f"{self.cfg.heartbeat_timeout_s} s"
@@ -455,12 +556,12 @@ class GroundStation:
             self.hold_setpoints()
             time.sleep(1.0 / self.cfg.rate_hz)
         m = ml.mav
-        for i in range(self.n):
+        for i in self.own:
             if not self.command(i, m.MAV_CMD_COMPONENT_ARM_DISARM, 1.0):
                 self.abort(f"follower {i + 1} did not arm")
                 return
             self.event(i + 1, "armed")
-        for i in range(self.n):
+        for i in self.own:
             if not self.command(
                 i, m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ml.MAIN_MODE_OFFBOARD
             ):
@@ -470,33 +571,75 @@ class GroundStation:
 
     def _take_off(self) -> None:
         start = np.asarray(self.scenario.initial_position, float)
-        if np.all(start[:, 2] <= 0.05):
+        if np.all(start[self.own, 2] <= 0.05):
             return  # the mission starts on the floor (its leaders take off)
         self._holds = [s.copy() for s in start]
         self.event(None, "taking off to the scenario's start")
         t_end = self.now() + self.cfg.takeoff_timeout_s
+        own = [self.tracks[i] for i in self.own]
         while self.now() < t_end and self.abort_reason is None:
             self.poll()
             self.heartbeats()
             self.hold_setpoints()
             self._check_links()
-            error = max(np.linalg.norm(t.x - s) for t, s in zip(self.tracks, start, strict=True))
-            if error < 0.15 and max(np.linalg.norm(t.v) for t in self.tracks) < 0.2:
+            error = max(np.linalg.norm(t.x - start[i]) for i, t in zip(self.own, own, strict=True))
+            if error < 0.15 and max(np.linalg.norm(t.v) for t in own) < 0.2:
                 self.event(None, "at the start")
                 return
             time.sleep(1.0 / self.cfg.rate_hz)
         if self.abort_reason is None:
             self.abort("take-off did not reach the start in time")
 
+    def _agree_start(self) -> float | None:
+        """Per-vehicle mode: hold at the start, announce it, and wait for every follower
+        to do so; the mission starts at the latest announced time + start_lead_s (station
+        time), the same instant for all. None if not all were ready in time (aborted)."""
+        self.ready_at = self.clock()
+        self.phase = pr.READY
+        self.peer_ready[self.own[0]] = self.ready_at
+        self.event(None, "at the start: waiting for every follower")
+        end = self.now() + self.cfg.ready_timeout_s
+        ready = ()
+        while self.now() < end and self.abort_reason is None:
+            self.poll()
+            self.heartbeats()
+            self.hold_setpoints()
+            self._check_links()
+            if any(self.tracks[i].lost for i in self.own):
+                self.abort("own vehicle lost before the start")
+                return None
+            if any(self.peer_phase[j] == pr.LANDING for j in range(self.n) if j not in self.own):
+                self.abort("a follower is landing before the start")
+                return None
+            ready = [j for j in range(self.n) if np.isfinite(self.peer_ready[j])]
+            if len(ready) == self.n:
+                start = float(self.peer_ready.max()) + self.cfg.start_lead_s - self.t0
+                while self.now() < start and self.abort_reason is None:
+                    self.poll()
+                    self.heartbeats()
+                    self.hold_setpoints()
+                    time.sleep(0.002)
+                return start
+            time.sleep(0.01)
+        if self.abort_reason is None:
+            missing = sorted(set(range(1, self.n + 1)) - {j + 1 for j in ready})
+            self.abort(f"followers {missing} not ready within {self.cfg.ready_timeout_s} s")
+        return None
+
     def _mission(self) -> None:
         sc = self.scenario
         horizon = sc.config.time.horizon_s
         period = 1.0 / self.cfg.rate_hz
+        start = self._agree_start() if self.per_vehicle else self.now()
+        if start is None:
+            return
+        self.phase = pr.FLYING
+        if self.peers is not None:
+            self.peers.recording = True
         x0 = np.array([t.x for t in self.tracks])
         v0 = np.array([t.v for t in self.tracks])
         self.eso[:, :, 0], self.eso[:, :, 1], self.eso[:, :, 2] = x0, v0, 0.0
         self.event(None, "mission start")
-        start = self.now()
         last = None
         next_tick = start
         while self.abort_reason is None:
@@ -508,7 +651,7 @@ class GroundStation:
             last = now
             self.poll()
             self.heartbeats()
-            self._check_links()
+            self._check_links(peers=True)
             if all(track.lost for track in self.tracks):
                 self.abort("every vehicle lost")
                 break
@@ -517,6 +660,7 @@ class GroundStation:
             began = time.perf_counter()
             self._tick(t, dt, x, v)
             self.send_commands()
+            self.announce()
             log = self.log
             log.compute.append(time.perf_counter() - began)
             log.t.append(t)
@@ -535,10 +679,14 @@ class GroundStation:
             time.sleep(max(0.0, next_tick - self.now()))
         if self.abort_reason is None:
             self.event(None, "mission end")
+            self.phase = pr.DONE
 
     def _land_all(self) -> None:
         m = ml.mav
-        for i in range(self.n):
+        if self.phase != pr.DONE:
+            self.phase = pr.LANDING
+        self.announce()
+        for i in self.own:
             if self.tracks[i].armed or np.isfinite(self.tracks[i].heartbeat_at):
                 self.links[i].mav.command_long_send(
                     self.system_ids[i], 1, m.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
@@ -548,7 +696,8 @@ class GroundStation:
         while self.now() < end:
             self.poll()
             self.heartbeats()
-            alive = [t for t in self.tracks if self.now() - t.heartbeat_at < 3.0]
+            alive = [self.tracks[i] for i in self.own]
+            alive = [t for t in alive if self.now() - t.heartbeat_at < 3.0]
             if not any(t.armed for t in alive):
                 self.event(None, "all heard vehicles disarmed")
                 return
@@ -565,5 +714,7 @@ class GroundStation:
         return flight_result(self, reference)
 
     def close(self) -> None:
-        for link in self.links:
+        for link in self.links.values():
             link.close()
+        if self.peers is not None:
+            self.peers.close()

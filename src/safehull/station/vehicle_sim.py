@@ -21,9 +21,7 @@ a delay with jitter and a loss rate both ways, and ``kill_link_at_s`` cuts it fo
 
 from __future__ import annotations
 
-import heapq
 import time
-from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -37,6 +35,9 @@ from ..plant.rigid_body import (
     step_rigid_rk4,
 )
 from . import mavlink as ml
+from .faults import DelayLine, LinkFaults
+
+__all__ = ["LinkFaults", "SimulatedVehicle", "fly_steps"]
 
 DISARMED, ARMED_IDLE, OFFBOARD, LANDING, HOLD = range(5)
 _MODE_NAMES = {
@@ -79,17 +80,6 @@ def fly_steps(
         )
         resting = ground_contact(x, v, R, omega)
     return resting
-
-
-@dataclass
-class LinkFaults:
-    """Degradations of the vehicle's radio (both directions)."""
-
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
-    loss: float = 0.0
-    kill_link_at_s: float | None = None
-    seed: int = 0
 
 
 class SimulatedVehicle:
@@ -157,38 +147,19 @@ class SimulatedVehicle:
         self.last_setpoint = -np.inf
         self.events: list[tuple[float, str]] = []
         self.t0 = None
-        self.inbox: list = []  # (release time, seq, message) of delayed incoming messages
-        self.outbox: list = []
-        self.seq = 0
+        self.inbox = DelayLine(self.faults, self.rng)  # incoming, delayed
+        self.outbox = DelayLine(self.faults, self.rng)
         self.peer_address = None
 
     # --- the link -------------------------------------------------------------------
     def now(self) -> float:
         return time.monotonic() - self.t0
 
-    def _link_dead(self, t: float) -> bool:
-        k = self.faults.kill_link_at_s
-        return k is not None and t >= k
-
-    def _delay(self) -> float:
-        f = self.faults
-        return max(
-            0.0, f.delay_s + (self.rng.uniform(-f.jitter_s, f.jitter_s) if f.jitter_s else 0.0)
-        )
-
-    def _lost(self) -> bool:
-        return self.faults.loss > 0 and self.rng.random() < self.faults.loss
-
     def send(self, msg) -> None:
-        t = self.now()
-        if self._link_dead(t) or self._lost():
-            return
-        self.seq += 1
-        heapq.heappush(self.outbox, (t + self._delay(), self.seq, msg))
+        self.outbox.push(self.now(), msg)
 
     def _flush(self, t: float) -> None:
-        while self.outbox and self.outbox[0][0] <= t:
-            _, _, msg = heapq.heappop(self.outbox)
+        for msg in self.outbox.due(t):
             try:  # udpin: no-op until the station has been heard (it speaks first)
                 self.link.mav.send(msg)
             except OSError:
@@ -202,12 +173,9 @@ class SimulatedVehicle:
                 msg = None
             if msg is None:
                 break
-            if msg.get_type() == "BAD_DATA" or self._link_dead(t) or self._lost():
-                continue
-            self.seq += 1
-            heapq.heappush(self.inbox, (t + self._delay(), self.seq, msg))
-        while self.inbox and self.inbox[0][0] <= t:
-            _, _, msg = heapq.heappop(self.inbox)
+            if msg.get_type() != "BAD_DATA":
+                self.inbox.push(t, msg)
+        for msg in self.inbox.due(t):
             self._handle(msg, t)
 
     # --- PX4's behaviour ------------------------------------------------------------

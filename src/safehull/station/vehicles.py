@@ -2,7 +2,8 @@
 
     rate_hz = 100                     # the station's tick, 50-250 Hz
     setpoint = "attitude"             # or "acceleration" (SET_POSITION_TARGET_LOCAL_NED)
-    stale_after_s = 0.2               # a vehicle's state older than this: lost
+    stale_after_s = 0.2               # a vehicle's state (or a peer's message) older: lost
+    start_lead_s = 1.0                # per-vehicle: the start, this long after all are ready
     lost_margin_m = 0.5               # a lost vehicle is an obstacle of radius D_s/2 + this
     # signing_key_hex = "00ff..."     # 32 bytes: MAVLink 2 signing, both ways
     # arena = [[-4, -6, 0], [4, 4, 3]] # the flight volume (ENU, m)
@@ -12,6 +13,8 @@
     endpoint = "udpout:127.0.0.1:14601"
     system_id = 1
     hover_thrust = 0.5                # PX4's MPC_THR_HOVER: normalised thrust at hover
+    peer = "127.0.0.1:15001"          # per-vehicle mode: where this follower's own
+                                      # process (safehull follower) hears the others
 
 Validated like a scenario: one line per problem naming the key (exit 2).
 """
@@ -28,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from ..config import ScenarioError, _pydantic_problems
 
 _ENDPOINT = re.compile(r"^(udpin|udpout|tcp):([^:]+):(\d{1,5})$")
+_PEER = re.compile(r"^([0-9.]+|localhost):(\d{1,5})$")
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
@@ -42,6 +46,9 @@ class VehicleLink(_Model):
     component_id: Annotated[int, Field(ge=0, le=255)] = 1
     hover_thrust: Annotated[float, Field(gt=0.05, lt=0.95)] = 0.5
     max_tilt_deg: Annotated[float, Field(gt=0.0, lt=80.0)] | None = None
+    #: HOST:PORT (IPv4) where this follower's own process listens to the others
+    #: (per-vehicle mode, ``safehull follower``); unused by the central station.
+    peer: str | None = None
 
 
 class VehiclesConfig(_Model):
@@ -57,6 +64,8 @@ class VehiclesConfig(_Model):
     prestream_s: Annotated[float, Field(ge=0.5, le=10.0)] = 1.0
     takeoff_timeout_s: Annotated[float, Field(gt=0.0, le=120.0)] = 20.0
     land_timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 30.0
+    start_lead_s: Annotated[float, Field(ge=0.1, le=30.0)] = 1.0
+    ready_timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 30.0
     signing_key_hex: str | None = None
     allow_remote: bool = False
     #: [[x, y, z] min, [x, y, z] max] of the flight volume (ENU, m): the leaders' script
@@ -102,6 +111,18 @@ def parse_vehicles(text: str, n_followers: int, source: str = "vehicles") -> Veh
             if host not in _LOOPBACK and not cfg.allow_remote:
                 reason = f"host {host} is not loopback: set allow_remote = true for a network"
                 problems.append((f"{key}.endpoint", reason))
+        if link.peer is not None:
+            match = _PEER.match(link.peer)
+            if match is None:
+                problems.append((f"{key}.peer", "expected HOST:PORT (IPv4 or localhost)"))
+            elif not 1 <= int(match.group(2)) <= 65535:
+                problems.append((f"{key}.peer", f"port {match.group(2)} out of range"))
+            elif match.group(1) not in _LOOPBACK and not cfg.allow_remote:
+                reason = f"host {match.group(1)} is not loopback: set allow_remote = true"
+                problems.append((f"{key}.peer", reason))
+    peers = [v.peer for v in cfg.vehicle if v.peer is not None]
+    for address in sorted({a for a in peers if peers.count(a) > 1}):
+        problems.append(("vehicle", f"peer address {address} is used twice"))
     missing = sorted(set(range(1, n_followers + 1)) - set(followers))
     if missing:
         problems.append(("vehicle", f"no vehicle for followers {missing}"))
@@ -136,9 +157,11 @@ def load_vehicles(path: str | Path, n_followers: int) -> VehiclesConfig:
     return parse_vehicles(text, n_followers, str(path))
 
 
-def demo_vehicles(ports: list[int], setpoint: str = "attitude", signing_key_hex=None) -> str:
+def demo_vehicles(
+    ports: list[int], setpoint: str = "attitude", signing_key_hex=None, peer_ports=None
+) -> str:
     """VEHICLES.toml text for simulated vehicles on the given loopback ports, follower i
-    on ``ports[i - 1]``."""
+    on ``ports[i - 1]`` (and its own process hearing its peers on ``peer_ports[i - 1]``)."""
     lines = ["rate_hz = 100", f'setpoint = "{setpoint}"']
     if signing_key_hex:
         lines.append(f'signing_key_hex = "{signing_key_hex}"')
@@ -150,6 +173,8 @@ def demo_vehicles(ports: list[int], setpoint: str = "attitude", signing_key_hex=
             f'endpoint = "udpout:127.0.0.1:{port}"',
             f"system_id = {i + 1}",
             "hover_thrust = 0.5",
-            "",
         ]
+        if peer_ports is not None:
+            lines.append(f'peer = "127.0.0.1:{peer_ports[i]}"')
+        lines.append("")
     return "\n".join(lines)
