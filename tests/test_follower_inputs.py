@@ -208,3 +208,34 @@ def test_the_inbox_counts_are_what_the_law_reads():
     expected = -design.gravity - design.drag * v[0] - eso[:, 2] - design.k4 * v[0]
     np.testing.assert_allclose(u_bar, expected, rtol=1e-15, atol=1e-15)
     np.testing.assert_array_equal(u, u_bar)  # Case 1: no filter
+
+
+@pytest.mark.parametrize("name", ["paper-ecbf", "obstacle-field"])
+def test_a_follower_on_its_own_computer_runs_the_team_ticks_law(name):
+    """follower_tick (one follower on its own copy of the bus, as `safehull follower`
+    runs it) gives each follower exactly the team tick's outcome."""
+    from safehull.control.team import follower_tick
+
+    scenario = safehull.load_scenario(name)
+    team, n = scenario.controller, scenario.n_followers
+    ptr, index = all_others(n)
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        x, v, vhat, p, q, eso = _random_tick(scenario, rng)
+        u, u_bar, eso_new, vhat_new, report, _ = _team_tick(scenario, 2.0, scenario.control_dt,
+                                                            x, v, vhat, p, q, eso)  # fmt: skip
+        for i in range(n):
+            heard = make_heard(n, scenario.graph.n_leaders, n)
+            scratch = make_scratch(n - 1 + len(scenario.barriers))
+            ui, ubi, esoi, vhati = np.zeros(3), np.zeros(3), eso[i].copy(), vhat[i].copy()
+            status, modified, slack, rows, fallback = follower_tick(
+                i, 2.0, scenario.control_dt, team, x, v, vhat.copy(), p, q, ptr, index, esoi,
+                vhati, heard, scratch, ui, ubi,
+            )  # fmt: skip
+            np.testing.assert_array_equal(ui, u[i])
+            np.testing.assert_array_equal(ubi, u_bar[i])
+            np.testing.assert_array_equal(esoi, eso_new[i])
+            np.testing.assert_array_equal(vhati, vhat_new[i])
+            assert (status, modified, rows, slack, fallback) == (
+                report.status[i], report.modified[i], report.rows[i], report.slack[i],
+                report.fallback[i])  # fmt: skip

@@ -289,3 +289,69 @@ def test_a_lost_vehicle_becomes_a_cylinder_for_the_others_and_leaves_their_sensi
         assert 2 not in sensed[0] and 2 not in sensed[1] and list(sensed[0]) == [1]
     finally:
         station.close()
+
+
+def _mission_starts(flight):
+    return [t for t, _, text in flight["events"] if text == "mission start"]
+
+
+def test_per_vehicle_processes_fly_the_experiment_with_a_link_cut(tmp_path):
+    """Each follower's law in its own process (safehull follower), hearing the others over
+    UDP with 5 +- 2 ms delay and 5 % loss per link. The three agree on one start; vehicle 3's
+    link is cut (at 9 s of its own clock, which starts before the processes): its process
+    lands it and announces it, the other two make it an obstacle and fly on safely; the
+    merged record follows the simulation as the central station's does."""
+    horizon, cut = 10.0, 9.0
+    out = tmp_path / "flight"
+    code = main(["fly", "experiment", "--demo", "--per-vehicle", "--quiet",
+                 "--set", f"time.horizon_s={horizon}", "--kill-link-at", str(cut),
+                 "--kill-follower", "3", "--peer-delay-ms", "5", "--peer-jitter-ms", "2",
+                 "--peer-loss", "0.05", "--out", str(out), "--json"])  # fmt: skip
+    flight = json.loads((out / "flight.json").read_text())
+    assert code == 0, flight["abort_reason"]
+    assert flight["architecture"] == "per-vehicle" and flight["lost_followers"] == [3]
+    starts = _mission_starts(flight)
+    assert len(starts) == 3 and max(starts) - min(starts) < 0.01  # one agreed instant
+    start = min(starts)
+    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
+    assert flight["max_input_violation"] == 0.0
+    procs = {p["follower"]: p for p in flight["processes"]}
+    assert procs[1]["peers_lost"] == [3] and procs[2]["peers_lost"] == [3]
+    for p in procs.values():  # the emulated delay is in every message's age, loss counted
+        assert p["peer_delay_median_s"] >= 0.003 and p["peer_dropped_by_faults"] > 0
+        assert p["ticks"] == pytest.approx(horizon * 100, rel=0.05)
+    own = [t for t, who, text in flight["events"] if who == 3 and "old: lost" in text]
+    told = [t for t, who, text in flight["events"] if who == 3 and "peer landing" in text]
+    assert len(own) == 1 and start < own[0] < start + horizon
+    assert len(told) == 2 and all(own[0] <= t < own[0] + 0.5 for t in told)
+    assert sum(text == "all heard vehicles disarmed" for _, _, text in flight["events"]) == 3
+    record = safehull.load_result(out)
+    reference = safehull.simulate(safehull.load_scenario("experiment",
+                                                         {"time.horizon_s": horizon}))  # fmt: skip
+    t, x = record["t"], record["x"]
+    for k in np.nonzero(t < own[0] - start - 1.0)[0][::50]:
+        s = np.argmin(np.abs(reference["t"] - t[k]))
+        assert np.linalg.norm(x[k] - reference["x"][s], axis=1).max() < 0.35
+    assert np.all(x[-1, :2, 2] > 0.5)  # the two others climbed with the leaders
+
+
+def test_a_killed_follower_process_is_an_obstacle_for_the_others(tmp_path):
+    """Follower 2's process dies 3 s into the mission: the others stop hearing it, make it
+    an obstacle within stale_after_s, and fly on; its vehicle's own failsafe lands it. The
+    record says what happened and keeps follower 2 where the others last heard it."""
+    out = tmp_path / "flight"
+    code = main(["fly", "experiment", "--demo", "--per-vehicle", "--quiet",
+                 "--set", "time.horizon_s=7", "--kill-process-at", "3", "--kill-follower", "2",
+                 "--out", str(out), "--json"])  # fmt: skip
+    flight = json.loads((out / "flight.json").read_text())
+    assert code == 3 and flight["status"] == "aborted"
+    assert "follower 2: process killed" in flight["abort_reason"]
+    assert flight["lost_followers"] == [2]
+    assert [p["follower"] for p in flight["processes"]] == [1, 3]
+    assert all(p["peers_lost"] == [2] for p in flight["processes"])
+    start = min(_mission_starts(flight))
+    seen = [t for t, who, text in flight["events"] if who == 2 and "not heard" in text]
+    assert len(seen) == 2 and all(start + 3.0 < t < start + 3.0 + 0.6 for t in seen)
+    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
+    record = safehull.load_result(out)
+    assert np.isfinite(record["x"][:, 1]).all()

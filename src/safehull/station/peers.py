@@ -24,6 +24,7 @@ import hashlib
 import hmac
 import socket
 import struct
+import threading
 import time
 import zlib
 from typing import NamedTuple
@@ -112,6 +113,14 @@ class PeerLink:
         self.sock.setblocking(False)
         faults = faults or LinkFaults()
         self.out = DelayLine(faults, np.random.default_rng(faults.seed + 7919 * (me + 1)))
+        # An emulated delay is kept by a sender thread (not at this follower's next tick,
+        # which would round every delay up to the tick).
+        self._wake = threading.Condition()
+        self._closed = False
+        self._sender = None
+        if faults.delay_s > 0 or faults.jitter_s > 0:
+            self._sender = threading.Thread(target=self._send_when_due, daemon=True)
+            self._sender.start()
         self.seq = 0
         self.last_seq = [-1] * len(self.addresses)
         self.rejected = 0  # bad tag, unknown sender, or older than one held
@@ -127,21 +136,38 @@ class PeerLink:
         data = pack_message(
             PeerMessage(self.me, phase, self.seq, now, ready_at_s, x, v, vhat), self.key
         )
-        for j, address in enumerate(self.addresses):
-            if j != self.me:
-                self.out.push(now, (data, address))
-        self.flush()
+        with self._wake:
+            for j, address in enumerate(self.addresses):
+                if j != self.me:
+                    self.out.push(now, (data, address))
+            self._wake.notify()
+        if self._sender is None:
+            self.flush()
 
     def flush(self) -> None:
-        for data, address in self.out.due(self.clock()):
+        with self._wake:
+            due = list(self.out.due(self.clock()))
+        for data, address in due:
             try:
                 self.sock.sendto(data, address)
             except OSError:  # nobody listening yet: UDP, the next message will do
                 pass
 
+    def _send_when_due(self) -> None:
+        while True:
+            with self._wake:
+                if self._closed:
+                    return
+                queue = self.out.queue
+                wait = queue[0][0] - self.clock() if queue else 0.1
+                if wait > 0:
+                    self._wake.wait(min(wait, 0.1))
+            self.flush()
+
     def receive(self) -> list[PeerMessage]:
         """Every message waiting, oldest first, the stale and the forged dropped."""
-        self.flush()
+        if self._sender is None:
+            self.flush()
         heard = []
         while True:
             try:
@@ -166,4 +192,9 @@ class PeerLink:
         return heard
 
     def close(self) -> None:
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+        if self._sender is not None:
+            self._sender.join(timeout=1.0)
         self.sock.close()
