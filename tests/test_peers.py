@@ -121,13 +121,15 @@ def _log(t, x, status=0, lost=False, t0=100.0, events=(), follower=0, n=3):
     meta = {"follower": follower, "t0_wall_s": t0, "abort_reason": None, "signal": None,
             "lost": lost, "jumps": 0, "peers_lost": [], "peer_messages": 10,
             "peer_rejected": 0, "peer_dropped_by_faults": 0, "peer_delay_median_s": 0.01,
-            "peer_delay_p99_s": 0.02, "events": [list(e) for e in events]}  # fmt: skip
+            "peer_delay_p99_s": 0.02, "events": [list(e) for e in events],
+            "round_trip_ns": [2_000_000]}  # fmt: skip
     arrays = {"t": np.asarray(t, float), "dt": np.full(steps, 0.01),
               "compute": np.full(steps, 1e-4), "x": x, "v": np.ones((steps, 3)),
               "u": np.tile(np.arange(steps)[:, None], (1, 3)).astype(float),
               "u_nominal": np.zeros((steps, 3)), "delta_hat": np.zeros((steps, 3)),
               "vhat": np.zeros((steps, 3)), "modified": np.zeros(steps, bool),
-              "status": np.full(steps, status, dtype=np.int64), "x_known": known}  # fmt: skip
+              "status": np.full(steps, status, dtype=np.int64), "x_known": known,
+              "state_age": np.full(steps, 0.004)}  # fmt: skip
     return meta, arrays
 
 
@@ -165,3 +167,5 @@ def test_merging_follower_logs_onto_one_grid():
     summary = flight_summary(flight)
     assert summary["architecture"] == "per-vehicle" and summary["status"] == "aborted"
     assert [p["follower"] for p in summary["processes"]] == [1, 2]
+    assert summary["link_round_trip_p99_s"] == pytest.approx(0.002)
+    assert summary["state_age_median_s"] == pytest.approx(0.004)

@@ -383,8 +383,13 @@ def cmd_fly(args) -> int:
         if not args.per_vehicle:
             raise UsageError("--kill-process-at needs --per-vehicle")
         kill_process = {args.kill_follower: args.kill_process_at}
-    if (args.start_on_ground or args.signing or args.kill_link_at is not None) and not args.demo:
-        raise UsageError("--start-on-ground, --signing and --kill-link-at are for --demo")
+    demo_only = args.start_on_ground or args.signing or args.kill_link_at is not None
+    demo_only = demo_only or args.state_messages != "local_position" or args.state_rate_hz != 50
+    if demo_only and not args.demo:
+        raise UsageError("--start-on-ground, --signing, --kill-link-at, --state-messages and "
+                         "--state-rate-hz are for --demo")  # fmt: skip
+    if not 20.0 <= args.state_rate_hz <= 1000.0:
+        raise UsageError("--state-rate-hz must be in [20, 1000]")
     peer_faults = _peer_faults(args)
     if any(peer_faults) and not args.per_vehicle:
         raise UsageError("--peer-delay-ms, --peer-jitter-ms and --peer-loss need --per-vehicle")
@@ -395,6 +400,8 @@ def cmd_fly(args) -> int:
             args.setpoint, args.start_on_ground, args.signing,
             on_event=None if args.quiet else _print_event, per_vehicle=args.per_vehicle,
             peer_faults=peer_faults, kill_follower_at=kill_process,
+            vehicle_args=["--state-messages", args.state_messages, "--state-rate-hz",
+                          str(args.state_rate_hz)],
         )  # fmt: skip
     except StationError as exc:
         raise UsageError(str(exc)) from None
@@ -494,6 +501,8 @@ def cmd_vehicle_sim(args) -> int:
         raise UsageError(f"--follower must be 1..{scenario.n_followers}")
     if not 0.0 <= args.loss < 1.0:
         raise UsageError("--loss must be in [0, 1)")
+    if not 20.0 <= args.state_rate_hz <= 1000.0:
+        raise UsageError("--state-rate-hz must be in [20, 1000]")
     if args.host not in ("127.0.0.1", "localhost") and not args.allow_remote:
         raise UsageError(f"--host {args.host} is not loopback: add --allow-remote")
     run_vehicle_sim(
@@ -509,6 +518,9 @@ def cmd_vehicle_sim(args) -> int:
         args.duration,
         start_on_ground=args.start_on_ground,
         signing_key_hex=args.signing_key_hex,
+        state_rate_hz=args.state_rate_hz,
+        state_messages=args.state_messages,
+        vision_log=args.vision_log,
     )
     return EXIT_OK
 
@@ -600,6 +612,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="--per-vehicle: kill one follower's process T s into its mission",
     )
     _add_peer_faults(fly)
+    fly.add_argument(
+        "--state-messages",
+        choices=["local_position", "odometry"],
+        default="local_position",
+        help="--demo: what the vehicles stream",
+    )
+    fly.add_argument("--state-rate-hz", type=float, default=50.0,
+                     help="--demo: how often the vehicles stream their state")  # fmt: skip
     fly.add_argument("--quiet", action="store_true", help="no event log on stderr")
     fly.add_argument(
         "--start-on-ground", action="store_true", help="--demo: vehicles start below the start"
@@ -639,6 +659,10 @@ def build_parser() -> argparse.ArgumentParser:
     vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     vs.add_argument("--start-on-ground", action="store_true")
     vs.add_argument("--signing-key-hex", help="64 hex digits: accept and send only signed")
+    vs.add_argument("--state-rate-hz", type=float, default=50.0, help="state messages, 20-1000")
+    vs.add_argument("--state-messages", choices=["local_position", "odometry"],
+                    default="local_position")  # fmt: skip
+    vs.add_argument("--vision-log", help="write the mocap poses it receives here (.npz)")
     vs.set_defaults(func=cmd_vehicle_sim)
     return parser
 

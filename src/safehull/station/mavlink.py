@@ -8,7 +8,10 @@ is NED and bodies FRD (:mod:`safehull.geometry` holds the conversions, used only
 - Setpoints: ``SET_ATTITUDE_TARGET`` (quaternion body FRD to NED, normalised collective
   thrust in [0, 1], body rates ignored) or ``SET_POSITION_TARGET_LOCAL_NED`` with
   acceleration only (or position only, for take-off and holds), at >= 2 Hz in OFFBOARD.
-- State: ``LOCAL_POSITION_NED`` and ``ATTITUDE_QUATERNION``.
+- State: ``LOCAL_POSITION_NED`` and ``ATTITUDE_QUATERNION``, or ``ODOMETRY`` (pose in
+  MAV_FRAME_LOCAL_NED; velocity in LOCAL_NED or, as PX4 streams it, BODY_FRD).
+- Link round trip: ``TIMESYNC`` (PX4 answers a request tc1 = 0 with its own time in tc1
+  and the request's ts1 echoed).
 """
 
 from __future__ import annotations
@@ -96,6 +99,71 @@ def state_from_messages(position_ned, velocity_ned, q_wxyz):
         ned_to_enu(velocity_ned),
         attitude_ned_frd_to_enu_flu(matrix_from_quat_wxyz(np.asarray(q_wxyz, float))),
     )
+
+
+#: MAV_FRAME values ODOMETRY uses (MAVLink common).
+FRAME_LOCAL_NED = 1
+FRAME_BODY_FRD = 12
+
+
+def state_from_odometry(msg):
+    """(x, v, R) in ENU / FLU from an ODOMETRY message, or None if its frames are not
+    LOCAL_NED pose with LOCAL_NED or BODY_FRD velocity."""
+    if msg.frame_id != FRAME_LOCAL_NED or msg.child_frame_id not in (
+        FRAME_LOCAL_NED,
+        FRAME_BODY_FRD,
+    ):
+        return None
+    R_ned = matrix_from_quat_wxyz(np.asarray(msg.q, float))
+    v_ned = np.array([msg.vx, msg.vy, msg.vz], float)
+    if msg.child_frame_id == FRAME_BODY_FRD:
+        v_ned = R_ned @ v_ned
+    return (
+        ned_to_enu([msg.x, msg.y, msg.z]),
+        ned_to_enu(v_ned),
+        attitude_ned_frd_to_enu_flu(R_ned),
+    )
+
+
+def odometry_fields(x_enu, v_enu, R_enu, body_velocity: bool = True):
+    """ODOMETRY's (x, y, z, q, vx, vy, vz, child_frame_id) for an ENU / FLU state, with the
+    velocity in BODY_FRD (as PX4 streams it) or LOCAL_NED."""
+    position, velocity, q = state_to_messages(x_enu, v_enu, R_enu)
+    if body_velocity:
+        velocity = attitude_enu_flu_to_ned_frd(R_enu).T @ velocity
+    child = FRAME_BODY_FRD if body_velocity else FRAME_LOCAL_NED
+    return (*map(float, position), [float(c) for c in q], *map(float, velocity), child)
+
+
+def _euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll), rad."""
+    pitch = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
+    return float(np.arctan2(R[2, 1], R[2, 2])), float(pitch), float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = (np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch),
+                              np.cos(yaw), np.sin(yaw))  # fmt: skip
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def vision_fields(x_enu, R_enu) -> tuple[float, ...]:
+    """VISION_POSITION_ESTIMATE's (x, y, z, roll, pitch, yaw): the pose in NED with the
+    FRD body's ZYX Euler angles, the frame PX4's EKF2 fuses (EKF2_EV_CTRL)."""
+    n, e, d = enu_to_ned(x_enu)
+    return (float(n), float(e), float(d), *_euler_zyx(attitude_enu_flu_to_ned_frd(R_enu)))
+
+
+def pose_from_vision(msg) -> tuple[np.ndarray, np.ndarray]:
+    """(x ENU, R body FLU to ENU) of a VISION_POSITION_ESTIMATE."""
+    R_ned = _from_euler_zyx(msg.roll, msg.pitch, msg.yaw)
+    return ned_to_enu([msg.x, msg.y, msg.z]), attitude_ned_frd_to_enu_flu(R_ned)
 
 
 def state_to_messages(x_enu, v_enu, R_enu):

@@ -4,9 +4,8 @@ they mean the same), and the flight as a :class:`~safehull.results.Result`, so t
 
 from __future__ import annotations
 
+import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -48,6 +47,8 @@ class FlightLog:
     vhat: list = field(default_factory=list)
     modified: list = field(default_factory=list)  # (N,)
     status: list = field(default_factory=list)  # (N,) QP status; NOT_FLOWN when lost
+    state_age: list = field(default_factory=list)  # (N,) age of the state each tick used, s
+    round_trip: list = field(default_factory=list)  # TIMESYNC round trips, ns
 
 
 def _series(log, name: str, shape: tuple) -> np.ndarray:
@@ -85,6 +86,13 @@ def flight_summary(self, reference=None) -> dict:
     out["deadline_misses"] = int((dts > 1.5 * period).sum())
     out["tick_compute_median_s"] = float(np.median(compute))
     out["tick_compute_p99_s"] = float(np.percentile(compute, 99))
+    rtt = np.array(self.log.round_trip, dtype=float) * 1e-9
+    out["link_round_trip_median_s"] = float(np.median(rtt)) if rtt.size else None
+    out["link_round_trip_p99_s"] = float(np.percentile(rtt, 99)) if rtt.size else None
+    age = np.array(self.log.state_age, dtype=float).reshape(-1)
+    age = age[np.isfinite(age)]
+    out["state_age_median_s"] = float(np.median(age)) if age.size else None
+    out["state_age_p99_s"] = float(np.percentile(age, 99)) if age.size else None
     finite = np.isfinite(margin)
     if finite.any():
         s, i = np.unravel_index(np.argmin(np.where(finite, margin, np.inf)), margin.shape)
@@ -164,7 +172,7 @@ def flight_result(self, reference=None):
 
 # --- per-vehicle flights: one log per follower process, merged -----------------------
 _SERIES = ("t", "dt", "compute", "x", "v", "u", "u_nominal", "delta_hat", "vhat", "modified",
-           "status", "x_known")  # fmt: skip
+           "status", "x_known", "state_age")  # fmt: skip
 
 
 def save_follower_log(station, path: str | Path) -> None:
@@ -181,6 +189,7 @@ def save_follower_log(station, path: str | Path) -> None:
         arrays[name] = _series(log, name, (n, 3))[:, i]
     # where it last heard each other follower: the team's record if a process dies
     arrays["x_known"] = _series(log, "x", (n, 3))
+    arrays["state_age"] = _series(log, "state_age", (n,))[:, i]
     arrays["modified"] = np.array(log.modified, dtype=bool).reshape(len(log.t), n)[:, i]
     arrays["status"] = np.array(log.status, dtype=np.int64).reshape(len(log.t), n)[:, i]
     peers = station.peers
@@ -199,16 +208,13 @@ def save_follower_log(station, path: str | Path) -> None:
         "peer_delay_median_s": float(np.median(delays)) if delays.size else None,
         "peer_delay_p99_s": float(np.percentile(delays, 99)) if delays.size else None,
         "events": [list(e) for e in log.events],
+        "round_trip_ns": [int(r) for r in log.round_trip],
     }
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from ..results import write_bytes_atomic
+
+    buffer = io.BytesIO()
+    np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)
+    write_bytes_atomic(Path(path), buffer.getvalue())
 
 
 def load_follower_log(path: str | Path) -> tuple[dict, dict]:
@@ -261,6 +267,8 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
             aborts.append(f"follower {i + 1}: {meta['abort_reason']}")
         signal_ = signal_ if signal_ is not None else meta["signal"]
         merged.dt += a["dt"].tolist()
+        merged.round_trip += meta["round_trip_ns"]
+        merged.state_age += a["state_age"].tolist()
         merged.compute += a["compute"].tolist()
         processes.append(
             {"follower": i + 1, "ticks": len(a["t"])}

@@ -104,6 +104,7 @@ def fly(
     per_vehicle: bool = False,
     peer_faults: tuple[float, float, float] = (0.0, 0.0, 0.0),
     kill_follower_at: dict[int, float] | None = None,
+    vehicle_args: list[str] = (),
 ) -> dict:
     """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
     and write the record to ``out``; returns the flight summary.
@@ -111,7 +112,8 @@ def fly(
     ``per_vehicle``: each follower's law runs in its own ``safehull follower`` process
     (hearing the others over the peer link, ``peer_faults`` = (delay, jitter, loss) on
     what each sends); ``kill_follower_at`` {follower: T} kills that process T s into its
-    flight (its vehicle's own failsafe then lands it)."""
+    flight (its vehicle's own failsafe then lands it). ``vehicle_args``: more arguments of
+    every ``--demo`` vehicle (``safehull vehicle-sim``)."""
     from .station import GroundStation
 
     procs: list[subprocess.Popen] = []
@@ -120,8 +122,10 @@ def fly(
         key = secrets.token_hex(32) if signing else None
         peer_ports = free_udp_ports(scenario.n_followers) if per_vehicle else None
         text = demo_vehicles(ports, setpoint, key, peer_ports)
-        extra = (["--start-on-ground"] if start_on_ground else []) + (
-            ["--signing-key-hex", key] if key else []
+        extra = (
+            (["--start-on-ground"] if start_on_ground else [])
+            + (["--signing-key-hex", key] if key else [])
+            + list(vehicle_args)
         )
         vehicles = parse_vehicles(text, scenario.n_followers, "demo vehicles")
     else:
@@ -327,8 +331,13 @@ def run_vehicle_sim(
     hover_thrust: float = 0.5,
     start_on_ground: bool = False,
     signing_key_hex: str | None = None,
+    state_rate_hz: float = 50.0,
+    state_messages: str = "local_position",
+    vision_log: str | None = None,
 ) -> None:
-    """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``."""
+    """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``; with
+    ``vision_log``, the motion-capture poses it received are written there (.npz: t, x,
+    R, ENU / FLU) when it stops."""
     import numpy as np
 
     from .faults import LinkFaults
@@ -350,6 +359,8 @@ def run_vehicle_sim(
         faults=LinkFaults(delay_s, jitter_s, loss, kill_link_at_s, seed=follower),
         attitude_every=scenario.attitude_every,
         signing_key=bytes.fromhex(signing_key_hex) if signing_key_hex else None,
+        state_rate_hz=state_rate_hz,
+        state_messages=state_messages,
     )
     v = vehicle  # load the compiled model before saying ready
     fly_steps(
@@ -381,3 +392,17 @@ def run_vehicle_sim(
         vehicle.run(duration_s)
     finally:
         vehicle.close()
+        if vision_log is not None:
+            import io
+
+            from ..results import write_bytes_atomic
+
+            poses = vehicle.vision
+            buffer = io.BytesIO()
+            np.savez(
+                buffer,
+                t=np.array([p[0] for p in poses], float),
+                x=np.array([p[1] for p in poses], float).reshape(-1, 3),
+                R=np.array([p[2] for p in poses], float).reshape(-1, 3, 3),
+            )
+            write_bytes_atomic(Path(vision_log), buffer.getvalue())

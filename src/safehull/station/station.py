@@ -32,6 +32,7 @@ The flight's record (metrics, Result) is in :mod:`safehull.station.record`.
 
 from __future__ import annotations
 
+import select
 import signal
 import time
 from dataclasses import dataclass, field
@@ -67,6 +68,7 @@ class VehicleTrack:
     acks: dict = field(default_factory=dict)  # command -> (result, station time)
     lost: bool = False
     jumps: int = 0
+    odometry_refused: int = 0
 
 
 class GroundStation:
@@ -109,6 +111,9 @@ class GroundStation:
         self.peer_phase = [pr.CONNECTING] * self.n
         self.peer_ready = np.full(self.n, np.nan)
         self._next_announce = 0.0
+        self._next_timesync = 0.0
+        self._measuring = False
+        self._timesync_sent: dict[int, int] = {}  # ts1 -> its monotonic_ns send time
         self.system_ids = [v.system_id for v in vehicles.vehicle]
         self.hover_thrust = [v.hover_thrust for v in vehicles.vehicle]
         vp = scenario.vehicle
@@ -311,6 +316,29 @@ class GroundStation:
         elif kind == "ATTITUDE_QUATERNION":
             track.R = ml.attitude_from_setpoint([msg.q1, msg.q2, msg.q3, msg.q4])
             track.attitude_at = now
+        elif kind == "ODOMETRY":
+            state = ml.state_from_odometry(msg)
+            if state is None:
+                if not track.odometry_refused:
+                    self.event(
+                        i + 1,
+                        f"ODOMETRY in frames {msg.frame_id}/{msg.child_frame_id}"
+                        " refused (expected LOCAL_NED, LOCAL_NED or BODY_FRD)",
+                    )
+                track.odometry_refused += 1
+                return
+            x, v, R = state
+            if np.all(np.isfinite(track.x)) and np.linalg.norm(x - track.x) > self.cfg.jump_limit_m:
+                track.jumps += 1
+                self.event(i + 1, f"position jump of {np.linalg.norm(x - track.x):.2f} m refused")
+                return
+            if np.all(np.isfinite(x)) and np.all(np.isfinite(v)) and np.all(np.isfinite(R)):
+                track.x, track.v, track.R = x, v, R
+                track.position_at = track.attitude_at = now
+        elif kind == "TIMESYNC":
+            sent = self._timesync_sent.pop(msg.ts1, None)
+            if msg.tc1 != 0 and sent is not None and self._measuring:
+                self.log.round_trip.append(time.monotonic_ns() - sent)
         elif kind == "COMMAND_ACK":
             track.acks[msg.command] = (msg.result, now)
         elif kind == "STATUSTEXT":
@@ -327,6 +355,15 @@ class GroundStation:
             self._next_heartbeat = self.now() + 1.0
         if self.peers is not None and self.now() >= self._next_announce:
             self.announce()
+        if self.now() >= self._next_timesync:  # link round trip, 5 Hz
+            if len(self._timesync_sent) > 100:  # unanswered: a vehicle that does not reply
+                self._timesync_sent.clear()
+            for link in self.links.values():
+                sent = time.monotonic_ns()
+                ts1 = (sent // 1000) * 1000 + len(self._timesync_sent) % 1000  # unique
+                self._timesync_sent[ts1] = sent
+                link.mav.timesync_send(0, ts1)
+            self._next_timesync = self.now() + 0.2
 
     def command(self, i: int, command: int, *params: float) -> bool:
         """COMMAND_LONG with up to ``command_retries`` tries, each waiting for its ack."""
@@ -590,6 +627,31 @@ class GroundStation:
         if self.abort_reason is None:
             self.abort("take-off did not reach the start in time")
 
+    def _wait_until(self, deadline: float) -> None:
+        """Sleep until ``deadline`` (station time), reading each message as it arrives (so
+        a state's arrival time, the state age at the tick and round trips are measured to
+        the arrival, not to the next tick)."""
+        sockets = [
+            link.port for link in self.links.values() if hasattr(getattr(link, "port", None),
+                                                                  "fileno")
+        ]  # fmt: skip
+        if self.peers is not None:
+            sockets.append(self.peers.sock)
+        while True:
+            left = deadline - self.now()
+            if left <= 0:
+                return
+            if not sockets or left < 5e-4:  # no read may push the tick past its slot
+                time.sleep(left)
+                return
+            try:
+                ready, _, _ = select.select(sockets, [], [], left)
+            except (OSError, ValueError):  # a closed socket: sleep out the tick
+                time.sleep(max(0.0, deadline - self.now()))
+                return
+            if ready:
+                self.poll()
+
     def _agree_start(self) -> float | None:
         """Per-vehicle mode: hold at the start, announce it, and wait for every follower
         to do so; the mission starts at the latest announced time + start_lead_s (station
@@ -634,6 +696,7 @@ class GroundStation:
         if start is None:
             return
         self.phase = pr.FLYING
+        self._measuring = True  # round trips from now on
         if self.peers is not None:
             self.peers.recording = True
         x0 = np.array([t.x for t in self.tracks])
@@ -657,7 +720,7 @@ class GroundStation:
                 break
             x = np.array([track.x for track in self.tracks])
             v = np.array([track.v for track in self.tracks])
-            began = time.perf_counter()
+            began, began_s = time.perf_counter(), self.now()
             self._tick(t, dt, x, v)
             self.send_commands()
             self.announce()
@@ -675,8 +738,13 @@ class GroundStation:
             status = self.report.status.copy()
             status[[track.lost for track in self.tracks]] = NOT_FLOWN
             self.log.status.append(status)
+            age = np.full(self.n, np.nan)
+            for i in self.own:
+                age[i] = began_s - self.tracks[i].position_at
+            self.log.state_age.append(age)
             next_tick += period
-            time.sleep(max(0.0, next_tick - self.now()))
+            self._wait_until(next_tick)
+        self._measuring = False
         if self.abort_reason is None:
             self.event(None, "mission end")
             self.phase = pr.DONE

@@ -11,7 +11,11 @@ station to be tested against it unchanged:
   (acceleration only, or position);
 - its own failsafe: in OFFBOARD without a setpoint for ``offboard_timeout_s`` it lands
   (PX4's COM_OF_LOSS_T then its land action), and it disarms once landed;
-- LOCAL_POSITION_NED and ATTITUDE_QUATERNION at ``state_rate_hz`` (>= 50 Hz).
+- LOCAL_POSITION_NED and ATTITUDE_QUATERNION (or, with ``state_messages="odometry"``,
+  ODOMETRY with the velocity in BODY_FRD as PX4 streams it) at ``state_rate_hz``;
+- TIMESYNC: a request (tc1 = 0) is answered with its ts1 echoed, as PX4 does;
+- VISION_POSITION_ESTIMATE and ODOMETRY from a motion-capture forwarder are counted and
+  kept (ENU, FLU) in ``vision``: the simulator flies on its own truth (no EKF).
 
 It flies safehull's rigid-body model (1) in real time at 1 kHz, with the scenario's
 vehicle, attitude loop and drag. Its own position controller (holds, position setpoints,
@@ -111,6 +115,7 @@ class SimulatedVehicle:
         offboard_timeout_s=0.5,
         signing_key=None,
         attitude_every=1,
+        state_messages="local_position",
     ):
         self.link = ml.open_link(endpoint, system_id, 1, signing_key)
         self.system_id = system_id
@@ -124,6 +129,8 @@ class SimulatedVehicle:
         self.faults = faults or LinkFaults()
         self.rng = np.random.default_rng(self.faults.seed + system_id)
         self.state_period = 1.0 / state_rate_hz
+        self.state_messages = state_messages
+        self.vision: list = []  # (vehicle time s, x ENU, R FLU->ENU) of each pose received
         self.offboard_timeout = offboard_timeout_s
         self.attitude_every = attitude_every
         self.x = np.asarray(initial_position, float).copy()
@@ -188,6 +195,17 @@ class SimulatedVehicle:
 
     def _handle(self, msg, t: float) -> None:
         kind = msg.get_type()
+        if kind == "TIMESYNC" and msg.tc1 == 0:
+            self.send(ml.mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+            return
+        if kind == "VISION_POSITION_ESTIMATE":
+            self.vision.append((t, *ml.pose_from_vision(msg)))
+            return
+        if kind == "ODOMETRY":
+            state = ml.state_from_odometry(msg)
+            if state is not None:
+                self.vision.append((t, state[0], state[2]))
+            return
         if kind == "SET_ATTITUDE_TARGET" and msg.target_system == self.system_id:
             R_d = ml.attitude_from_setpoint(msg.q)
             force = ml.thrust_from_setpoint(msg.thrust, self.hover_force, self.hover_thrust)
@@ -267,9 +285,18 @@ class SimulatedVehicle:
         )
 
     def _send_state(self, t: float) -> None:
+        m = ml.mav
+        if self.state_messages == "odometry":
+            x, y, z, q, vx, vy, vz, child = ml.odometry_fields(self.x, self.v, self.R)
+            wx, wy, wz = map(float, self.omega * np.array([1.0, -1.0, -1.0]))  # FLU -> FRD
+            nan21 = [float("nan")] + [0.0] * 20
+            self.send(m.MAVLink_odometry_message(
+                int(t * 1e6), ml.FRAME_LOCAL_NED, child, x, y, z, q, vx, vy, vz, wx, wy, wz,
+                nan21, nan21, 0, 0, 0,
+            ))  # fmt: skip
+            return
         pos, vel, q = ml.state_to_messages(self.x, self.v, self.R)
         ms = int(t * 1000) & 0xFFFFFFFF
-        m = ml.mav
         self.send(m.MAVLink_local_position_ned_message(ms, *map(float, pos), *map(float, vel)))
         body_rates = self.omega * np.array([1.0, -1.0, -1.0])  # FLU -> FRD
         self.send(
