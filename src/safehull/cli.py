@@ -1,5 +1,5 @@
 """Command line: ``safehull run | list | validate | schema | compare | fly | follower |
-vehicle-sim``.
+mocap | vehicle-sim``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
 output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 130
@@ -473,6 +473,48 @@ def cmd_follower(args) -> int:
     return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
 
 
+def cmd_mocap(args) -> int:
+    _require_station()
+    from .station.mocap import FileReplay, ResultReplay, forward
+    from .station.vehicles import load_vehicles
+
+    source_path = Path(args.source)
+    if source_path.is_dir():
+        from .results import load_result
+
+        result = load_result(source_path)
+        source = ResultReplay.from_result(result)
+        n = result["x"].shape[1]
+    else:
+        source = FileReplay.from_csv(source_path)
+        n = max(source.series)
+    vehicles = load_vehicles(args.vehicles, n)
+    if not 1.0 <= args.rate_hz <= 1000.0:
+        raise UsageError("--rate-hz must be in [1, 1000]")
+    stop: list[int] = []
+
+    def on_signal(signum, _frame):
+        stop.append(signum)
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):
+            previous[sig] = signal.signal(sig, on_signal)
+    try:
+        sent = forward(source, vehicles, args.message, args.rate_hz, args.duration,
+                       should_stop=lambda: bool(stop))  # fmt: skip
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if args.json:
+        sys.stdout.write(strict_json({"sent": {str(k): v for k, v in sent.items()}}) + "\n")
+    else:
+        print("poses sent: " + ", ".join(f"follower {f}: {c}" for f, c in sorted(sent.items())))
+    if stop:
+        return EXIT_TERMINATED if stop[0] == signal.SIGTERM else EXIT_INTERRUPTED
+    return EXIT_OK
+
+
 def _add_peer_faults(parser) -> None:
     parser.add_argument(
         "--peer-delay-ms",
@@ -643,6 +685,16 @@ def build_parser() -> argparse.ArgumentParser:
     fo.add_argument("--quiet", action="store_true")
     fo.add_argument("--json", action="store_true")
     fo.set_defaults(func=cmd_follower)
+
+    mo = sub.add_parser("mocap", help="send each vehicle its motion-capture pose (EKF2)")
+    mo.add_argument("source", help="a pose CSV (t,follower,x,y,z,qw,qx,qy,qz) or a run folder")
+    mo.add_argument("--vehicles", required=True, help="VEHICLES.toml")
+    mo.add_argument("--message", choices=["vision", "odometry"], default="vision",
+                    help="VISION_POSITION_ESTIMATE or ODOMETRY")  # fmt: skip
+    mo.add_argument("--rate-hz", type=float, default=100.0)
+    mo.add_argument("--duration", type=float, help="s (default: the source's length)")
+    mo.add_argument("--json", action="store_true")
+    mo.set_defaults(func=cmd_mocap)
 
     vs = sub.add_parser("vehicle-sim", help="a simulated PX4 vehicle on UDP (rigid body)")
     vs.add_argument("scenario", help="its vehicle model and start come from this scenario")

@@ -130,7 +130,7 @@ class SimulatedVehicle:
         self.rng = np.random.default_rng(self.faults.seed + system_id)
         self.state_period = 1.0 / state_rate_hz
         self.state_messages = state_messages
-        self.vision: list = []  # (vehicle time s, x ENU, R FLU->ENU) of each pose received
+        self.vision: list = []  # (sample time s, x ENU, R FLU->ENU) of each pose received
         self.offboard_timeout = offboard_timeout_s
         self.attitude_every = attitude_every
         self.x = np.asarray(initial_position, float).copy()
@@ -199,12 +199,12 @@ class SimulatedVehicle:
             self.send(ml.mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
             return
         if kind == "VISION_POSITION_ESTIMATE":
-            self.vision.append((t, *ml.pose_from_vision(msg)))
+            self.vision.append((msg.usec * 1e-6, *ml.pose_from_vision(msg)))
             return
         if kind == "ODOMETRY":
             state = ml.state_from_odometry(msg)
             if state is not None:
-                self.vision.append((t, state[0], state[2]))
+                self.vision.append((msg.time_usec * 1e-6, state[0], state[2]))
             return
         if kind == "SET_ATTITUDE_TARGET" and msg.target_system == self.system_id:
             R_d = ml.attitude_from_setpoint(msg.q)
