@@ -3,10 +3,15 @@ three simulated PX4 vehicles (separate processes), from its record.
 
 Prints the per-tick computation (team tick + setpoints) median and p99, the tick jitter
 p99 (|dt - 1/rate|), deadline misses (dt > 1.5 / rate) and how far the flight went from the
-simulator's run of the same scenario. Targets (issue 8): compute p99 <= 200 us for 3
-vehicles, jitter p99 <= 1 ms.
+simulator's run of the same scenario, the TIMESYNC link round trip and the age of the
+state each tick used. Targets (issue 8): compute p99 <= 200 us for 3 vehicles, jitter p99
+<= 1 ms, round trip p99 <= 5 ms.
+
+With ``--side-by-side`` the same flight is flown twice in the same run, by the central
+station and by per-vehicle follower processes (``safehull follower``), and compared.
 
     python benchmarks/bench_station.py [--horizon 42] [--setpoint attitude|acceleration]
+        [--state-rate-hz 250] [--side-by-side]
 """
 
 from __future__ import annotations
@@ -52,20 +57,23 @@ def main() -> None:
     parser.add_argument("--horizon", type=float, default=42.0)
     parser.add_argument("--scenario", default="experiment", help="e.g. experiment-10")
     parser.add_argument("--setpoint", default="attitude", choices=["attitude", "acceleration"])
+    parser.add_argument("--state-rate-hz", type=float, default=50.0)
+    parser.add_argument("--side-by-side", action="store_true")
     args = parser.parse_args()
     overrides = [f"time.horizon_s={args.horizon}"]
     scenario = safehull.load_scenario(args.scenario, {"time.horizon_s": args.horizon})
     alone = isolated_tick_cost(scenario)
+    flights, gap = {}, None
     with tempfile.TemporaryDirectory() as tmp:
-        m = fly(
-            scenario,
-            args.scenario,
-            overrides,
-            None,
-            True,
-            Path(tmp) / "flight",
-            setpoint=args.setpoint,
-        )
+        for per_vehicle in (False, True) if args.side_by_side else (False,):
+            flights[per_vehicle] = fly(
+                scenario, args.scenario, overrides, None, True, Path(tmp) / f"f{per_vehicle}",
+                setpoint=args.setpoint, per_vehicle=per_vehicle,
+                vehicle_args=["--state-rate-hz", str(args.state_rate_hz)],
+            )  # fmt: skip
+        if args.side_by_side:
+            gap = _flight_gap(Path(tmp) / "fFalse", Path(tmp) / "fTrue")
+    m = flights[False]
     period = 1.0 / m["rate_hz"]
     print(
         f"station alone (no vehicle processes): compute per tick median {alone[0] * 1e6:.0f} us,"
@@ -94,6 +102,48 @@ def main() -> None:
             f"  against the simulator: max {m['simulation_difference_max_m']:.3f} m, "
             f"rms {m['simulation_difference_rms_m']:.3f} m"
         )
+    if m.get("link_round_trip_p99_s") is not None:
+        print(
+            f"  link round trip (TIMESYNC) median {m['link_round_trip_median_s'] * 1e3:.2f} ms, "
+            f"p99 {m['link_round_trip_p99_s'] * 1e3:.2f} ms (target 5 ms); state age at the "
+            f"tick median {m['state_age_median_s'] * 1e3:.2f} ms, p99 "
+            f"{m['state_age_p99_s'] * 1e3:.2f} ms (vehicles stream at {args.state_rate_hz:.0f} Hz)"
+        )
+    if args.side_by_side:
+        p = flights[True]
+        print("side by side (same run): central station | per-vehicle processes")
+        rows = [
+            ("status", "status", "{}"),
+            ("min safety margin, m", "min_safety_margin_m", "{:.3f}"),
+            ("QP infeasible ticks", "qp_infeasible_steps", "{}"),
+            ("against the simulator, max m", "simulation_difference_max_m", "{:.3f}"),
+            ("against the simulator, rms m", "simulation_difference_rms_m", "{:.3f}"),
+            ("compute per tick p99, us", "tick_compute_p99_s", "{:.0f}", 1e6),
+            ("tick jitter p99, ms", "tick_jitter_p99_s", "{:.3f}", 1e3),
+            ("deadline misses", "deadline_misses", "{}"),
+        ]
+        for label, key, fmt, *scale in rows:
+            a, b = m.get(key), p.get(key)
+            if scale and a is not None:
+                a, b = a * scale[0], b * scale[0]
+            print(f"  {label:<30} {fmt.format(a):>10} | {fmt.format(b):>10}")
+        print(f"  peer message age at use p99 (per-vehicle): "
+              f"{p['peer_delay_p99_s'] * 1e3:.2f} ms")  # fmt: skip
+        print(f"  the two flights' positions differ by max {gap[0]:.3f} m, rms {gap[1]:.3f} m")
+
+
+def _flight_gap(a: Path, b: Path) -> tuple[float, float]:
+    """Max and rms of |x_a - x_b| over the followers, on a's mission times."""
+    import numpy as np
+
+    ra, rb = safehull.load_result(a), safehull.load_result(b)
+    t = ra["t"][ra["t"] <= rb["t"][-1]]
+    xb = np.stack(
+        [np.stack([np.interp(t, rb["t"], rb["x"][:, i, k]) for k in range(3)], -1)
+         for i in range(rb["x"].shape[1])], axis=1,
+    )  # fmt: skip
+    d = np.linalg.norm(ra["x"][: len(t)] - xb, axis=-1)
+    return float(d.max()), float(np.sqrt(np.mean(d**2)))
 
 
 if __name__ == "__main__":
