@@ -155,9 +155,9 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
     events = [(t, who, text) for t, who, text in flight["events"]]
     lost = [t for t, who, text in events if who == 3 and "lost" in text]
     start = next(t for t, who, text in events if text == "mission start")
-    # the vehicle's clock starts just before the station's: the cut is at <= 5 s station
-    # time, seen within stale_after_s (0.2 s)
-    assert len(lost) == 1 and cut - 1.0 < lost[0] < cut + 0.5 and lost[0] > start
+    # the vehicle's clock starts before the station's (by the time the station takes to
+    # start flying): the cut is at <= 5 s station time, seen within stale_after_s (0.2 s)
+    assert len(lost) == 1 and cut - 2.0 < lost[0] < cut + 0.5 and lost[0] > start
     assert any(text == "all heard vehicles disarmed" for _, _, text in events)
     record = safehull.load_result(out)  # result.h5, as a simulation's
     t, x = record["t"], record["x"]
@@ -167,7 +167,7 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
     assert flight["deadline_misses"] <= 0.02 * flight["ticks"]
     reference = safehull.simulate(safehull.load_scenario("experiment",
                                                          {"time.horizon_s": horizon}))  # fmt: skip
-    before = t < cut - 1.5
+    before = t < lost[0] - start - 0.5  # mission time, before the cut (seen <= 0.2 s later)
     for k in np.nonzero(before)[0][::50]:
         s = np.argmin(np.abs(reference["t"] - t[k]))
         assert np.linalg.norm(x[k] - reference["x"][s], axis=1).max() < 0.35
