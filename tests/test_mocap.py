@@ -119,3 +119,19 @@ def test_forwarded_poses_arrive_as_recorded(tmp_path, rng, message):
     np.testing.assert_allclose(got["t"], t[k], atol=1e-6)  # microsecond timestamps
     np.testing.assert_allclose(got["x"], x[k], atol=1e-5)
     np.testing.assert_allclose(got["R"], R[k], atol=1e-5)
+
+
+def test_the_demo_replays_a_simulated_run_to_every_vehicle(capsys):
+    """`safehull mocap --demo`: the simulator's run to three simulated vehicles; each keeps
+    exactly the poses sent, equal to the run's to the float32 of the wire."""
+    import json
+
+    from safehull.cli import main
+
+    assert main(["mocap", "--demo", "--set", "time.horizon_s=2", "--message", "odometry",
+                 "--json"]) == 0  # fmt: skip
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] and len(report["followers"]) == 3
+    for row in report["followers"].values():
+        assert row["received"] == row["sent"] >= 150
+        assert row["max_position_error_m"] < 1e-5 and row["max_attitude_error"] < 1e-5

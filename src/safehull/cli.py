@@ -478,6 +478,12 @@ def cmd_mocap(args) -> int:
     from .station.mocap import FileReplay, ResultReplay, forward
     from .station.vehicles import load_vehicles
 
+    if not 1.0 <= args.rate_hz <= 1000.0:
+        raise UsageError("--rate-hz must be in [1, 1000]")
+    if args.demo:
+        return _mocap_demo(args)
+    if args.source is None or args.vehicles is None:
+        raise UsageError("give SOURCE and --vehicles VEHICLES.toml, or --demo")
     source_path = Path(args.source)
     if source_path.is_dir():
         from .results import load_result
@@ -489,8 +495,6 @@ def cmd_mocap(args) -> int:
         source = FileReplay.from_csv(source_path)
         n = max(source.series)
     vehicles = load_vehicles(args.vehicles, n)
-    if not 1.0 <= args.rate_hz <= 1000.0:
-        raise UsageError("--rate-hz must be in [1, 1000]")
     stop: list[int] = []
 
     def on_signal(signum, _frame):
@@ -513,6 +517,33 @@ def cmd_mocap(args) -> int:
     if stop:
         return EXIT_TERMINATED if stop[0] == signal.SIGTERM else EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def _mocap_demo(args) -> int:
+    from .scenario import load_scenario
+    from .station.run import mocap_demo
+
+    scenario = load_scenario(args.scenario, _parse_overrides(args.set))
+    if scenario.vehicle is None:
+        raise UsageError("--demo replays to simulated rigid-body vehicles: use e.g. 'experiment'")
+    rows = mocap_demo(scenario, args.scenario, args.set, args.message, args.rate_hz)
+    ok = all(
+        r["received"] == r["sent"] > 0
+        and r["max_position_error_m"] < 1e-5
+        and r["max_attitude_error"] < 1e-5
+        for r in rows.values()
+    )
+    if args.json:
+        sys.stdout.write(strict_json({"ok": ok, "followers": rows}, indent=2) + "\n")
+    else:
+        print(f"{scenario.name}: the simulator's run replayed as motion capture "
+              f"({args.message}) to {len(rows)} simulated vehicles")  # fmt: skip
+        for f, r in rows.items():
+            err = (f", max error {r['max_position_error_m']:.1e} m, attitude "
+                   f"{r['max_attitude_error']:.1e}" if r["received"] else "")  # fmt: skip
+            print(f"  follower {f}: sent {r['sent']}, received {r['received']}{err}")
+        print("  every pose arrived as sent" if ok else "  MISMATCH: see above")
+    return EXIT_OK if ok else EXIT_DIVERGED
 
 
 def _add_peer_faults(parser) -> None:
@@ -687,8 +718,16 @@ def build_parser() -> argparse.ArgumentParser:
     fo.set_defaults(func=cmd_follower)
 
     mo = sub.add_parser("mocap", help="send each vehicle its motion-capture pose (EKF2)")
-    mo.add_argument("source", help="a pose CSV (t,follower,x,y,z,qw,qx,qy,qz) or a run folder")
-    mo.add_argument("--vehicles", required=True, help="VEHICLES.toml")
+    mo.add_argument("source", nargs="?",
+                    help="a pose CSV (t,follower,x,y,z,qw,qx,qy,qz) or a run folder")  # fmt: skip
+    mo.add_argument("--vehicles", help="VEHICLES.toml")
+    mo.add_argument(
+        "--demo",
+        action="store_true",
+        help="replay the simulator's run of --scenario to simulated vehicles",
+    )
+    mo.add_argument("--scenario", default="experiment", help="--demo: its scenario")
+    mo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     mo.add_argument("--message", choices=["vision", "odometry"], default="vision",
                     help="VISION_POSITION_ESTIMATE or ODOMETRY")  # fmt: skip
     mo.add_argument("--rate-hz", type=float, default=100.0)

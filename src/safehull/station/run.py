@@ -39,9 +39,11 @@ def start_simulated_vehicles(
     kill_link: dict[int, float] | None = None,
     duration_s: float = 600.0,
     extra: list[str] = (),
+    each: list[list[str]] | None = None,
 ) -> list[subprocess.Popen]:
-    """One ``safehull vehicle-sim`` process per follower, listening on ``ports``; returns
-    once each has said it is ready (its compiled model loaded)."""
+    """One ``safehull vehicle-sim`` process per follower, listening on ``ports`` (with
+    ``extra`` arguments, and ``each[i]`` for vehicle i); returns once each has said it is
+    ready (its compiled model loaded)."""
     procs = []
     for i, port in enumerate(ports):
         cmd = [
@@ -59,7 +61,7 @@ def start_simulated_vehicles(
         ]
         for item in overrides:
             cmd += ["--set", item]
-        cmd += list(extra)
+        cmd += list(extra) + (list(each[i]) if each else [])
         if kill_link and (i + 1) in kill_link:
             cmd += ["--kill-link-at", str(kill_link[i + 1])]
         procs.append(
@@ -315,6 +317,46 @@ def run_follower(scenario, vehicles_path, follower, log_out, peer_faults, on_eve
         save_follower_log(station, log_out)
     return {"status": "aborted" if station.abort_reason else "ok", "signal": station.signal,
             "abort_reason": station.abort_reason}  # fmt: skip
+
+
+def mocap_demo(scenario, scenario_arg, overrides, message="vision", rate_hz=100.0) -> dict:
+    """``safehull mocap --demo``: the simulator's run of ``scenario`` replayed as motion
+    capture to one simulated vehicle per follower on loopback; each vehicle keeps what it
+    receives, which is compared with the run. Returns, per follower, poses sent, received
+    and the largest position (m) and attitude (Frobenius) difference."""
+    import numpy as np
+
+    from ..results import simulate
+    from .mocap import ResultReplay, forward
+
+    run = simulate(scenario)
+    source = ResultReplay.from_result(run, scenario.yaw)
+    n = scenario.n_followers
+    ports = free_udp_ports(n)
+    vehicles = parse_vehicles(demo_vehicles(ports), n, "demo vehicles")
+    with tempfile.TemporaryDirectory(prefix="safehull-mocap-") as folder:
+        logs = [Path(folder) / f"v{i + 1}.npz" for i in range(n)]
+        procs = []
+        try:
+            procs = start_simulated_vehicles(
+                scenario_arg, overrides, ports, each=[["--vision-log", str(p)] for p in logs]
+            )
+            sent = forward(source, vehicles, message, rate_hz)
+            time.sleep(0.2)
+        finally:
+            stop(procs)
+        out = {}
+        t, x, R = run["t"], run["x"], source.series
+        for i in range(n):
+            got = np.load(logs[i]) if logs[i].exists() else None
+            received = 0 if got is None else len(got["t"])
+            row = {"sent": sent[i + 1], "received": received}
+            if received:
+                k = np.searchsorted(t, got["t"] - 5e-6)
+                row["max_position_error_m"] = float(np.abs(got["x"] - x[k, i]).max())
+                row["max_attitude_error"] = float(np.abs(got["R"] - R[i + 1][2][k]).max())
+            out[i + 1] = row
+        return out
 
 
 def run_vehicle_sim(
