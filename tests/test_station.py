@@ -355,3 +355,23 @@ def test_a_killed_follower_process_is_an_obstacle_for_the_others(tmp_path):
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
     record = safehull.load_result(out)
     assert np.isfinite(record["x"][:, 1]).all()
+
+
+def test_a_vehicle_gone_stale_is_commanded_to_hold_when_configured(tmp_path):
+    """lost_action = "hold": vehicle 2 stops streaming its state (its link stays up); the
+    station commands AUTO.LOITER, hears the vehicle switch to it, and it holds (it lands
+    only with everyone at the end); the others fly on around it."""
+    out = tmp_path / "flight"
+    code = main(["fly", "experiment", "--demo", "--quiet", "--set", "time.horizon_s=10",
+                 "--kill-state-at", "7", "--kill-follower", "2", "--lost-action", "hold",
+                 "--out", str(out), "--json"])  # fmt: skip
+    flight = json.loads((out / "flight.json").read_text())
+    assert code == 0 and flight["lost_followers"] == [2]
+    events = flight["events"]
+    told = [t for t, who, text in events if who == 2 and "commanded to hold" in text]
+    held = [t for t, who, text in events if who == 2 and text == "mode now AUTO.LOITER"]
+    landing = [t for t, who, text in events if who == 2 and text == "mode now AUTO.LAND"]
+    end = next(t for t, _, text in events if text == "landing every vehicle")
+    assert len(told) == 1 and held and told[0] < held[0] < told[0] + 2.5
+    assert all(t > end for t in landing)  # held until everyone lands
+    assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0

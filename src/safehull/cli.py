@@ -373,21 +373,25 @@ def cmd_fly(args) -> int:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     name = f"fly-{safe_run_name(scenario.name)}-{stamp}"
     out = Path(args.out) if args.out else Path("runs") / name
-    kill = kill_process = None
-    if args.kill_link_at is not None or args.kill_process_at is not None:
+    kill = kill_process = kill_state = None
+    if any(a is not None for a in (args.kill_link_at, args.kill_process_at, args.kill_state_at)):
         if not 1 <= args.kill_follower <= scenario.n_followers:
             raise UsageError(f"--kill-follower must be 1..{scenario.n_followers}")
     if args.kill_link_at is not None:
         kill = {args.kill_follower: args.kill_link_at}
+    if args.kill_state_at is not None:
+        kill_state = {args.kill_follower: args.kill_state_at}
     if args.kill_process_at is not None:
         if not args.per_vehicle:
             raise UsageError("--kill-process-at needs --per-vehicle")
         kill_process = {args.kill_follower: args.kill_process_at}
     demo_only = args.start_on_ground or args.signing or args.kill_link_at is not None
+    demo_only = demo_only or args.kill_state_at is not None or args.lost_action != "land"
     demo_only = demo_only or args.state_messages != "local_position" or args.state_rate_hz != 50
     if demo_only and not args.demo:
-        raise UsageError("--start-on-ground, --signing, --kill-link-at, --state-messages and "
-                         "--state-rate-hz are for --demo")  # fmt: skip
+        raise UsageError("--start-on-ground, --signing, --kill-link-at, --kill-state-at, "
+                         "--lost-action, --state-messages and --state-rate-hz are for --demo "
+                         "(with --vehicles, lost_action is in VEHICLES.toml)")  # fmt: skip
     if not 20.0 <= args.state_rate_hz <= 1000.0:
         raise UsageError("--state-rate-hz must be in [20, 1000]")
     peer_faults = _peer_faults(args)
@@ -401,7 +405,8 @@ def cmd_fly(args) -> int:
             on_event=None if args.quiet else _print_event, per_vehicle=args.per_vehicle,
             peer_faults=peer_faults, kill_follower_at=kill_process,
             vehicle_args=["--state-messages", args.state_messages, "--state-rate-hz",
-                          str(args.state_rate_hz)],
+                          str(args.state_rate_hz)], kill_state=kill_state,
+            lost_action=args.lost_action,
         )  # fmt: skip
     except StationError as exc:
         raise UsageError(str(exc)) from None
@@ -594,6 +599,7 @@ def cmd_vehicle_sim(args) -> int:
         state_rate_hz=args.state_rate_hz,
         state_messages=args.state_messages,
         vision_log=args.vision_log,
+        kill_state_at_s=args.kill_state_at,
     )
     return EXIT_OK
 
@@ -673,6 +679,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="--demo: cut one vehicle's link at T s (see --kill-follower)",
     )
     fly.add_argument("--kill-follower", type=int, default=1)
+    fly.add_argument(
+        "--kill-state-at",
+        type=float,
+        metavar="T",
+        help="--demo: one vehicle stops streaming its state at T s",
+    )
+    fly.add_argument("--lost-action", choices=["land", "hold"], default="land",
+                     help="--demo: what a vehicle gone stale is commanded to do")  # fmt: skip
     fly.add_argument(
         "--per-vehicle",
         action="store_true",
@@ -754,6 +768,8 @@ def build_parser() -> argparse.ArgumentParser:
     vs.add_argument("--state-messages", choices=["local_position", "odometry"],
                     default="local_position")  # fmt: skip
     vs.add_argument("--vision-log", help="write the mocap poses it receives here (.npz)")
+    vs.add_argument("--kill-state-at", type=float, metavar="T",
+                    help="stop streaming its state at T s (its link stays up)")  # fmt: skip
     vs.set_defaults(func=cmd_vehicle_sim)
     return parser
 

@@ -63,6 +63,15 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
+def px4_mode_name(custom_mode: int) -> str:
+    """A readable name of a PX4 custom mode (e.g. 'AUTO.LOITER')."""
+    main, sub = px4_mode_of(custom_mode)
+    names = {MAIN_MODE_POSCTL: "POSCTL", MAIN_MODE_AUTO: "AUTO", MAIN_MODE_OFFBOARD: "OFFBOARD"}
+    subs = {SUB_MODE_AUTO_LOITER: "LOITER", SUB_MODE_AUTO_LAND: "LAND"}
+    name = names.get(main, f"main {main}")
+    return f"{name}.{subs.get(sub, sub)}" if main == MAIN_MODE_AUTO else name
+
+
 def px4_mode_of(custom_mode: int) -> tuple[int, int]:
     """(main mode, sub mode) of a PX4 ``custom_mode``."""
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF

@@ -107,6 +107,8 @@ def fly(
     peer_faults: tuple[float, float, float] = (0.0, 0.0, 0.0),
     kill_follower_at: dict[int, float] | None = None,
     vehicle_args: list[str] = (),
+    kill_state: dict[int, float] | None = None,
+    lost_action: str = "land",
 ) -> dict:
     """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
     and write the record to ``out``; returns the flight summary.
@@ -115,7 +117,9 @@ def fly(
     (hearing the others over the peer link, ``peer_faults`` = (delay, jitter, loss) on
     what each sends); ``kill_follower_at`` {follower: T} kills that process T s into its
     flight (its vehicle's own failsafe then lands it). ``vehicle_args``: more arguments of
-    every ``--demo`` vehicle (``safehull vehicle-sim``)."""
+    every ``--demo`` vehicle (``safehull vehicle-sim``); ``kill_state`` {follower: T}: that
+    vehicle stops streaming its state at T s (its link stays up); ``lost_action``: of the
+    demo's VEHICLES.toml."""
     from .station import GroundStation
 
     procs: list[subprocess.Popen] = []
@@ -123,7 +127,11 @@ def fly(
         ports = free_udp_ports(scenario.n_followers)
         key = secrets.token_hex(32) if signing else None
         peer_ports = free_udp_ports(scenario.n_followers) if per_vehicle else None
-        text = demo_vehicles(ports, setpoint, key, peer_ports)
+        text = demo_vehicles(ports, setpoint, key, peer_ports, lost_action)
+        each = [
+            ["--kill-state-at", str(kill_state[i + 1])] if kill_state and i + 1 in kill_state
+            else [] for i in range(scenario.n_followers)
+        ]  # fmt: skip
         extra = (
             (["--start-on-ground"] if start_on_ground else [])
             + (["--signing-key-hex", key] if key else [])
@@ -143,7 +151,7 @@ def fly(
         try:
             if demo:
                 procs = start_simulated_vehicles(
-                    scenario_arg, overrides, ports, kill_link, extra=extra
+                    scenario_arg, overrides, ports, kill_link, extra=extra, each=each
                 )
             flight = fly_followers(
                 scenario, scenario_arg, overrides, text, vehicles, on_event, peer_faults,
@@ -157,7 +165,7 @@ def fly(
             station.warm_up()  # compile before any vehicle is armed
             if demo:
                 procs = start_simulated_vehicles(
-                    scenario_arg, overrides, ports, kill_link, extra=extra
+                    scenario_arg, overrides, ports, kill_link, extra=extra, each=each
                 )
             station.fly()
         finally:
@@ -376,6 +384,7 @@ def run_vehicle_sim(
     state_rate_hz: float = 50.0,
     state_messages: str = "local_position",
     vision_log: str | None = None,
+    kill_state_at_s: float | None = None,
 ) -> None:
     """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``; with
     ``vision_log``, the motion-capture poses it received are written there (.npz: t, x,
@@ -403,6 +412,7 @@ def run_vehicle_sim(
         signing_key=bytes.fromhex(signing_key_hex) if signing_key_hex else None,
         state_rate_hz=state_rate_hz,
         state_messages=state_messages,
+        kill_state_at_s=kill_state_at_s,
     )
     v = vehicle  # load the compiled model before saying ready
     fly_steps(

@@ -302,6 +302,8 @@ class GroundStation:
         if kind == "HEARTBEAT":
             track.heartbeat_at = now
             track.armed = bool(msg.base_mode & ml.mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            if track.lost and msg.custom_mode != track.custom_mode:
+                self.event(i + 1, f"mode now {ml.px4_mode_name(msg.custom_mode)}")
             track.custom_mode = msg.custom_mode
         elif kind == "LOCAL_POSITION_NED":
             x = ml.ned_to_enu([msg.x, msg.y, msg.z])
@@ -496,9 +498,10 @@ class GroundStation:
                     self.event(i + 1, f"{reason}: lost; an obstacle from now on")
                     self._lost_vehicles_as_obstacles()
                 continue
-            reason = None
+            reason, hold = None, False
             if age > self.cfg.stale_after_s:
                 reason = f"state {age:.2f} s old"
+                hold = self.cfg.lost_action == "hold"
             elif arena is not None:
                 margin = self.cfg.arena_margin_m
                 lo, hi = np.asarray(arena[0]) - margin, np.asarray(arena[1]) + margin
@@ -506,10 +509,20 @@ class GroundStation:
                     reason = f"outside the arena at {np.round(track.x, 2).tolist()}"
             if reason is not None:
                 track.lost = True
-                self.event(i + 1, f"{reason}: lost; commanded to land, an obstacle for the others")
-                self.links[i].mav.command_long_send(
-                    self.system_ids[i], 1, ml.mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
-                )
+                action = "hold" if hold else "land"
+                self.event(i + 1, f"{reason}: lost; commanded to {action}, an obstacle for the "
+                                  "others")  # fmt: skip
+                m = ml.mav
+                if hold:  # the cylinder below also covers its own landing failsafe
+                    self.links[i].mav.command_long_send(
+                        self.system_ids[i], 1, m.MAV_CMD_DO_SET_MODE, 0,
+                        m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ml.MAIN_MODE_AUTO,
+                        ml.SUB_MODE_AUTO_LOITER, 0, 0, 0, 0,
+                    )  # fmt: skip
+                else:
+                    self.links[i].mav.command_long_send(
+                        self.system_ids[i], 1, m.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
+                    )
                 if self.per_vehicle:
                     self.phase = pr.LANDING
                     self.announce()

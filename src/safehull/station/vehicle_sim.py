@@ -116,6 +116,7 @@ class SimulatedVehicle:
         signing_key=None,
         attitude_every=1,
         state_messages="local_position",
+        kill_state_at_s=None,
     ):
         self.link = ml.open_link(endpoint, system_id, 1, signing_key)
         self.system_id = system_id
@@ -130,6 +131,7 @@ class SimulatedVehicle:
         self.rng = np.random.default_rng(self.faults.seed + system_id)
         self.state_period = 1.0 / state_rate_hz
         self.state_messages = state_messages
+        self.kill_state_at_s = kill_state_at_s  # from then on no state messages (a fault)
         self.vision: list = []  # (sample time s, x ENU, R FLU->ENU) of each pose received
         self.offboard_timeout = offboard_timeout_s
         self.attitude_every = attitude_every
@@ -285,6 +287,8 @@ class SimulatedVehicle:
         )
 
     def _send_state(self, t: float) -> None:
+        if self.kill_state_at_s is not None and t >= self.kill_state_at_s:
+            return
         m = ml.mav
         if self.state_messages == "odometry":
             x, y, z, q, vx, vy, vz, child = ml.odometry_fields(self.x, self.v, self.R)

@@ -3,6 +3,7 @@
     rate_hz = 100                     # the station's tick, 50-250 Hz
     setpoint = "attitude"             # or "acceleration" (SET_POSITION_TARGET_LOCAL_NED)
     stale_after_s = 0.2               # a vehicle's state (or a peer's message) older: lost
+    lost_action = "land"              # or "hold" (AUTO.LOITER) for a vehicle gone stale
     start_lead_s = 1.0                # per-vehicle: the start, this long after all are ready
     lost_margin_m = 0.5               # a lost vehicle is an obstacle of radius D_s/2 + this
     # signing_key_hex = "00ff..."     # 32 bytes: MAVLink 2 signing, both ways
@@ -65,6 +66,9 @@ class VehiclesConfig(_Model):
     takeoff_timeout_s: Annotated[float, Field(gt=0.0, le=120.0)] = 20.0
     land_timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 30.0
     start_lead_s: Annotated[float, Field(ge=0.1, le=30.0)] = 1.0
+    #: a vehicle whose state goes stale: commanded to land, or to hold (PX4 AUTO.LOITER);
+    #: one that leaves the arena always lands
+    lost_action: Literal["land", "hold"] = "land"
     ready_timeout_s: Annotated[float, Field(gt=0.0, le=300.0)] = 30.0
     signing_key_hex: str | None = None
     allow_remote: bool = False
@@ -158,11 +162,15 @@ def load_vehicles(path: str | Path, n_followers: int) -> VehiclesConfig:
 
 
 def demo_vehicles(
-    ports: list[int], setpoint: str = "attitude", signing_key_hex=None, peer_ports=None
+    ports: list[int],
+    setpoint: str = "attitude",
+    signing_key_hex=None,
+    peer_ports=None,
+    lost_action: str = "land",
 ) -> str:
     """VEHICLES.toml text for simulated vehicles on the given loopback ports, follower i
     on ``ports[i - 1]`` (and its own process hearing its peers on ``peer_ports[i - 1]``)."""
-    lines = ["rate_hz = 100", f'setpoint = "{setpoint}"']
+    lines = ["rate_hz = 100", f'setpoint = "{setpoint}"', f'lost_action = "{lost_action}"']
     if signing_key_hex:
         lines.append(f'signing_key_hex = "{signing_key_hex}"')
     lines.append("")
