@@ -375,3 +375,28 @@ def test_a_vehicle_gone_stale_is_commanded_to_hold_when_configured(tmp_path):
     assert len(told) == 1 and held and told[0] < held[0] < told[0] + 2.5
     assert all(t > end for t in landing)  # held until everyone lands
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
+
+
+def test_the_whole_experiment_flown_by_the_ground_station(tmp_path):
+    """The paper's experiment end to end on loopback, as in its Section 5: take-off, line
+    -> triangle -> line, landing, three simulated vehicles. No pair below D_s, no input
+    bound exceeded, no QP infeasible, the triangle reached (the followers' positions follow
+    the leaders' hull as the simulator's run does), everyone down and disarmed."""
+    out = tmp_path / "flight"
+    assert main(["fly", "experiment", "--demo", "--quiet", "--out", str(out), "--json"]) == 0
+    flight = json.loads((out / "flight.json").read_text())
+    assert flight["status"] == "ok" and flight["lost_followers"] == []
+    assert flight["min_safety_margin_m"] > 0.0 and flight["collision_steps"] == 0
+    assert flight["max_input_violation"] == 0.0 and flight["qp_infeasible_steps"] == 0
+    assert flight["simulation_difference_max_m"] < 0.5
+    assert any(text == "all heard vehicles disarmed" for _, _, text in flight["events"])
+    record = safehull.load_result(out)
+    t, x = record["t"], record["x"]
+    reference = safehull.simulate(safehull.load_scenario("experiment"))
+    k = np.argmin(np.abs(t - 23.0))  # the triangle (22-24 s)
+    s = np.argmin(np.abs(reference["t"] - t[k]))
+    assert np.linalg.norm(x[k] - reference["x"][s], axis=1).max() < 0.3
+    side = np.linalg.norm(x[k] - np.roll(x[k], 1, axis=0), axis=1)
+    assert side.min() > 2.0  # a triangle (x_d 2.8 m apart), not a line
+    assert np.all(x[np.argmin(np.abs(t - 18.0)), :, 2] > 1.2)  # in the air mid-mission
+    assert np.all(x[-1, :, 2] < 0.3)  # landed with the leaders (32-38 s)

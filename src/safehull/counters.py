@@ -26,7 +26,9 @@ C_MIN_WALL_WHO = 20
 C_MIN_OBSTACLE = 21  # the same for obstacles
 C_MIN_OBSTACLE_T = 22
 C_MIN_OBSTACLE_WHO = 23
-N_COUNTERS = 24
+C_SENSING_OVERFLOW = 24  # control periods whose sensing lists did not fit (rows dropped)
+C_SENSING_SPEED = 25  # control periods with a follower faster than the radius assumes
+N_COUNTERS = 26
 
 #: How a run ended.
 OK = 0

@@ -31,6 +31,8 @@ from .control.messages import make_heard
 from .control.team import TeamDesign, all_others, make_report, team_tick
 from .counters import (  # noqa: F401 - re-exported: the loop's counters and end codes
     C_NONFINITE_T,
+    C_SENSING_OVERFLOW,
+    C_SENSING_SPEED,
     INTERRUPTED,
     N_COUNTERS,
     NONFINITE,
@@ -66,6 +68,7 @@ from .recorder import (
     record_tick,
     truncate_log,
 )
+from .sensing import fastest_speed, grid_candidates
 
 # --- State, in three parts. -------------------------------------------------------------
 
@@ -121,6 +124,10 @@ class Team(NamedTuple):
     sensed_index: np.ndarray
     heard: tuple  # control.messages.Heard
     scratch: tuple  # control.follower.FollowerScratch
+    grid: bool  # a finite sensing radius: candidates from the grid every control period
+    grid_keys: np.ndarray  # (N,) int64 scratch of sensing.grid_candidates
+    grid_order: np.ndarray
+    max_speed: float  # v_bar the radius was checked for (inf: none), m/s
 
 
 class Clock(NamedTuple):
@@ -164,6 +171,15 @@ def control_period(t, clock, plant, world, team, state):
             bus.x[i, d] = ps.x[i, d]
             bus.v[i, d] = ps.v[i, d]
             bus.vhat[i, d] = ctrl.vhat[i, d]
+    if team.grid:  # the sensors: who is within the radius now
+        needed = grid_candidates(
+            bus.x, team.design.metric, team.design.sensing_radius, team.sensed_ptr,
+            team.sensed_index, team.grid_keys, team.grid_order,
+        )  # fmt: skip
+        if needed > team.sensed_index.shape[0]:
+            rec.counters[C_SENSING_OVERFLOW] += 1
+        if fastest_speed(bus.v) > team.max_speed:
+            rec.counters[C_SENSING_SPEED] += 1
     team_tick(
         t, clock.control_dt, team.design, bus.x, bus.v, bus.vhat, bus.leader_p, bus.leader_q,
         team.sensed_ptr, team.sensed_index, ctrl.eso, ctrl.vhat, team.heard, team.scratch,
@@ -321,18 +337,30 @@ def copy_state(state: SimState) -> SimState:
     return copy(state)
 
 
+#: Sensing-list room per follower in teams too large for all pairs (an overflow is counted).
+SENSING_ROOM = 128
+
+
 def make_team(scenario) -> Team:
-    """The controllers' fixed parts for a scenario: every follower may sense every other
-    (its law drops those beyond the sensing radius)."""
+    """The controllers' fixed parts for a scenario. With an infinite sensing radius every
+    follower may sense every other; with a finite one the candidates are those within it,
+    from the grid (:mod:`safehull.sensing`) every control period."""
     design = scenario.controller
     n = scenario.n_followers
-    sensed_ptr, sensed_index = all_others(n)
+    grid = bool(np.isfinite(design.sensing_radius))
+    if grid:
+        room = n * min(max(n - 1, 0), SENSING_ROOM)
+        sensed_ptr, sensed_index = np.zeros(n + 1, np.int64), np.zeros(max(room, 1), np.int64)
+        max_sensed = max(n - 1, 0)  # one follower may see them all: its inbox has room
+    else:
+        sensed_ptr, sensed_index = all_others(n)
+        max_sensed = int(np.diff(sensed_ptr).max(initial=0))
     max_neighbours = int(np.diff(design.neighbour_ptr).max(initial=0))
     max_leaders = int(np.diff(design.leader_ptr).max(initial=0))
-    max_sensed = int(np.diff(sensed_ptr).max(initial=0))
     return Team(
         design, sensed_ptr, sensed_index, make_heard(max_neighbours, max_leaders, max_sensed),
-        make_scratch(max_sensed + len(design.barriers)),
+        make_scratch(max_sensed + len(design.barriers)), grid, np.zeros(n, np.int64),
+        np.zeros(n, np.int64), float(scenario.config.safety.sensing_max_speed_m_s or np.inf),
     )  # fmt: skip
 
 

@@ -160,6 +160,8 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["qp_infeasible_steps"] = int(c[counters.C_QP_INFEASIBLE] + c[counters.C_QP_FAILED])
     out["qp_failed_steps"] = int(c[counters.C_QP_FAILED])
     out["qp_fallback_steps"] = int(c[counters.C_QP_FALLBACK])
+    out["sensing_overflow_ticks"] = int(c[counters.C_SENSING_OVERFLOW])
+    out["sensing_speed_exceeded_ticks"] = int(c[counters.C_SENSING_SPEED])
     out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
     settled = np.nonzero(t >= scenario.fto_bound)[0]
     modified = series.get("qp_modified")

@@ -85,6 +85,7 @@ from .load import (  # noqa: F401 - re-exported: reading files, bases and overri
 )
 from .plant.disturbance import Fan, SinusoidSum, fan_bounds, no_fan, sinusoid_sum
 from .plant.rigid_body import VehicleParams
+from .sensing import radius_needed
 
 #: Largest omega * control_dt accepted: the sampled ESO needs its bandwidth well below
 #: the sample rate (about 30 samples per time constant).
@@ -325,6 +326,7 @@ def build_scenario(
     used_bound = delta_bar if cfg.safety.disturbance_bound is None else cfg.safety.disturbance_bound
     vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
     fto_bound = _fto_bound(cfg, graph, problems)
+    _sensing(cfg, team, metric, used_bound, control_dt, problems)
 
     if problems:
         raise ScenarioError(problems, source)
@@ -500,6 +502,30 @@ def _safety(cfg: ScenarioConfig, team: _Team, allow_unsafe_start: bool, problems
             )
         )
     return metric, gains, barriers, unsafe_start
+
+
+def _sensing(cfg: ScenarioConfig, team: _Team, metric, disturbance_bound, control_dt, problems):
+    """A sensing radius with a speed bound must be large enough for it (sensing.py)."""
+    sc = cfg.safety
+    if sc.sensing_max_speed_m_s is None:
+        return
+    if sc.sensing_radius_m is None:
+        problems.append(("safety.sensing_max_speed_m_s", "needs safety.sensing_radius_m"))
+        return
+    v_bar = float(sc.sensing_max_speed_m_s)
+    # ||a||_2 <= sqrt(3) ||a||_inf; the plant adds Delta and its drag -rho v
+    a_bar = float(np.sqrt(3.0) * team.alpha.max() + disturbance_bound + team.drag.max() * v_bar)
+    if sc.input_form == "literal":
+        a_bar += cfg.team.gravity
+    needed = radius_needed(v_bar, a_bar, metric, sc.safe_distance_m, float(-min(sc.poles)),
+                           control_dt)  # fmt: skip
+    if sc.sensing_radius_m < needed:
+        problems.append((
+            "safety.sensing_radius_m",
+            f"= {sc.sensing_radius_m:g} m is below the {needed:.3g} m that speeds up to "
+            f"{v_bar:g} m/s need (accelerations up to {a_bar:.3g} m/s^2, control period "
+            f"{control_dt:g} s; docs/implementation-notes.md)",
+        ))  # fmt: skip
 
 
 def _disturbance(cfg: ScenarioConfig, problems):
