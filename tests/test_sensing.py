@@ -14,9 +14,10 @@ def _grid(x, metric, radius, capacity=None):
     n = len(x)
     ptr = np.zeros(n + 1, dtype=np.int64)
     index = np.zeros(capacity if capacity is not None else max(1, n * (n - 1)), dtype=np.int64)
-    keys, order = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-    total = grid_candidates(np.ascontiguousarray(x, float), metric, radius, ptr, index, keys,
-                            order)  # fmt: skip
+    cells = np.zeros((n, 3), dtype=np.int64)
+    keys, order, done = (np.zeros(n, dtype=np.int64) for _ in range(3))
+    total = grid_candidates(np.ascontiguousarray(x, float), metric, radius, ptr, index, cells,
+                            keys, order, done)  # fmt: skip
     return total, ptr, index[: ptr[-1]]
 
 
@@ -86,9 +87,16 @@ def test_the_radius_limited_engine_equals_the_all_pairs_engine_bit_for_bit(monke
     grid = safehull.simulate(sc)
     monkeypatch.setattr(engine, "make_team", _all_pairs_team(engine.make_team))
     pairs = safehull.simulate(sc)
-    for key in ("x", "v", "u", "u_nominal", "pair_margin"):
+    for key in ("x", "v", "u", "u_nominal"):
         np.testing.assert_array_equal(grid[key], pairs[key], err_msg=key)
     assert grid.metrics["min_safety_margin_m"] == pairs.metrics["min_safety_margin_m"]
+    # the recorder reads the lists: each follower's nearest within the radius, else none
+    near = grid["pair_margin"]
+    within = pairs["pair_margin"] + sc.config.safety.safe_distance_m <= radius
+    np.testing.assert_array_equal(near[within], pairs["pair_margin"][within])
+    assert np.isinf(near[~within]).all()
+    if radius == 1e6:
+        assert within.all()
     assert grid.metrics["sensing_overflow_ticks"] == 0
     if radius == 1e6:  # as if there were no radius
         monkeypatch.undo()

@@ -125,8 +125,10 @@ class Team(NamedTuple):
     heard: tuple  # control.messages.Heard
     scratch: tuple  # control.follower.FollowerScratch
     grid: bool  # a finite sensing radius: candidates from the grid every control period
-    grid_keys: np.ndarray  # (N,) int64 scratch of sensing.grid_candidates
+    grid_cells: np.ndarray  # (N, 3) int64 scratch of sensing.grid_candidates
+    grid_keys: np.ndarray  # (N,) int64, the same
     grid_order: np.ndarray
+    grid_sorted: np.ndarray
     max_speed: float  # v_bar the radius was checked for (inf: none), m/s
 
 
@@ -174,7 +176,8 @@ def control_period(t, clock, plant, world, team, state):
     if team.grid:  # the sensors: who is within the radius now
         needed = grid_candidates(
             bus.x, team.design.metric, team.design.sensing_radius, team.sensed_ptr,
-            team.sensed_index, team.grid_keys, team.grid_order,
+            team.sensed_index, team.grid_cells, team.grid_keys, team.grid_order,
+            team.grid_sorted,
         )  # fmt: skip
         if needed > team.sensed_index.shape[0]:
             rec.counters[C_SENSING_OVERFLOW] += 1
@@ -197,7 +200,7 @@ def step_metrics(k, t, clock, team, state, log):
     design = team.design
     logged = k % clock.log_every == 0
     pair_metrics(k, t, ps.x, design.metric, design.safe_distance, rec, log, logged,
-                 clock.log_every)  # fmt: skip
+                 clock.log_every, team.sensed_ptr, team.sensed_index, team.grid)  # fmt: skip
     if design.barriers.shape[0] > 0:
         point, point_velocity = team.scratch.vec[8], team.scratch.vec[9]
         barrier_metrics(k, t, design.barriers, ps.x, rec, log, logged, clock.log_every, point,
@@ -359,8 +362,9 @@ def make_team(scenario) -> Team:
     max_leaders = int(np.diff(design.leader_ptr).max(initial=0))
     return Team(
         design, sensed_ptr, sensed_index, make_heard(max_neighbours, max_leaders, max_sensed),
-        make_scratch(max_sensed + len(design.barriers)), grid, np.zeros(n, np.int64),
-        np.zeros(n, np.int64), float(scenario.config.safety.sensing_max_speed_m_s or np.inf),
+        make_scratch(max_sensed + len(design.barriers)), grid, np.zeros((n, 3), np.int64),
+        np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64),
+        float(scenario.config.safety.sensing_max_speed_m_s or np.inf),
     )  # fmt: skip
 
 

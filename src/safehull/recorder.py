@@ -173,11 +173,20 @@ def barrier_metrics(k, t, barriers, x, rec, log, logged, log_every, point, point
 
 
 @nb.njit(cache=True, inline="always")
-def pair_metrics(k, t, x, metric, safe_distance, rec, log, logged, log_every):
-    """Every follower pair's barrier (48) at plant step k: the smallest margin with when
-    and who (pair i < j as i * N + j), collisions, and in the log each follower's margin to
-    its nearest follower. Squared distances are compared; square roots only for the log
-    and new minima."""
+def pair_metrics(k, t, x, metric, safe_distance, rec, log, logged, log_every, ptr, index,
+                 listed):  # fmt: skip
+    """The follower pairs' barrier (48) at plant step k: the smallest margin with when and
+    who (pair i < j as i * N + j), collisions, and in the log each follower's margin to its
+    nearest follower. Squared distances are compared; square roots only for the log and new
+    minima.
+
+    Every pair, or with ``listed`` the pairs in the CSR sensing lists (ptr, index: lists
+    symmetric and ascending, as sensing.grid_candidates makes them), visited in the same
+    order (i, then j > i ascending), so a radius covering every pair gives the same record.
+    A pair not listed was farther than the sensing radius at the last control period (with
+    the radius rule of sensing.py it cannot reach D_s before the next); its nearest-follower
+    entry in the log is then inf / -1.
+    """
     n = x.shape[0]
     c = rec.counters
     ds = safe_distance
@@ -188,7 +197,14 @@ def pair_metrics(k, t, x, metric, safe_distance, rec, log, logged, log_every):
         for i in range(n):
             rec.nearest[i] = np.inf
     for i in range(n):
-        for j in range(i + 1, n):
+        if listed:
+            first, last = ptr[i], ptr[i + 1]
+        else:
+            first, last = i + 1, n
+        for e in range(first, last):
+            j = index[e] if listed else e
+            if j <= i:
+                continue
             h = barrier(x[i], x[j], metric, ds)
             if h < best_h:
                 best_h = h

@@ -5,9 +5,9 @@ within ``sensing_radius`` in the ellipsoid's metric, ||Lambda^-1 (x_i - x_j)|| <
 simulator plays the sensors: every control period it lists each follower's candidates
 with a cell list (a uniform grid of cells of side R in the scaled coordinates
 Lambda^-1 x, so that only the 27 cells around a follower can hold its candidates), in
-O(N) expected time instead of O(N^2), as CSR lists with ascending j. The law then makes
-its rows in that order; with the same test as the law, the rows (hence the commands) are
-those of the all-pairs engine bit for bit.
+O(N log N) time (one sort; O(N) for the rest) instead of O(N^2), as CSR lists with
+ascending j. The law then makes its rows in that order; with the same test as the law,
+the rows (hence the commands) are those of the all-pairs engine bit for bit.
 
 With R = inf every follower senses every other (:func:`safehull.control.team.all_others`).
 
@@ -34,8 +34,47 @@ from .control.ecbf import barrier
 
 
 @nb.njit(cache=True)
-def grid_candidates(x, metric, radius, ptr, index, keys, order):
-    """Each follower's sensing candidates within ``radius``, as CSR, in O(N) expected.
+def _heap_sort_by_key(order, keys):
+    """Sort ``order`` (indices into keys) by keys[order], ascending, in place, allocating
+    nothing (the compiled loop runs without reference counting)."""
+    n = order.shape[0]
+    for root in range(n // 2 - 1, -1, -1):
+        _sift_down(order, keys, root, n)
+    for end in range(n - 1, 0, -1):
+        order[0], order[end] = order[end], order[0]
+        _sift_down(order, keys, 0, end)
+
+
+@nb.njit(cache=True, inline="always")
+def _sift_down(order, keys, root, end):
+    while True:
+        child = 2 * root + 1
+        if child >= end:
+            return
+        if child + 1 < end and keys[order[child + 1]] > keys[order[child]]:
+            child += 1
+        if keys[order[root]] >= keys[order[child]]:
+            return
+        order[root], order[child] = order[child], order[root]
+        root = child
+
+
+@nb.njit(cache=True, inline="always")
+def _first_at_least(sorted_keys, key):
+    lo, hi = 0, sorted_keys.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if sorted_keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@nb.njit(cache=True)
+def grid_candidates(x, metric, radius, ptr, index, cells, keys, order, sorted_keys):
+    """Each follower's sensing candidates within ``radius``, as CSR, in O(N log N) (one sort
+    of the cell keys; each follower then looks in its 27 cells). Allocates nothing.
 
     Parameters
     ----------
@@ -44,7 +83,7 @@ def grid_candidates(x, metric, radius, ptr, index, keys, order):
     radius : R > 0 (finite), in ||Lambda^-1 x_ij||, m
     ptr : (N + 1,) int64, receives the row pointers
     index : (C,) int64, receives the candidates, ascending within each row
-    keys, order : (N,) int64 scratch
+    cells : (N, 3), keys, order, sorted_keys : (N,) int64 scratch
 
     Returns
     -------
@@ -54,55 +93,62 @@ def grid_candidates(x, metric, radius, ptr, index, keys, order):
     n = x.shape[0]
     capacity = index.shape[0]
     radius2 = radius * radius
-    scale = np.sqrt(metric)
-    low = np.full(3, np.inf)
-    high = np.full(3, -np.inf)
-    finite = np.empty(n, dtype=np.bool_)
+    s0, s1, s2 = np.sqrt(metric[0]), np.sqrt(metric[1]), np.sqrt(metric[2])
+    low0 = low1 = low2 = np.inf
+    high0 = high1 = high2 = -np.inf
     for i in range(n):
-        finite[i] = np.isfinite(x[i, 0]) and np.isfinite(x[i, 1]) and np.isfinite(x[i, 2])
-        if finite[i]:
-            for k in range(3):
-                y = x[i, k] * scale[k]
-                low[k], high[k] = min(low[k], y), max(high[k], y)
+        if np.isfinite(x[i, 0]) and np.isfinite(x[i, 1]) and np.isfinite(x[i, 2]):
+            y0, y1, y2 = x[i, 0] * s0, x[i, 1] * s1, x[i, 2] * s2
+            low0, high0 = min(low0, y0), max(high0, y0)
+            low1, high1 = min(low1, y1), max(high1, y1)
+            low2, high2 = min(low2, y2), max(high2, y2)
     # cells of side >= R keep every candidate within one cell of its follower; at most
     # 2^20 a side keeps the keys far from overflowing for any spread of positions
     side = radius
-    for k in range(3):
-        if finite.any():
-            side = max(side, (high[k] - low[k]) / 2.0**20)
-    cells = np.zeros((n, 3), dtype=np.int64)
-    span = np.ones(3, dtype=np.int64)
+    if high0 >= low0:
+        side = max(side, (high0 - low0) / 2.0**20, (high1 - low1) / 2.0**20,
+                   (high2 - low2) / 2.0**20)  # fmt: skip
+    span0 = span1 = span2 = 1
     for i in range(n):
-        if finite[i]:
-            for k in range(3):
-                cells[i, k] = np.int64(np.floor((x[i, k] * scale[k] - low[k]) / side))
-                span[k] = max(span[k], cells[i, k] + 1)
+        if np.isfinite(x[i, 0]) and np.isfinite(x[i, 1]) and np.isfinite(x[i, 2]):
+            cells[i, 0] = np.int64(np.floor((x[i, 0] * s0 - low0) / side))
+            cells[i, 1] = np.int64(np.floor((x[i, 1] * s1 - low1) / side))
+            cells[i, 2] = np.int64(np.floor((x[i, 2] * s2 - low2) / side))
+            span0 = max(span0, cells[i, 0] + 1)
+            span1 = max(span1, cells[i, 1] + 1)
+            span2 = max(span2, cells[i, 2] + 1)
+        else:  # a non-finite position is sensed by nobody and senses nobody
+            cells[i, 0] = -1
     for i in range(n):
-        # a non-finite position is sensed by nobody and senses nobody (key -1 is no cell)
-        keys[i] = (cells[i, 0] * span[1] + cells[i, 1]) * span[2] + cells[i, 2] if finite[i] else -1
-    order[:] = np.argsort(keys)
-    sorted_keys = keys[order]
+        if cells[i, 0] < 0:
+            keys[i] = -1
+        else:
+            keys[i] = (cells[i, 0] * span1 + cells[i, 1]) * span2 + cells[i, 2]
+        order[i] = i
+    _heap_sort_by_key(order, keys)
+    for p in range(n):
+        sorted_keys[p] = keys[order[p]]
     total = 0
     ptr[0] = 0
     for i in range(n):
         start = total
-        if not finite[i]:
+        if cells[i, 0] < 0:
             ptr[i + 1] = min(total, capacity)
             continue
         for d0 in range(-1, 2):
             c0 = cells[i, 0] + d0
-            if c0 < 0 or c0 >= span[0]:
+            if c0 < 0 or c0 >= span0:
                 continue
             for d1 in range(-1, 2):
                 c1 = cells[i, 1] + d1
-                if c1 < 0 or c1 >= span[1]:
+                if c1 < 0 or c1 >= span1:
                     continue
                 for d2 in range(-1, 2):
                     c2 = cells[i, 2] + d2
-                    if c2 < 0 or c2 >= span[2]:
+                    if c2 < 0 or c2 >= span2:
                         continue
-                    key = (c0 * span[1] + c1) * span[2] + c2
-                    p = np.searchsorted(sorted_keys, key)
+                    key = (c0 * span1 + c1) * span2 + c2
+                    p = _first_at_least(sorted_keys, key)
                     while p < n and sorted_keys[p] == key:
                         j = order[p]
                         p += 1
