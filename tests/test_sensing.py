@@ -90,11 +90,14 @@ def test_the_radius_limited_engine_equals_the_all_pairs_engine_bit_for_bit(monke
     for key in ("x", "v", "u", "u_nominal"):
         np.testing.assert_array_equal(grid[key], pairs[key], err_msg=key)
     assert grid.metrics["min_safety_margin_m"] == pairs.metrics["min_safety_margin_m"]
-    # the recorder reads the lists: each follower's nearest within the radius, else none
+    # the recorder reads the lists (every pair within R, and some a little beyond): each
+    # follower's nearest when within R; beyond, a farther one or none
     near = grid["pair_margin"]
-    within = pairs["pair_margin"] + sc.config.safety.safe_distance_m <= radius
+    ds = sc.config.safety.safe_distance_m
+    within = pairs["pair_margin"] + ds <= radius
     np.testing.assert_array_equal(near[within], pairs["pair_margin"][within])
-    assert np.isinf(near[~within]).all()
+    assert np.all(near[~within] >= pairs["pair_margin"][~within])
+    assert np.all(near[~within] + ds > radius)
     if radius == 1e6:
         assert within.all()
     assert grid.metrics["sensing_overflow_ticks"] == 0
@@ -131,3 +134,30 @@ def test_a_radius_too_small_for_the_speed_bound_is_refused_and_speeding_is_count
     fast = np.linalg.norm(run["v"], axis=-1).max(axis=1) > 0.05
     assert fast.any() and run.metrics["sensing_speed_exceeded_ticks"] > 0
     assert run.metrics["sensing_speed_exceeded_ticks"] <= sc.steps // sc.control_every + 1
+
+
+def test_verlet_lists_always_hold_every_pair_within_the_radius():
+    """Rebuilt only after someone moved skin / 2, the lists still hold every pair within R
+    at every step (and nothing beyond R + skin of the last build)."""
+    from safehull.sensing import refresh_candidates
+
+    rng = np.random.default_rng(5)
+    n, radius, skin = 150, 2.0, 0.4
+    x = rng.uniform(0, 20, size=(n, 3))
+    metric = np.array([1.0, 1.0, 0.5])
+    ptr = np.zeros(n + 1, np.int64)
+    index = np.zeros(n * (n - 1), np.int64)
+    scratch = [np.zeros((n, 3), np.int64)] + [np.zeros(n, np.int64) for _ in range(3)]
+    anchor, state = np.zeros((n, 3)), np.zeros(3, np.int64)
+    steps = 300
+    for _ in range(steps):
+        x += rng.normal(scale=0.02, size=x.shape)
+        refresh_candidates(x, metric, radius, skin, anchor, state, ptr, index, *scratch)
+        lists = {(i, int(j)) for i in range(n) for j in index[ptr[i] : ptr[i + 1]]}
+        want_ptr, want_index = brute_force_candidates(x, metric, radius)
+        need = {(i, int(j)) for i in range(n) for j in want_index[want_ptr[i] : want_ptr[i + 1]]}
+        assert need <= lists
+        a_ptr, a_index = brute_force_candidates(anchor, metric, radius + skin)
+        built = {(i, int(j)) for i in range(n) for j in a_index[a_ptr[i] : a_ptr[i + 1]]}
+        assert lists == built
+    assert 1 < state[2] < steps // 3  # rebuilt, but far from every step

@@ -68,7 +68,7 @@ from .recorder import (
     record_tick,
     truncate_log,
 )
-from .sensing import fastest_speed, grid_candidates
+from .sensing import SKIN, fastest_speed, refresh_candidates
 
 # --- State, in three parts. -------------------------------------------------------------
 
@@ -129,6 +129,8 @@ class Team(NamedTuple):
     grid_keys: np.ndarray  # (N,) int64, the same
     grid_order: np.ndarray
     grid_sorted: np.ndarray
+    grid_anchor: np.ndarray  # (N, 3) positions at the last build of the lists
+    grid_state: np.ndarray  # (3,) int64: built, entries needed, builds
     max_speed: float  # v_bar the radius was checked for (inf: none), m/s
 
 
@@ -173,11 +175,12 @@ def control_period(t, clock, plant, world, team, state):
             bus.x[i, d] = ps.x[i, d]
             bus.v[i, d] = ps.v[i, d]
             bus.vhat[i, d] = ctrl.vhat[i, d]
-    if team.grid:  # the sensors: who is within the radius now
-        needed = grid_candidates(
-            bus.x, team.design.metric, team.design.sensing_radius, team.sensed_ptr,
-            team.sensed_index, team.grid_cells, team.grid_keys, team.grid_order,
-            team.grid_sorted,
+    if team.grid:  # the sensors: who is within the radius now (a superset: Verlet lists)
+        radius = team.design.sensing_radius
+        needed = refresh_candidates(
+            bus.x, team.design.metric, radius, SKIN * radius, team.grid_anchor,
+            team.grid_state, team.sensed_ptr, team.sensed_index, team.grid_cells,
+            team.grid_keys, team.grid_order, team.grid_sorted,
         )  # fmt: skip
         if needed > team.sensed_index.shape[0]:
             rec.counters[C_SENSING_OVERFLOW] += 1
@@ -364,6 +367,7 @@ def make_team(scenario) -> Team:
         design, sensed_ptr, sensed_index, make_heard(max_neighbours, max_leaders, max_sensed),
         make_scratch(max_sensed + len(design.barriers)), grid, np.zeros((n, 3), np.int64),
         np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64),
+        np.zeros((n, 3)), np.zeros(3, np.int64),
         float(scenario.config.safety.sensing_max_speed_m_s or np.inf),
     )  # fmt: skip
 

@@ -167,6 +167,43 @@ def grid_candidates(x, metric, radius, ptr, index, cells, keys, order, sorted_ke
     return total
 
 
+#: Verlet skin as a fraction of the radius: lists hold the followers within R (1 + SKIN)
+#: and are rebuilt only once some follower has moved SKIN R / 2 since the last build.
+SKIN = 0.15
+
+
+@nb.njit(cache=True)
+def refresh_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells, keys, order,
+                       sorted_keys):  # fmt: skip
+    """Verlet lists: each follower's candidates within ``radius + skin``, rebuilt (with
+    :func:`grid_candidates`) only when some follower has moved more than skin / 2 (in the
+    metric) since the last build; until then they hold every pair within ``radius``
+    (the triangle inequality), and the law's own test drops the others.
+
+    anchor : (N, 3) positions at the last build; state : (3,) int64 [built, entries
+    needed at the last build, builds]. Returns the entries needed (see grid_candidates).
+    """
+    n = x.shape[0]
+    if state[0] == 1:
+        half2 = 0.25 * skin * skin
+        moved = False
+        for i in range(n):
+            if not barrier(x[i], anchor[i], metric, 0.0) <= half2:
+                moved = True
+                break
+        if not moved:
+            return state[1]
+    needed = grid_candidates(x, metric, radius + skin, ptr, index, cells, keys, order,
+                             sorted_keys)  # fmt: skip
+    for i in range(n):
+        for k in range(3):
+            anchor[i, k] = x[i, k]
+    state[0] = 1
+    state[1] = needed
+    state[2] += 1
+    return needed
+
+
 def radius_needed(max_speed, max_accel, metric, safe_distance, pole, period) -> float:
     """The smallest safe sensing radius R (m, in ||Lambda^-1 x_ij||; module docstring).
 

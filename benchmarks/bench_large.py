@@ -1,0 +1,120 @@
+"""Large teams (issue 9): cost per step against N, radius-limited against all pairs.
+
+A team of N followers on a square lattice (2.5 m apart; D_s = 2 m)
+inside the square of four leaders cruising along x; graph: the lattice's 4-neighbour
+links both ways, each follower on the border hearing its nearest leader. With a sensing
+radius of 3.6 m (about 8 sensed neighbours each; checked against the speed bound
+safety.sensing_max_speed_m_s by the scenario's rule) against every pair, the same run.
+
+Prints per N: wall time of the engine (median of repeats, compilation excluded),
+agent-steps per second (N x plant steps / s), the ratio all-pairs / radius, and the
+exponent of cost per step against N fitted over the radius-limited runs (goal <= 1.1).
+Target (issue 9): N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
+
+    python benchmarks/bench_large.py [--sizes 100 300 1000] [--horizon 1.0] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from safehull.config import ScenarioConfig
+from safehull.engine import run_engine
+from safehull.scenario import build_scenario
+
+SPACING = 2.5
+
+
+def lattice_scenario(n: int, horizon: float, radius: float | None):
+    side = math.ceil(math.sqrt(n))
+    cells = [(i % side, i // side) for i in range(n)]
+    positions = [[SPACING * a, SPACING * b, 5.0] for a, b in cells]
+    width = SPACING * (side - 1)
+    half = 0.5 * width + SPACING
+    center = [0.5 * width, 0.5 * width, 5.0]
+    corners = [[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]]
+    index = {c: i for i, c in enumerate(cells)}
+    edges = []
+    for (a, b), i in index.items():
+        for da, db in ((1, 0), (0, 1)):
+            j = index.get((a + da, b + db))
+            if j is not None:
+                edges.append([i + 1, j + 1])
+        if a in (0, side - 1) or b in (0, side - 1) or (a, b + 1) not in index:
+            near = int(
+                np.argmin(
+                    [
+                        np.hypot(a * SPACING - (c[0] + center[0]), b * SPACING - (c[1] + center[1]))
+                        for c in corners
+                    ]
+                )
+            )
+            edges.append([n + 1 + near, i + 1])
+    safety = {"safe_distance_m": 2.0, "alpha": 6.0}
+    if radius is not None:
+        safety |= {"sensing_radius_m": radius, "sensing_max_speed_m_s": 0.5}
+    config = {
+        "name": f"lattice-{n}",
+        "time": {"horizon_s": horizon, "dt_s": 0.001, "log_dt_s": 0.1},
+        "team": {"n_followers": n, "initial_position": positions},
+        "graph": {"edges": edges, "mirror_follower_edges": True},
+        "leaders": {
+            "r_bar": 1.0,
+            "center": center,
+            "shape": corners,
+            "maneuver": [
+                {"kind": "velocity_ramp", "start": 0.0, "end": 2.0, "velocity": [0.3, 0.0, 0.0]}
+            ],
+        },  # fmt: skip
+        "observers": {"fto_mode": "implicit", "fto_k2": 2.0},
+        "safety": safety,
+    }
+    return build_scenario(ScenarioConfig.model_validate(config), allow_unsafe_start=True)
+
+
+def engine_time(scenario, repeats: int) -> float:
+    run_engine(scenario)  # compile (cached on disk after the first size)
+    times = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        run_engine(scenario)
+        times.append(time.perf_counter() - began)
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000])
+    parser.add_argument("--horizon", type=float, default=1.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--radius", type=float, default=3.6)
+    parser.add_argument("--all-pairs-up-to", type=int, default=300)
+    args = parser.parse_args()
+    rows = []
+    for n in args.sizes:
+        sc = lattice_scenario(n, args.horizon, args.radius)
+        t_radius = engine_time(sc, args.repeats)
+        steps = sc.steps
+        t_pairs = None
+        if n <= args.all_pairs_up_to:
+            t_pairs = engine_time(lattice_scenario(n, args.horizon, None), args.repeats)
+        rows.append((n, steps, t_radius, t_pairs))
+        rate = n * steps / t_radius
+        ratio = f"{t_pairs / t_radius:.2f}x" if t_pairs else "-"
+        print(f"N = {n:6d}: {steps} steps, radius {t_radius:.3f} s "
+              f"({rate:.3g} agent-steps/s, {t_radius / steps * 1e6:.1f} us/step), "
+              f"all pairs {'-' if t_pairs is None else f'{t_pairs:.3f} s'} "
+              f"(all pairs / radius {ratio})", flush=True)  # fmt: skip
+    if len(rows) >= 2:
+        n = np.array([r[0] for r in rows], float)
+        per_step = np.array([r[2] / r[1] for r in rows])
+        slope = np.polyfit(np.log(n), np.log(per_step), 1)[0]
+        print(f"cost per step ~ N^{slope:.2f} over N = {int(n[0])}..{int(n[-1])} (goal <= 1.1)")
+
+
+if __name__ == "__main__":
+    main()
