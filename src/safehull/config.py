@@ -64,6 +64,18 @@ class TimeConfig(_Model):
     log_dt_s: Positive = 0.01
 
 
+class FormationConfig(_Model):
+    """Followers on a lattice: ``columns`` per row (default ceil(sqrt(N / layers))),
+    rows in +y, ``layers`` stacked in +z, ``spacing_m`` apart, centred on ``center``;
+    follower 1 at the lowest corner."""
+
+    kind: Literal["lattice"]
+    spacing_m: Positive
+    center: Vec3
+    columns: Annotated[int, Field(ge=1)] | None = None
+    layers: Annotated[int, Field(ge=1)] = 1
+
+
 class TeamConfig(_Model):
     """The followers and their translational model (2)."""
 
@@ -71,15 +83,32 @@ class TeamConfig(_Model):
     mass_kg: Positive = 0.3
     gravity: Positive = 9.8
     drag: Vec3 | list[Vec3] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
-    initial_position: list[Vec3]
+    initial_position: list[Vec3] | None = None
+    #: instead of initial_position: the followers on a lattice
+    formation: FormationConfig | None = None
     initial_velocity: list[Vec3] | None = None
+
+
+class GeneratorConfig(_Model):
+    """A generated graph (graph.generated_edges): follower links by kind, and each leader
+    heard by its ``leader_links`` nearest followers at the start."""
+
+    kind: Literal["chain", "ring", "k_nearest", "random_geometric", "file"]
+    k: Annotated[int, Field(ge=1, le=64)] = 4
+    radius_m: Positive | None = None
+    leader_links: Annotated[int, Field(ge=1)] = 1
+    leader_weights: Literal["nearest", "barycentric"] = "nearest"
+    weight: Positive = 1.0
+    path: str | None = None  # kind = "file": relative to the scenario file's folder
 
 
 class GraphConfig(_Model):
     """Edges ``[from, to]`` or ``[from, to, weight]`` in the paper's 1-based numbering
-    (followers 1..N, leaders N+1..N+M), or with leaders by name: ``["L2", 3]``."""
+    (followers 1..N, leaders N+1..N+M), or with leaders by name: ``["L2", 3]``; and/or a
+    generator for large teams."""
 
-    edges: list[Annotated[list[float | str], Len(2, 3)]]
+    edges: list[Annotated[list[float | str], Len(2, 3)]] = Field(default_factory=list)
+    generator: GeneratorConfig | None = None
     mirror_follower_edges: bool = True
 
 

@@ -62,7 +62,13 @@ from .control.ecbf import (
 from .control.eso import eso_discretization, eso_error_bound, eso_settling_time
 from .control.fto import FTO_MODES
 from .control.team import TeamDesign, team_design
-from .graph import ContainmentGraph, GraphError, containment_graph, fixed_time_bound
+from .graph import (
+    ContainmentGraph,
+    GraphError,
+    containment_graph,
+    fixed_time_bound,
+    generated_edges,
+)
 from .leaders import (
     LeaderManeuver,
     Morph,
@@ -314,8 +320,10 @@ def build_scenario(
 
     team = _team(cfg, problems)
     graph = None
+    edges = _graph_edges(cfg, team, source, problems)
     try:  # Sec. 2.5
-        graph = containment_graph(n, m, cfg.graph.edges, cfg.graph.mirror_follower_edges)
+        if edges is not None and (edges or cfg.graph.generator is not None):
+            graph = containment_graph(n, m, edges, cfg.graph.mirror_follower_edges)
     except GraphError as exc:
         problems.append(("graph.edges", str(exc)))
     maneuver, r_max = _leaders(cfg, problems)
@@ -376,9 +384,17 @@ class _Team(NamedTuple):
 def _team(cfg: ScenarioConfig, problems) -> _Team:
     """The followers' initial state and per-follower constants."""
     n = cfg.team.n_followers
-    positions = np.asarray(cfg.team.initial_position, float)
+    formation = cfg.team.formation
+    if (cfg.team.initial_position is None) == (formation is None):
+        problems.append(("team.initial_position", "give initial_position or formation (one)"))
+        positions = np.zeros((0, 3))
+    elif formation is not None:
+        positions = lattice_positions(n, formation.spacing_m, formation.center,
+                                      formation.columns, formation.layers)  # fmt: skip
+    else:
+        positions = np.asarray(cfg.team.initial_position, float)
     positions_ok = positions.shape == (n, 3)
-    if not positions_ok:
+    if not positions_ok and len(positions):
         problems.append(
             (
                 "team.initial_position",
@@ -399,6 +415,53 @@ def _team(cfg: ScenarioConfig, problems) -> _Team:
     alpha = _per_follower(cfg.safety.alpha, n, "safety.alpha", problems)
     omega = np.broadcast_to(np.asarray(cfg.observers.eso_bandwidth, float), (n, 3)).copy()
     return _Team(positions, velocities, positions_ok, drag, alpha, omega)
+
+
+def lattice_positions(n, spacing, center, columns=None, layers=1) -> np.ndarray:
+    """(N, 3) start positions on a lattice (config.FormationConfig), m."""
+    per_layer = math.ceil(n / layers)
+    columns = columns or math.ceil(math.sqrt(per_layer))
+    rows = math.ceil(per_layer / columns)
+    k = np.arange(n)
+    layer, rest = np.divmod(k, per_layer)
+    row, column = np.divmod(rest, columns)
+    grid = np.column_stack([column - (columns - 1) / 2, row - (rows - 1) / 2,
+                            layer - (layers - 1) / 2]).astype(float)  # fmt: skip
+    return np.asarray(center, float) + spacing * grid
+
+
+def _graph_edges(cfg: ScenarioConfig, team: _Team, source: str, problems) -> list | None:
+    """The graph's edges: as listed, plus the generator's (graph.generated_edges)."""
+    edges = list(cfg.graph.edges)
+    gen = cfg.graph.generator
+    if gen is None:
+        if not edges:
+            problems.append(("graph.edges", "no edges (list them, or give graph.generator)"))
+        return edges
+    if not team.positions_ok:
+        return None
+    if gen.kind == "random_geometric" and gen.radius_m is None:
+        problems.append(("graph.generator.radius_m", "random_geometric needs it"))
+        return None
+    if gen.kind == "file" and gen.path is None:
+        problems.append(("graph.generator.path", "kind = 'file' needs the edge file"))
+        return None
+    path = None
+    if gen.path is not None:
+        path = Path(gen.path)
+        if not path.is_absolute() and Path(source).parent.is_dir():
+            beside = Path(source).parent / path
+            path = beside if beside.exists() else path
+    leaders = np.asarray(cfg.leaders.center, float) + np.asarray(cfg.leaders.shape, float)
+    try:
+        edges += generated_edges(gen.kind, team.positions, leaders, k=gen.k,
+                                 radius=gen.radius_m, leader_links=gen.leader_links,
+                                 weight=gen.weight, path=path,
+                                 leader_weights=gen.leader_weights)  # fmt: skip
+    except GraphError as exc:
+        problems.append(("graph.generator", str(exc)))
+        return None
+    return edges
 
 
 def _leaders(cfg: ScenarioConfig, problems) -> tuple[LeaderManeuver | None, float]:
