@@ -1,5 +1,5 @@
-"""Command line: ``safehull run | list | validate | schema | compare | fly | follower |
-mocap | vehicle-sim``.
+"""Command line: ``safehull run | list | validate | schema | compare | sweep | fly |
+follower | mocap | vehicle-sim``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
 output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 130
@@ -551,6 +551,35 @@ def _mocap_demo(args) -> int:
     return EXIT_OK if ok else EXIT_DIVERGED
 
 
+def cmd_sweep(args) -> int:
+    try:
+        import pyarrow  # noqa: F401
+
+        if args.workers != 0 or args.scheduler:
+            import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError("sweeps need pyarrow and dask: pip install 'safehull[sweep]'") from None
+    from .sweep import print_progress, run_sweep
+
+    if args.workers is not None and args.workers < 0:
+        raise UsageError("--workers must be >= 0 (0: run here, one after the other)")
+    stem = Path(args.spec).stem
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{safe_run_name(stem)}"
+    counts = run_sweep(args.spec, out, args.workers, args.scheduler,
+                       progress=None if args.quiet else print_progress)  # fmt: skip
+    if args.json:
+        sys.stdout.write(strict_json({"out": str(out)} | counts, indent=2) + "\n")
+    else:
+        print(
+            f"sweep {stem}: {counts['rows']} of {counts['runs']} runs recorded "
+            f"({counts['already_done']} already done, {counts['ran']} run now: "
+            f"{counts['ok']} ok, {counts['invalid']} invalid, {counts['error']} failed)"
+        )
+        print(f"  written to {out}/ (metrics.parquet, runs/, sweep_margin.png, "
+              "sweep_violation.png, sweep.json)")  # fmt: skip
+    return EXIT_OK if counts["rows"] == counts["runs"] else EXIT_DIVERGED
+
+
 def _add_peer_faults(parser) -> None:
     parser.add_argument(
         "--peer-delay-ms",
@@ -730,6 +759,16 @@ def build_parser() -> argparse.ArgumentParser:
     fo.add_argument("--quiet", action="store_true")
     fo.add_argument("--json", action="store_true")
     fo.set_defaults(func=cmd_follower)
+
+    sw = sub.add_parser("sweep", help="many runs over varied scenario keys (Dask, Parquet)")
+    sw.add_argument("spec", help="SPEC.toml: the scenario, the grid and/or random draws")
+    sw.add_argument("--out", help="the sweep's folder (default runs/sweep-<spec>); resumes")
+    sw.add_argument("--workers", type=int, help="Dask worker processes (default: the cores; "
+                    "0: here, serially)")  # fmt: skip
+    sw.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    sw.add_argument("--quiet", action="store_true")
+    sw.add_argument("--json", action="store_true")
+    sw.set_defaults(func=cmd_sweep)
 
     mo = sub.add_parser("mocap", help="send each vehicle its motion-capture pose (EKF2)")
     mo.add_argument("source", nargs="?",

@@ -1,0 +1,121 @@
+"""Sweeps (issue 9, item 5): specs checked by key, runs resumable without loss or
+duplicates, Dask equal to serial, a dying worker costing no finished run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("pyarrow")
+pytest.importorskip("distributed")
+
+import pyarrow.parquet as pq  # noqa: E402
+
+from safehull.config import ScenarioError  # noqa: E402
+from safehull.sweep import CRASH_ENV, load_spec, run_key, run_sweep  # noqa: E402
+
+SPEC = """
+scenario = "paper-ecbf"
+set = {{ "time.horizon_s" = {horizon} }}
+metrics = ["min_safety_margin_m", "collision_steps", "qp_infeasible_steps"]
+[grid]
+"safety.alpha" = {alphas}
+[random]
+draws = {draws}
+seed = 3
+"safety.safe_distance_m" = {{ uniform = [0.4, 0.6] }}
+"""
+
+
+def _spec(tmp_path, horizon=4.0, alphas=(3.0, 6.0), draws=2, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(SPEC.format(horizon=horizon, alphas=list(alphas), draws=draws))
+    return path
+
+
+def _rows(out):
+    return {r["key"]: r for r in pq.read_table(out / "metrics.parquet").to_pylist()}
+
+
+def test_a_spec_is_expanded_and_checked_by_key(tmp_path):
+    spec = load_spec(_spec(tmp_path, alphas=(1.0, 2.0, 3.0), draws=4))
+    assert len(spec["runs"]) == 12 and spec["varied"] == ["safety.alpha", "safety.safe_distance_m"]
+    again = load_spec(_spec(tmp_path, alphas=(1.0, 2.0, 3.0), draws=4, name="again.toml"))
+    assert again["runs"] == spec["runs"]  # the draws are seeded
+    assert all(0.4 <= r["safety.safe_distance_m"] <= 0.6 for r in spec["runs"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text('scenario = "paper-ecbf"\ncolour = 1\n[random]\ndraws = 3\n'
+                   '"nominal.k3" = { normal = [0, 1] }\n')  # fmt: skip
+    with pytest.raises(ScenarioError) as err:
+        load_spec(bad)
+    keys = [k for k, _ in err.value.problems]
+    assert "colour" in keys and "random.nominal.k3" in keys
+    empty = tmp_path / "empty.toml"
+    empty.write_text('scenario = "paper-ecbf"\n')
+    with pytest.raises(ScenarioError, match="nothing is varied"):
+        load_spec(empty)
+
+
+def test_dask_with_two_workers_gives_the_serial_metrics_and_bad_draws_are_rows(tmp_path):
+    spec = _spec(tmp_path)
+    serial = run_sweep(spec, tmp_path / "serial", workers=0)
+    parallel = run_sweep(spec, tmp_path / "dask", workers=2)
+    assert serial["rows"] == parallel["rows"] == 4 and parallel["ok"] == 4
+    a, b = _rows(tmp_path / "serial"), _rows(tmp_path / "dask")
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key]["min_safety_margin_m"] == b[key]["min_safety_margin_m"]
+        assert a[key]["set:safety.alpha"] == b[key]["set:safety.alpha"]
+    assert (tmp_path / "dask" / "sweep_violation.png").stat().st_size > 5_000
+    # a draw that makes the scenario invalid is a row saying why, not a crash
+    invalid = tmp_path / "invalid.toml"
+    invalid.write_text('scenario = "paper-ecbf"\nset = { "time.horizon_s" = 2.0 }\n'
+                       '[grid]\n"safety.alpha" = [5.0, -1.0]\n')  # fmt: skip
+    counts = run_sweep(invalid, tmp_path / "inv", workers=0)
+    assert counts["invalid"] == 1 and counts["ok"] == 1 and counts["rows"] == 2
+    bad = [r for r in _rows(tmp_path / "inv").values() if r["status"] == "invalid"]
+    assert "safety.alpha" in bad[0]["error"]
+
+
+def test_a_sweep_killed_half_way_resumes_without_loss_or_duplicates(tmp_path):
+    spec = _spec(tmp_path, horizon=15.0, alphas=(2.0, 3.0, 4.0, 5.0), draws=4)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "safehull", "sweep", str(spec), "--out", str(out),
+           "--workers", "0", "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list((out / "runs").glob("*.parquet"))) >= 3:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    kept = {p.stem for p in (out / "runs").glob("*.parquet")}
+    assert 3 <= len(kept) < 16  # killed half-way
+    assert not list((out / "runs").glob("*.tmp"))  # no torn file counted as a run
+    counts = run_sweep(spec, out, workers=0)
+    assert counts["already_done"] == len(kept) and counts["ran"] == 16 - len(kept)
+    rows = _rows(out)
+    assert len(rows) == 16 == counts["rows"] and len(pq.read_table(out / "metrics.parquet")) == 16
+    assert json.loads((out / "sweep.json").read_text())["rows"] == 16
+
+
+def test_a_worker_dying_mid_run_costs_no_finished_run(tmp_path, monkeypatch):
+    spec_path = _spec(tmp_path)
+    spec = load_spec(spec_path)
+    victim = run_key(spec["scenario"], dict(spec["fixed"]) | spec["runs"][2])
+    monkeypatch.setenv(CRASH_ENV, victim)
+    counts = run_sweep(spec_path, tmp_path / "out", workers=2)
+    assert (tmp_path / "out" / ".crashed-once").exists()  # its worker did die
+    assert counts["rows"] == 4 and counts["ok"] == 4
+    monkeypatch.delenv(CRASH_ENV)
+    serial = run_sweep(spec_path, tmp_path / "serial", workers=0)
+    assert serial["rows"] == 4
+    a, b = _rows(tmp_path / "out"), _rows(tmp_path / "serial")
+    assert a[victim]["min_safety_margin_m"] == b[victim]["min_safety_margin_m"]
