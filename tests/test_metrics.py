@@ -33,3 +33,25 @@ def test_settle_time():
     assert settle_time(t, np.array([5, 4, 3, 0.1, 0.2, 0, 0, 0, 0, 0.0]), 0.5) == 3.0
     assert settle_time(t, np.zeros(10), 0.5) == 0.0
     assert settle_time(t, np.r_[np.zeros(9), 1.0], 0.5) is None
+
+
+def test_hull_distances_in_closed_form_equal_least_squares(rng):
+    """Point, segment and triangle hulls in closed form against the NNLS projection; the
+    triangle's inside, outside, edge regions and a collinear triangle included."""
+    import numpy as np
+
+    from safehull.metrics import hull_distance, hull_distances
+
+    for m in (1, 2, 3):
+        vertices = rng.normal(scale=3.0, size=(400, m, 3))
+        if m == 3:
+            vertices[:20, 2] = 0.5 * (vertices[:20, 0] + vertices[:20, 1])  # collinear
+            vertices[20:40, :, 2] = 0.0  # flat in z, points on and off its plane
+        points = rng.normal(scale=4.0, size=(400, 3))
+        points[20:40, 2] = 0.0
+        points[40:60] = vertices[40:60].mean(axis=1)  # the centroid: inside
+        fast = hull_distances(points, vertices)
+        slow = np.array([hull_distance(p, v) for p, v in zip(points, vertices, strict=True)])
+        np.testing.assert_allclose(fast, slow, atol=1e-7)
+        if m == 3:
+            assert np.all(fast[40:60] < 1e-12)

@@ -35,6 +35,50 @@ def hull_distance(point: np.ndarray, vertices: np.ndarray) -> float:
     return float(np.linalg.norm(vertices.T @ lam - point))
 
 
+def hull_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Distances (K,) from points (K, 3) to the convex hulls of vertices (K, M, 3), m.
+
+    In closed form for M <= 3 (a point, a segment, a triangle: the perpendicular distance
+    when the point projects inside the triangle, else the nearest edge), vectorised; by
+    :func:`hull_distance` (non-negative least squares) one by one for M > 3.
+    """
+    points = np.asarray(points, float)
+    vertices = np.asarray(vertices, float)
+    m = vertices.shape[1]
+    if m == 1:
+        return np.linalg.norm(points - vertices[:, 0], axis=-1)
+    if m == 2:
+        return _segment_distances(points, vertices[:, 0], vertices[:, 1])
+    if m > 3:
+        return np.array([hull_distance(p, v) for p, v in zip(points, vertices, strict=True)])
+    a, b, c = vertices[:, 0], vertices[:, 1], vertices[:, 2]
+    edges = np.minimum.reduce([_segment_distances(points, a, b), _segment_distances(points, b, c),
+                               _segment_distances(points, c, a)])  # fmt: skip
+    normal = np.cross(b - a, c - a)
+    area2 = np.einsum("ki,ki->k", normal, normal)
+    scale = np.maximum.reduce([np.einsum("ki,ki->k", e, e) for e in (b - a, c - a, c - b)])
+    flat = area2 > 1e-24 * np.maximum(scale, 1e-300) ** 2  # not collinear
+    out = edges.copy()
+    if flat.any():
+        n, p, a_, b_, c_ = normal[flat], points[flat], a[flat], b[flat], c[flat]
+        # barycentric signs: the projection is inside when it is on the inner side of all
+        inside = np.ones(len(p), dtype=bool)
+        for u, v in ((a_, b_), (b_, c_), (c_, a_)):
+            inside &= np.einsum("ki,ki->k", np.cross(v - u, p - u), n) >= 0.0
+        plane = np.abs(np.einsum("ki,ki->k", p - a_, n)) / np.sqrt(area2[flat])
+        out[np.nonzero(flat)[0][inside]] = plane[inside]
+    return out
+
+
+def _segment_distances(p, a, b) -> np.ndarray:
+    d = b - a
+    length2 = np.einsum("ki,ki->k", d, d)
+    s = np.where(length2 > 0, np.einsum("ki,ki->k", p - a, d) / np.where(length2 > 0, length2, 1),
+                 0.0)  # fmt: skip
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[:, None] * d), axis=-1)
+
+
 def settle_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float | None:
     """First time after which ``error`` (T,) stays within ``tolerance``; None if never."""
     above = np.nonzero(error > tolerance)[0]
@@ -128,12 +172,12 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     after = np.nonzero(t >= transient)[0]
     if after.size:
         pick = after[:: max(1, after.size // 2000)]
-        p = series["leader_p"]
-        worst = 0.0
-        for s in pick:
-            for i in range(n):
-                worst = max(worst, hull_distance(series["x"][s, i], p[s]))
-        out["hull_distance_max_m"] = worst
+        p = series["leader_p"][pick]  # (S, M, 3)
+        x = series["x"][pick]  # (S, N, 3)
+        vertices = np.repeat(p, n, axis=0)
+        out["hull_distance_max_m"] = float(
+            hull_distances(x.reshape(-1, 3), vertices).max(initial=0.0)
+        )
     else:
         out["hull_distance_max_m"] = None
 

@@ -13,6 +13,8 @@ stable and exact for piecewise-constant inputs, no dt restriction from the obser
 
 from __future__ import annotations
 
+import functools
+
 import numba as nb
 import numpy as np
 from scipy.linalg import expm
@@ -50,13 +52,20 @@ def eso_discretization(omega: np.ndarray, dt: float) -> tuple[np.ndarray, np.nda
     gamma = np.zeros((n, 3, 3, 2))
     for i in range(n):
         for k in range(3):
-            F, G = eso_matrices(omega[i, k])
-            block = np.zeros((5, 5))
-            block[:3, :3] = F
-            block[:3, 3:] = G
-            e = expm(block * dt)
-            phi[i, k] = e[:3, :3]
-            gamma[i, k] = e[:3, 3:]
+            phi[i, k], gamma[i, k] = _zoh(float(omega[i, k]), float(dt))
+    return phi, gamma
+
+
+@functools.lru_cache(maxsize=4096)
+def _zoh(w: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One axis's (phi, gamma): remembered, since teams (and sweeps) share bandwidths."""
+    F, G = eso_matrices(w)
+    block = np.zeros((5, 5))
+    block[:3, :3] = F
+    block[:3, 3:] = G
+    e = expm(block * dt)
+    phi, gamma = e[:3, :3].copy(), e[:3, 3:].copy()
+    phi.flags.writeable = gamma.flags.writeable = False  # shared: copied out, never changed
     return phi, gamma
 
 
