@@ -101,3 +101,22 @@ def test_directed_follower_adjacency_rejected():
     a[1, 3] = 1.0
     with pytest.raises(GraphError, match="directed follower edge"):
         graph_from_adjacency(a, 3)
+
+
+def test_extreme_eigenvalues_of_a_large_team_by_lanczos_equal_lapack():
+    """Above DENSE_EIGEN_LIMIT followers lambda_min and lambda_max of T1 come from sparse
+    Lanczos (shift-invert for lambda_min): the same values as the full decomposition."""
+    import numpy as np
+
+    from safehull.graph import DENSE_EIGEN_LIMIT, extreme_eigenvalues, generated_edges
+    from safehull.graph import containment_graph as build
+
+    rng = np.random.default_rng(0)
+    n = DENSE_EIGEN_LIMIT + 150
+    x = rng.uniform(0, 40, size=(n, 3))
+    leaders = np.array([[-5.0, -5, -5], [50, -5, -5], [20, 50, -5], [20, 20, 50]])
+    graph = build(n, 4, generated_edges("k_nearest", x, leaders, k=3, leader_links=20), True)
+    eig = np.linalg.eigvalsh(graph.t1)
+    lmin, lmax = extreme_eigenvalues(graph.t1)
+    assert lmin == pytest.approx(eig[0], rel=1e-9) and lmax == pytest.approx(eig[-1], rel=1e-9)
+    assert graph.lambda_min == pytest.approx(eig[0], rel=1e-9)

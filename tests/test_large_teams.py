@@ -91,3 +91,16 @@ def test_swarm_100_is_safe_and_contained():
     assert m["qp_infeasible_steps"] == 0 and m["max_input_violation"] == 0.0
     assert m["sensing_overflow_ticks"] == 0 and m["sensing_speed_exceeded_ticks"] == 0
     assert m["hull_distance_max_m"] < 1e-6
+
+
+def test_swarm_1000_loads_fast_and_its_start_is_safe():
+    """A thousand followers: validation in seconds (T1's extreme eigenvalues by Lanczos),
+    every list within room, and its first 3 s safe."""
+    import time
+
+    began = time.perf_counter()
+    sc = safehull.load_scenario("swarm-1000", {"time.horizon_s": 3.0})
+    assert sc.n_followers == 1000 and time.perf_counter() - began < 30.0
+    m = safehull.simulate(sc).metrics
+    assert m["status"] == "ok" and m["collision_steps"] == 0 and m["qp_infeasible_steps"] == 0
+    assert m["sensing_overflow_ticks"] == 0 and m["min_safety_margin_m"] > 0.0

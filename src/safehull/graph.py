@@ -167,6 +167,31 @@ def containment_weights(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
     return -np.linalg.solve(t1, t2)
 
 
+#: Above this many followers the extreme eigenvalues of T1 come from sparse Lanczos.
+DENSE_EIGEN_LIMIT = 300
+
+
+def extreme_eigenvalues(t1: np.ndarray) -> tuple[float, float]:
+    """(lambda_min, lambda_max) of the symmetric T1: all eigenvalues (LAPACK) for small
+    teams; for large ones Lanczos on the sparse matrix (ARPACK; lambda_min by shift-invert
+    about 0, T1 being positive definite when the graph is valid), to ~1e-10 relative."""
+    n = t1.shape[0]
+    if n <= DENSE_EIGEN_LIMIT:
+        eig = np.linalg.eigvalsh(t1)
+        return float(eig[0]), float(eig[-1])
+    from scipy.sparse import csc_matrix
+    from scipy.sparse.linalg import eigsh
+
+    sparse = csc_matrix(t1)
+    lmax = float(eigsh(sparse, k=1, which="LA", return_eigenvectors=False, tol=1e-12)[0])
+    try:
+        lmin = float(eigsh(sparse, k=1, sigma=0.0, which="LM", return_eigenvectors=False,
+                           tol=1e-12)[0])  # fmt: skip
+    except RuntimeError:  # singular: T1 not positive definite
+        lmin = 0.0
+    return lmin, lmax
+
+
 def fixed_time_bound(
     t1: np.ndarray, k1: float, k2: float, exponent: float, r_bar: float, n: int | None = None
 ) -> float:
@@ -192,8 +217,7 @@ def fixed_time_bound(
     float
         Bound in seconds.
     """
-    eig = np.linalg.eigvalsh(t1)
-    lmin, lmax = float(eig[0]), float(eig[-1])
+    lmin, lmax = extreme_eigenvalues(t1)
     n = t1.shape[0] if n is None else n
     root = lmin * np.sqrt(2.0 / lmax)
     mu1 = k1 * n ** ((1.0 - exponent) / 2.0) * root ** (exponent + 1.0)
@@ -243,7 +267,7 @@ def graph_from_adjacency(adjacency: np.ndarray, n_followers: int) -> Containment
     if lost:
         raise GraphError(f"follower(s) {lost} are not reached from any leader")
     t1, t2 = laplacian_blocks(adjacency, n)
-    eig = np.linalg.eigvalsh(t1)
+    eig = extreme_eigenvalues(t1)
     if eig[0] <= 1e-12 * max(1.0, eig[-1]):
         raise GraphError(f"T1 is not positive definite (lambda_min = {eig[0]:.3g})")
     weights = containment_weights(t1, t2)
