@@ -119,3 +119,13 @@ def test_a_worker_dying_mid_run_costs_no_finished_run(tmp_path, monkeypatch):
     assert serial["rows"] == 4
     a, b = _rows(tmp_path / "out"), _rows(tmp_path / "serial")
     assert a[victim]["min_safety_margin_m"] == b[victim]["min_safety_margin_m"]
+
+
+def test_a_base_scenario_that_does_not_load_is_refused_before_any_run(tmp_path):
+    spec = tmp_path / "typo.toml"
+    spec.write_text('scenario = "paper-ecbg"\n[grid]\n"safety.alpha" = [4.0, 5.0]\n')
+    with pytest.raises(ScenarioError) as err:
+        run_sweep(spec, tmp_path / "out", workers=0)
+    assert err.value.problems[0][0].startswith("scenario (paper-ecbg)")
+    runs = tmp_path / "out" / "runs"
+    assert not runs.exists() or not list(runs.iterdir())

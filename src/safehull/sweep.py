@@ -237,6 +237,7 @@ def run_sweep(
     progress : called with (done, total, eta_s) after each run
     """
     spec = load_spec(spec_path)
+    _check_base(spec, str(spec_path))
     out = Path(out)
     folder = out / "runs"
     folder.mkdir(parents=True, exist_ok=True)
@@ -273,6 +274,21 @@ def run_sweep(
     _summarise(rows, spec["varied"], out)
     (out / "sweep.json").write_text(json.dumps(counts | {"varied": spec["varied"]}, indent=1))
     return counts
+
+
+def _check_base(spec: dict, source: str) -> None:
+    """The scenario with the fixed overrides must load: a typo there would make every run
+    an invalid row."""
+    from .scenario import load_scenario
+
+    try:
+        load_scenario(spec["scenario"], dict(spec["fixed"]))
+    except ScenarioError as exc:
+        raise ScenarioError(
+            [(f"scenario ({spec['scenario']}): {k}", r) for k, r in exc.problems], source
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise _problem("scenario", str(exc), source) from None
 
 
 def _run_on_dask(args, workers, scheduler, finished) -> None:
