@@ -215,7 +215,7 @@ def _write_row(row: dict, folder: Path) -> None:
 
 
 def _cell(value):
-    # every varied value as text too would lose its type; keep numbers numbers, mixed as text
+    # Parquet cells are scalars: a list or table value (a varied key's TOML value) as text
     return value if isinstance(value, bool | int | float | str) or value is None else str(value)
 
 

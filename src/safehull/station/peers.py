@@ -75,7 +75,7 @@ def unpack_message(data: bytes, key: bytes | None = None) -> PeerMessage | None:
         return None
     body, tag = data[: _BODY.size], data[_BODY.size :]
     if key is not None:
-        if not hmac.compare_digest(tag, hmac.new(key, body, hashlib.sha256).digest()[:16]):
+        if not hmac.compare_digest(tag, hmac.new(key, body, hashlib.sha256).digest()[:_HMAC_BYTES]):
             return None
     elif _CRC.unpack(tag)[0] != zlib.crc32(body):
         return None

@@ -270,6 +270,21 @@ class GroundStation:
         if self.peers is not None:
             self._hear_peers()
 
+    def _accept_state(self, i, track, now, x, v, R=None) -> None:
+        """A measured state (ENU; R with it for ODOMETRY) unless it jumps by more than
+        jump_limit_m from the last (refused, counted) or is not finite (ignored)."""
+        if np.all(np.isfinite(track.x)) and np.linalg.norm(x - track.x) > self.cfg.jump_limit_m:
+            track.jumps += 1
+            self.event(i + 1, f"position jump of {np.linalg.norm(x - track.x):.2f} m refused")
+            return
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+            return
+        if R is not None:
+            if not np.all(np.isfinite(R)):
+                return
+            track.R, track.attitude_at = R, now
+        track.x, track.v, track.position_at = x, v, now
+
     def _hear_peers(self) -> None:
         now = self.now()
         for msg in self.peers.receive():
@@ -308,13 +323,7 @@ class GroundStation:
         elif kind == "LOCAL_POSITION_NED":
             x = ml.ned_to_enu([msg.x, msg.y, msg.z])
             v = ml.ned_to_enu([msg.vx, msg.vy, msg.vz])
-            if np.all(np.isfinite(track.x)) and np.linalg.norm(x - track.x) > self.cfg.jump_limit_m:
-                track.jumps += 1
-                self.event(i + 1, f"position jump of {np.linalg.norm(x - track.x):.2f} m refused")
-                return
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
-                return
-            track.x, track.v, track.position_at = x, v, now
+            self._accept_state(i, track, now, x, v)
         elif kind == "ATTITUDE_QUATERNION":
             track.R = ml.attitude_from_setpoint([msg.q1, msg.q2, msg.q3, msg.q4])
             track.attitude_at = now
@@ -329,14 +338,7 @@ class GroundStation:
                     )
                 track.odometry_refused += 1
                 return
-            x, v, R = state
-            if np.all(np.isfinite(track.x)) and np.linalg.norm(x - track.x) > self.cfg.jump_limit_m:
-                track.jumps += 1
-                self.event(i + 1, f"position jump of {np.linalg.norm(x - track.x):.2f} m refused")
-                return
-            if np.all(np.isfinite(x)) and np.all(np.isfinite(v)) and np.all(np.isfinite(R)):
-                track.x, track.v, track.R = x, v, R
-                track.position_at = track.attitude_at = now
+            self._accept_state(i, track, now, *state)
         elif kind == "TIMESYNC":
             sent = self._timesync_sent.pop(msg.ts1, None)
             if msg.tc1 != 0 and sent is not None and self._measuring:
@@ -644,10 +646,9 @@ class GroundStation:
         """Sleep until ``deadline`` (station time), reading each message as it arrives (so
         a state's arrival time, the state age at the tick and round trips are measured to
         the arrival, not to the next tick)."""
-        sockets = [
-            link.port for link in self.links.values() if hasattr(getattr(link, "port", None),
-                                                                  "fileno")
-        ]  # fmt: skip
+        # pymavlink's UDP and TCP links keep their socket as ``port``
+        ports = (getattr(link, "port", None) for link in self.links.values())
+        sockets = [port for port in ports if hasattr(port, "fileno")]
         if self.peers is not None:
             sockets.append(self.peers.sock)
         while True:
