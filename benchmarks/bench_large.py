@@ -12,6 +12,11 @@ exponent of cost per step against N fitted over the radius-limited runs (goal <=
 Target (issue 9): N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
 
     python benchmarks/bench_large.py [--sizes 100 300 1000] [--horizon 1.0] [--repeats 3]
+
+Peak memory (issue 9): ``--memory N --horizons 10 100`` simulates the lattice of N
+followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s),
+each horizon in a fresh process, and prints the process's peak resident memory beside
+what the in-memory result would take: streamed, the peak must not grow with the horizon.
 """
 
 from __future__ import annotations
@@ -86,14 +91,73 @@ def engine_time(scenario, repeats: int) -> float:
     return float(np.median(times))
 
 
+def memory_child(n: int, horizon: float, radius: float, folder: str) -> None:
+    """In a fresh process: one streamed run; prints a JSON line with its peak memory."""
+    import json
+    import resource
+
+    from safehull.results import result_bytes, simulate
+
+    sc = lattice_scenario(n, horizon, radius)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    began = time.perf_counter()
+    result = simulate(sc, stream=True, stream_dir=folder)
+    wall = time.perf_counter() - began
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    print(json.dumps({
+        "n": n, "horizon_s": horizon, "wall_s": wall, "peak_rss_mib": peak / 1024,
+        "rss_before_run_mib": before / 1024, "in_memory_result_mib": result_bytes(sc) / 2**20,
+        "file_mib": result.streamed_file.stat().st_size / 2**20,
+        "status": result.metrics["status"], "samples": int(len(result["t"])),
+        "engine_s": result.metrics["wall_time_s"],
+    }))  # fmt: skip
+
+
+def memory_report(n: int, horizons: list[float], radius: float) -> None:
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        for horizon in horizons:
+            out = subprocess.run(
+                [sys.executable, __file__, "--memory-child", str(n), str(horizon), str(radius),
+                 folder], capture_output=True, text=True, check=True,
+            ).stdout.strip().splitlines()[-1]  # fmt: skip
+            row = json.loads(out)
+            rows.append(row)
+            print(f"N = {n}, horizon {horizon:g} s ({row['samples']} samples): peak RSS "
+                  f"{row['peak_rss_mib']:.0f} MiB (before the run {row['rss_before_run_mib']:.0f}"
+                  f" MiB), in-memory result would be {row['in_memory_result_mib']:.0f} MiB, "
+                  f"file {row['file_mib']:.0f} MiB, wall {row['wall_s']:.0f} s (engine "
+                  f"{row['engine_s']:.0f} s), {row['status']}", flush=True)  # fmt: skip
+    if len(rows) >= 2:
+        growth = rows[-1]["peak_rss_mib"] / rows[0]["peak_rss_mib"]
+        print(f"peak RSS ratio {horizons[-1]:g} s / {horizons[0]:g} s: {growth:.2f} "
+              f"(the result grew {rows[-1]['samples'] / rows[0]['samples']:.1f}x)")
+
+
 def main() -> None:
+    import sys
+
+    if len(sys.argv) > 1 and sys.argv[1] == "--memory-child":
+        n, horizon, radius, folder = sys.argv[2:6]
+        memory_child(int(n), float(horizon), float(radius), folder)
+        return
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000])
     parser.add_argument("--horizon", type=float, default=1.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--radius", type=float, default=3.6)
     parser.add_argument("--all-pairs-up-to", type=int, default=300)
+    parser.add_argument("--memory", type=int, metavar="N", help="peak memory of N followers")
+    parser.add_argument("--horizons", type=float, nargs="+", default=[10.0, 100.0])
     args = parser.parse_args()
+    if args.memory:
+        memory_report(args.memory, args.horizons, args.radius)
+        return
     rows = []
     for n in args.sizes:
         sc = lattice_scenario(n, args.horizon, args.radius)

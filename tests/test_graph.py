@@ -13,8 +13,8 @@ PAPER_EDGES = [[4, 1], [5, 2], [6, 3], [1, 2], [2, 3]]
 
 def test_paper_graph_exact_values():
     g = containment_graph(3, 3, PAPER_EDGES)
-    np.testing.assert_array_equal(g.t1, [[2, -1, 0], [-1, 3, -1], [0, -1, 2]])
-    np.testing.assert_allclose(np.linalg.eigvalsh(g.t1), [1, 2, 4], atol=1e-12)
+    np.testing.assert_array_equal(g.t1.toarray(), [[2, -1, 0], [-1, 3, -1], [0, -1, 2]])
+    np.testing.assert_allclose(np.linalg.eigvalsh(g.t1.toarray()), [1, 2, 4], atol=1e-12)
     np.testing.assert_allclose(
         g.weights, np.array([[5, 2, 1], [2, 4, 2], [1, 2, 5]]) / 8, atol=1e-15
     )
@@ -62,12 +62,12 @@ def test_random_graphs_containment_weights(rng):
         g = containment_graph(n, m, _random_containment_edges(rng, n, m))
         assert np.all(g.weights >= -1e-14)
         np.testing.assert_allclose(g.weights.sum(axis=1), 1.0, atol=1e-12)
-        np.testing.assert_allclose(g.t1, g.t1.T)
+        np.testing.assert_allclose(g.t1.toarray(), g.t1.toarray().T)
         assert g.lambda_min > 0
         # Independent check: x_d = W p is the fixed point of the follower consensus
         # x_i <- sum_j a_ij x_j / d_i (Jacobi iteration), which converges for this graph.
         p = rng.normal(size=(m, 3))
-        a = g.adjacency
+        a = g.adjacency.toarray()
         x = np.zeros((n, 3))
         deg = a[:n].sum(axis=1)[:, None]
         for _ in range(20000):
@@ -116,7 +116,36 @@ def test_extreme_eigenvalues_of_a_large_team_by_lanczos_equal_lapack():
     x = rng.uniform(0, 40, size=(n, 3))
     leaders = np.array([[-5.0, -5, -5], [50, -5, -5], [20, 50, -5], [20, 20, 50]])
     graph = build(n, 4, generated_edges("k_nearest", x, leaders, k=3, leader_links=20), True)
-    eig = np.linalg.eigvalsh(graph.t1)
+    eig = np.linalg.eigvalsh(graph.t1.toarray())
     lmin, lmax = extreme_eigenvalues(graph.t1)
     assert lmin == pytest.approx(eig[0], rel=1e-9) and lmax == pytest.approx(eig[-1], rel=1e-9)
     assert graph.lambda_min == pytest.approx(eig[0], rel=1e-9)
+
+
+def test_large_team_graph_is_sparse_and_its_weights_equal_the_dense_solve():
+    """Above DENSE_EIGEN_LIMIT the weights come from a sparse LU of T1: equal to LAPACK's
+    dense solve, row-stochastic and non-negative; nothing in the graph is stored dense."""
+    from scipy import sparse
+
+    from safehull.graph import DENSE_EIGEN_LIMIT, generated_edges
+
+    rng = np.random.default_rng(3)
+    n = DENSE_EIGEN_LIMIT + 200
+    x = rng.uniform(0, 40, size=(n, 3))
+    leaders = np.array([[-5.0, -5, -5], [50, -5, -5], [20, 50, -5], [20, 20, 50]])
+    graph = containment_graph(n, 4, generated_edges("k_nearest", x, leaders, k=4, leader_links=9))
+    assert sparse.issparse(graph.adjacency) and sparse.issparse(graph.t1)
+    assert graph.t1.nnz < 12 * n  # a few links per follower, not N^2
+    dense = -np.linalg.solve(graph.t1.toarray(), graph.t2.toarray())
+    np.testing.assert_allclose(graph.weights, dense, atol=1e-12)
+    assert graph.weights.min() >= -1e-13
+    np.testing.assert_allclose(graph.weights.sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_large_team_with_an_island_names_the_unreached_followers():
+    """Reachability by breadth first search on the sparse graph: a detached pair of
+    followers in a 2000-follower chain is named."""
+    n = 2000
+    edges = [[i, i + 1] for i in range(1, n - 2)] + [[n - 1, n], [n + 1, 1]]
+    with pytest.raises(GraphError, match=rf"\[{n - 1}, {n}\] are not reached"):
+        containment_graph(n, 1, edges)

@@ -18,7 +18,7 @@ MAX_STEPS = 10**8
 MAX_FOLLOWER_STEPS = 10**10
 MAX_LOG_BYTES = 8 * 2**30
 
-#: The in-loop pair metrics and the sensing lists of this version are O(N^2).
+#: Without a sensing radius the in-loop pair metrics and sensing lists are all pairs.
 MAX_PAIRS = 5 * 10**6
 #: Bytes logged per sample and follower: x, v, u, u_bar, Delta_hat, v_hat_d, R, thrust,
 #: the nearest pair, wall and obstacle margins, and what the result derives (a, x_d, v_d,
@@ -26,7 +26,9 @@ MAX_PAIRS = 5 * 10**6
 _LOG_BYTES_PER_FOLLOWER = 8 * (6 * 3 + 9 + 1 + 4 * 3 + 4) + 2
 
 
-def _time_grid(tc: TimeConfig, n: int, problems) -> tuple[int, float, int, int] | None:
+def _time_grid(
+    tc: TimeConfig, n: int, problems, all_pairs: bool = True
+) -> tuple[int, float, int, int] | None:
     """(steps, control_dt, control_every, log_every), checked against the budgets.
 
     None (with the problem recorded) when a budget is exceeded: nothing costly may follow.
@@ -55,12 +57,13 @@ def _time_grid(tc: TimeConfig, n: int, problems) -> tuple[int, float, int, int] 
         )
         return None
     pairs = n * (n - 1) // 2
-    if pairs > MAX_PAIRS:
+    if all_pairs and pairs > MAX_PAIRS:
         problems.append(
             (
                 "team.n_followers",
-                f"{n} followers make {pairs:.3g} pairs; the pairwise safety metrics of this "
-                f"version are O(N^2) and take at most {MAX_PAIRS:.0e} pairs (N <= 3162)",
+                f"{n} followers make {pairs:.3g} pairs; without safety.sensing_radius_m every "
+                f"pair is checked every step, for at most {MAX_PAIRS:.0e} pairs (N <= 3162): "
+                "set a sensing radius",
             )
         )
         return None

@@ -189,11 +189,22 @@ def _run_and_write(scenario, out: Path, args, chatty: bool) -> int:
             sys.stderr.write("compiling (first run only) ...\n")
             sys.stderr.flush()
 
+    from .results import STREAM_RESULT_BYTES, result_bytes
+
+    streamed = result_bytes(scenario) > STREAM_RESULT_BYTES
+    figures = not args.no_figures
+    if streamed and chatty:
+        sys.stderr.write(
+            f"the result ({result_bytes(scenario) / 2**30:.1f} GiB) is streamed to disk as it "
+            "runs" + ("; figures are not drawn for a run this large\n" if figures else "\n")
+        )
     progress = _Progress(chatty and sys.stderr.isatty())
-    result = simulate(scenario, progress=progress, on_compile=on_compile)
+    # Streamed beside the run folder: saving then links the file into it, no copy.
+    result = simulate(scenario, progress=progress, on_compile=on_compile, stream=streamed,
+                      stream_dir=out.parent)  # fmt: skip
     progress.close()
     try:
-        saved = _write_run(result, out, figures=not args.no_figures, force=args.force)
+        saved = _write_run(result, out, figures=figures and not streamed, force=args.force)
     except OSError as exc:
         what = exc.strerror or str(exc)
         sys.stderr.write(f"error: cannot write the run to {out}/: {what}; nothing was kept\n")
@@ -207,7 +218,7 @@ def _run_and_write(scenario, out: Path, args, chatty: bool) -> int:
         print_table(summary_rows(result.metrics))
         print(
             f"  written to {out}/ (result.h5, metrics.json"
-            + ("" if args.no_figures else ", figures")
+            + ("" if args.no_figures or streamed else ", figures")
             + f") in {saved:.2f} s"
         )
     if not args.quiet:

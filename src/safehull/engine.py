@@ -61,6 +61,7 @@ from .recorder import (
     Recorder,
     SimLog,
     barrier_metrics,
+    clear_log,
     empty_log,
     log_sample,
     make_recorder,
@@ -140,6 +141,7 @@ class Clock(NamedTuple):
     control_every: int  # plant steps per control period
     control_dt: float  # control period, s
     log_every: int  # plant steps per log sample
+    log_base: int  # the sample that row 0 of the log holds (a streamed log's chunk), else 0
 
 
 class World(NamedTuple):
@@ -198,18 +200,20 @@ def control_period(t, clock, plant, world, team, state):
 
 @nb.njit(cache=True, inline="always")
 def step_metrics(k, t, clock, team, state, log):
-    """Safety margins and collisions of plant step k (every step), and the log sample."""
+    """Safety margins and collisions of plant step k (every step), and the log sample
+    (into row k // log_every - log_base)."""
     ps, ctrl, _, rec = state
     design = team.design
     logged = k % clock.log_every == 0
-    pair_metrics(k, t, ps.x, design.metric, design.safe_distance, rec, log, logged,
-                 clock.log_every, team.sensed_ptr, team.sensed_index, team.grid)  # fmt: skip
+    row = k // clock.log_every - clock.log_base
+    pair_metrics(t, ps.x, design.metric, design.safe_distance, rec, log, logged, row,
+                 team.sensed_ptr, team.sensed_index, team.grid)  # fmt: skip
     if design.barriers.shape[0] > 0:
         point, point_velocity = team.scratch.vec[8], team.scratch.vec[9]
-        barrier_metrics(k, t, design.barriers, ps.x, rec, log, logged, clock.log_every, point,
+        barrier_metrics(t, design.barriers, ps.x, rec, log, logged, row, point,
                         point_velocity)  # fmt: skip
     if logged:
-        log_sample(k // clock.log_every, t, ps, ctrl, log)
+        log_sample(row, t, ps, ctrl, log)
 
 
 @nb.njit(cache=True, inline="always")
@@ -228,6 +232,10 @@ def advance_disturbance(t, dt, world, ps):
                 ps.delta[2, i, e] += w * gust_end * fan.direction[e]
 
 
+#: Plant steps between two exact re-anchorings of the disturbance's rotating phasors.
+RESYNC_STEPS = 1024
+
+
 @nb.njit(cache=True, _nrt=False)
 def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
@@ -244,9 +252,17 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     ps = state.plant
     c = state.recorder.counters
     dt = clock.dt
-    oscillator_reset(world.frequency, world.phase, world.oscillator, k_start * dt)
+    # The disturbance's phasors are re-anchored to exact values every RESYNC_STEPS steps,
+    # wherever the chunks start: a chunk resumes from the last anchor, so the run does not
+    # depend on how it was cut into chunks (a streamed log's chunks equal one call's).
+    anchor = k_start - k_start % RESYNC_STEPS
+    oscillator_reset(world.frequency, world.phase, world.oscillator, anchor * dt)
+    for _ in range(2 * (k_start - anchor)):
+        oscillator_advance(world.constant, world.amplitude, world.oscillator, ps.delta[1])
     for k in range(k_start, k_end):
         t = k * dt
+        if k % RESYNC_STEPS == 0 and k != k_start:
+            oscillator_reset(world.frequency, world.phase, world.oscillator, t)
         if k % clock.control_every == 0:
             if not control_period(t, clock, plant, world, team, state):
                 return NONFINITE, k
@@ -395,7 +411,7 @@ def make_world(scenario) -> World:
 
 def make_clock(scenario) -> Clock:
     return Clock(int(scenario.steps), float(scenario.dt), int(scenario.control_every),
-                 float(scenario.control_dt), int(scenario.log_every))  # fmt: skip
+                 float(scenario.control_dt), int(scenario.log_every), 0)  # fmt: skip
 
 
 class Setup(NamedTuple):
@@ -409,24 +425,26 @@ class Setup(NamedTuple):
     log: SimLog
 
 
-def setup(scenario) -> Setup:
+def setup(scenario, log_rows: int | None = None) -> Setup:
+    """The loop's parts; the log holds the whole run, or ``log_rows`` samples (a buffer)."""
     clock = make_clock(scenario)
+    rows = log_samples(clock) if log_rows is None else log_rows
     return Setup(
         clock, make_plant(scenario), make_world(scenario), make_team(scenario),
-        initial_state(scenario), empty_log(clock.steps // clock.log_every + 1,
-                                           scenario.n_followers),
+        initial_state(scenario), empty_log(rows, scenario.n_followers),
     )  # fmt: skip
 
 
 class EngineRun(NamedTuple):
     """What :func:`run_engine` returns."""
 
-    log: SimLog
+    log: SimLog | None  # the whole log; None when it was streamed to a sink
     state: SimState
     code: int
     steps_done: int
     wall_time_s: float
     compile_time_s: float
+    samples: int  # log samples that hold data
 
 
 def kept_samples(log: SimLog, k_reached: int, log_every: int) -> int:
@@ -434,11 +452,28 @@ def kept_samples(log: SimLog, k_reached: int, log_every: int) -> int:
     return min(log.t.shape[0], (k_reached - 1) // log_every + 1 if k_reached > 0 else 0)
 
 
+def log_samples(clock: Clock) -> int:
+    """Samples of a whole run's log (step 0, every log_every steps, the last step's)."""
+    return clock.steps // clock.log_every + 1
+
+
+#: A streamed log's buffer holds about this many bytes (chunks of whole samples).
+STREAM_BUFFER_BYTES = 64 * 2**20
+
+
+def stream_buffer_samples(n_followers: int) -> int:
+    """Samples per chunk of a streamed log: about STREAM_BUFFER_BYTES of buffer."""
+    per_sample = n_followers * (6 * 3 + 9 + 1 + 3) * 8 + 1
+    return max(1, STREAM_BUFFER_BYTES // per_sample)
+
+
 def run_engine(
     scenario,
     chunks: int = 50,
     progress: Callable[[float], None] | None = None,
     on_compile: Callable[[], None] | None = None,
+    sink: Callable[[SimLog, int], None] | None = None,
+    buffer_samples: int | None = None,
 ) -> EngineRun:
     """Run a scenario through the compiled loop.
 
@@ -446,40 +481,61 @@ def run_engine(
     ----------
     scenario : Scenario
     chunks : int
-        The loop is called this many times (each a compiled range of steps), so that
-        ``progress(fraction)`` can report; Python does no per-step work.
+        The loop is called at least this many times (each a compiled range of steps), so
+        that ``progress(fraction)`` can report; Python does no per-step work.
     on_compile : callable, optional
         Called before the first (compiling) call when no compiled code is cached.
+    sink : callable(log, first_sample), optional
+        Stream the log instead of holding it: the loop writes into a buffer of
+        ``buffer_samples`` samples (default :func:`stream_buffer_samples`), and after each
+        chunk ``sink`` receives the rows filled (a view, valid only during the call) and
+        the index of their first sample. Memory then stays bounded by the buffer.
 
     Returns
     -------
-    EngineRun
+    EngineRun (``log`` None when streamed)
     """
     from ._numba_cache import has_cached_engine
 
     if scenario.plant == "rotorpy":
         raise ValueError("a RotorPy scenario runs in lock-step: use safehull.peer.run_peer")
-    clock, plant, world, team, state, log = setup(scenario)
+    total = int(scenario.steps) // int(scenario.log_every) + 1
+    per = max(1, int(buffer_samples or stream_buffer_samples(scenario.n_followers)))
+    clock, plant, world, team, state, log = setup(scenario, None if sink is None else
+                                                  min(per, total))  # fmt: skip
+    steps = clock.steps
+    if sink is None:
+        chunks = max(1, chunks, steps // 20000)  # Ctrl-C is seen between two chunks
+        bounds = np.linspace(0, steps + 1, chunks + 1).round().astype(np.int64)
+    else:
+        # Chunks of whole buffers (a buffer's samples, or fewer steps for Ctrl-C and
+        # progress), so that a chunk never writes past its buffer.
+        span = per * clock.log_every
+        step_chunk = max(1, min(span, -(-(steps + 1) // max(1, chunks)), 20000))
+        edges = {0, steps + 1}
+        edges.update(range(0, steps + 1, span))
+        edges.update(range(0, steps + 1, step_chunk))
+        bounds = np.array(sorted(edges), dtype=np.int64)
     if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
-    loop_args = (clock, plant, world, team, state, log)
-    run_steps(0, 0, *loop_args)
+    run_steps(0, 0, clock, plant, world, team, state, log)
     compile_time = time.perf_counter() - t0
 
-    # Chunks of at most ~20 000 steps: Ctrl-C is seen between two of them.
-    steps = clock.steps
-    chunks = max(1, chunks, steps // 20000)
-    bounds = np.linspace(0, steps + 1, chunks + 1).round().astype(np.int64)
-    code, k_reached = OK, 0
-    wall = 0.0
+    code, k_reached, wall, flushed = OK, 0, 0.0, 0
     try:
         for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
             if k1 <= k0:
                 continue
+            base = 0 if sink is None else flushed
             t0 = time.perf_counter()
-            code, k_reached = run_steps(int(k0), int(k1), *loop_args)
+            code, k_reached = run_steps(int(k0), int(k1), clock._replace(log_base=base), plant,
+                                        world, team, state, log)  # fmt: skip
             wall += time.perf_counter() - t0
+            if sink is not None:
+                done = min(total, (min(int(k_reached), steps + 1) - 1) // clock.log_every + 1)
+                if code != OK or done - flushed == log.t.shape[0] or done == total:
+                    flushed = _flush(sink, log, flushed, done)
             if progress is not None:
                 progress(min(1.0, k1 / (steps + 1)))
             if code != OK:
@@ -488,6 +544,22 @@ def run_engine(
         # Raised between chunks (compiled code does not see signals): the chunk before
         # it finished, so the state and the log up to k_reached are consistent.
         code = INTERRUPTED
+        if sink is not None:
+            done = min(total, (k_reached - 1) // clock.log_every + 1 if k_reached > 0 else 0)
+            flushed = _flush(sink, log, flushed, done)
+    if sink is not None:
+        return EngineRun(None, state, int(code), int(min(k_reached, steps)), wall,
+                         compile_time, flushed)  # fmt: skip
+    kept = kept_samples(log, k_reached, clock.log_every) if code != OK else total
     if code != OK:
-        log = truncate_log(log, kept_samples(log, k_reached, clock.log_every))
-    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time)
+        log = truncate_log(log, kept)
+    return EngineRun(log, state, int(code), int(min(k_reached, steps)), wall, compile_time,
+                     kept)  # fmt: skip
+
+
+def _flush(sink, log: SimLog, flushed: int, done: int) -> int:
+    """Hand the buffer's rows of samples flushed..done - 1 to the sink and clear it."""
+    if done > flushed:
+        sink(truncate_log(log, done - flushed), flushed)
+        clear_log(log)
+    return max(flushed, done)

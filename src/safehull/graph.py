@@ -7,11 +7,11 @@ node ``j`` (``a_ij > 0``). Leaders only send; the follower part is undirected.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 
 class GraphError(ValueError):
@@ -22,14 +22,17 @@ class GraphError(ValueError):
 class ContainmentGraph:
     """Laplacian blocks and derived quantities of a containment graph.
 
+    The matrices are sparse (CSR arrays; ``.toarray()`` for a dense copy): a large team
+    has a few links per follower, and nothing here is O(N^2).
+
     Attributes
     ----------
-    adjacency : (N+M, N+M) ndarray
+    adjacency : (N+M, N+M) sparse array
         ``adjacency[i, j] = a_ij``, the weight with which node i hears node j.
     n_followers, n_leaders : int
-    t1 : (N, N) ndarray
+    t1 : (N, N) sparse array
         Follower block T1 of the Laplacian (symmetric positive definite).
-    t2 : (N, M) ndarray
+    t2 : (N, M) sparse array
         Follower-to-leader block T2.
     weights : (N, M) ndarray
         Containment weights ``-T1^-1 T2`` (9), (22): row i gives follower i's
@@ -38,26 +41,26 @@ class ContainmentGraph:
         Extreme eigenvalues of T1.
     """
 
-    adjacency: np.ndarray
+    adjacency: sparse.csr_array
     n_followers: int
     n_leaders: int
-    t1: np.ndarray
-    t2: np.ndarray
+    t1: sparse.csr_array
+    t2: sparse.csr_array
     weights: np.ndarray
     lambda_min: float
     lambda_max: float
 
     @property
     def follower_adjacency(self) -> np.ndarray:
-        """(N, N) weights among followers."""
+        """(N, N) weights among followers, dense (for small teams and tests)."""
         n = self.n_followers
-        return self.adjacency[:n, :n]
+        return self.adjacency[:n, :n].toarray()
 
     @property
     def leader_adjacency(self) -> np.ndarray:
-        """(N, M) weights from leaders to followers."""
+        """(N, M) weights from leaders to followers, dense."""
         n = self.n_followers
-        return self.adjacency[:n, n:]
+        return self.adjacency[:n, n:].toarray()
 
 
 def _node_number(k: int, name: str, node, n: int, m: int) -> int:
@@ -79,7 +82,7 @@ def adjacency_matrix(
     n_leaders: int,
     edges: Sequence[Sequence[float]],
     mirror_follower_edges: bool = True,
-) -> np.ndarray:
+) -> sparse.csr_array:
     """Adjacency matrix from an edge list in the paper's 1-based numbering.
 
     Parameters
@@ -93,7 +96,8 @@ def adjacency_matrix(
 
     Returns
     -------
-    (N+M, N+M) ndarray with ``A[i, j] = a_ij``.
+    (N+M, N+M) sparse CSR array with ``A[i, j] = a_ij`` (sparse: a generated graph of a
+    large team has a few links per follower).
 
     Raises
     ------
@@ -102,7 +106,7 @@ def adjacency_matrix(
     """
     n, m = n_followers, n_leaders
     size = n + m
-    adjacency = np.zeros((size, size))
+    entries: dict[tuple[int, int], float] = {}
     for k, edge in enumerate(edges):
         if len(edge) not in (2, 3):
             raise GraphError(f"edges[{k}]: expected [from, to] or [from, to, weight], got {edge}")
@@ -118,74 +122,106 @@ def adjacency_matrix(
             raise GraphError(f"edges[{k}]: node {dst} is a leader; leaders only send (Sec. 2.5)")
         i, j = dst - 1, src - 1
         mirrored = mirror_follower_edges and src <= n
-        if mirrored and adjacency[j, i] not in (0.0, weight):
+        if mirrored and entries.get((j, i), weight) != weight:
             raise GraphError(
                 f"edges[{k}]: directed follower edge: {src}->{dst} has weight {weight} but "
-                f"{dst}->{src} has {adjacency[j, i]}; the follower graph is undirected"
+                f"{dst}->{src} has {entries[(j, i)]}; the follower graph is undirected"
             )
-        if adjacency[i, j] not in (0.0, weight):
+        if entries.get((i, j), weight) != weight:
             raise GraphError(f"edges[{k}]: edge {src}->{dst} given twice with different weights")
-        adjacency[i, j] = weight
+        entries[(i, j)] = weight
         if mirrored:
-            adjacency[j, i] = weight
-    return adjacency
+            entries[(j, i)] = weight
+    return _csr(entries, size)
 
 
-def laplacian_blocks(adjacency: np.ndarray, n_followers: int) -> tuple[np.ndarray, np.ndarray]:
+def _csr(entries: dict[tuple[int, int], float], size: int) -> sparse.csr_array:
+    rows = np.fromiter((i for i, _ in entries), np.int64, len(entries))
+    cols = np.fromiter((j for _, j in entries), np.int64, len(entries))
+    values = np.fromiter(entries.values(), float, len(entries))
+    out = sparse.csr_array((values, (rows, cols)), shape=(size, size))
+    out.sort_indices()
+    return out
+
+
+def laplacian_blocks(
+    adjacency, n_followers: int
+) -> tuple[sparse.csr_array, sparse.csr_array]:  # fmt: skip
     """Follower rows of the Laplacian L = D - A, split as [T1 T2] (Sec. 2.5).
+
+    Parameters
+    ----------
+    adjacency : (N+M, N+M) array or sparse array
+    n_followers : int
 
     Returns
     -------
-    t1 : (N, N) ndarray
-    t2 : (N, M) ndarray
+    t1 : (N, N) sparse CSR array
+    t2 : (N, M) sparse CSR array
     """
-    laplacian = np.diag(adjacency.sum(axis=1)) - adjacency
+    adjacency = sparse.csr_array(adjacency)
     n = n_followers
-    return laplacian[:n, :n].copy(), laplacian[:n, n:].copy()
+    rows = adjacency[:n]
+    degree = np.asarray(rows.sum(axis=1)).ravel()
+    t1 = sparse.csr_array(sparse.diags_array(degree) - rows[:, :n])
+    t2 = sparse.csr_array(-rows[:, n:])
+    for block in (t1, t2):
+        block.eliminate_zeros()
+        block.sort_indices()
+    return t1, t2
 
 
-def unreachable_followers(adjacency: np.ndarray, n_followers: int) -> list[int]:
-    """Followers (1-based) with no directed path from any leader."""
-    size = adjacency.shape[0]
+def unreachable_followers(adjacency, n_followers: int) -> list[int]:
+    """Followers (1-based) with no directed path from any leader (breadth first from every
+    leader along j -> i for a_ij > 0: O(N + E))."""
+    from scipy.sparse.csgraph import breadth_first_order
+
+    hears = sparse.csr_array(sparse.csr_array(adjacency).T)  # row j: who hears node j
+    size = hears.shape[0]
     reached = np.zeros(size, dtype=bool)
-    queue = deque(range(n_followers, size))
-    reached[n_followers:] = True
-    while queue:
-        j = queue.popleft()
-        for i in np.nonzero(adjacency[:, j] > 0)[0]:
-            if not reached[i]:
-                reached[i] = True
-                queue.append(int(i))
+    for leader in range(n_followers, size):
+        if not reached[leader]:
+            order = breadth_first_order(hears, leader, directed=True, return_predecessors=False)
+            reached[order] = True
     return [i + 1 for i in range(n_followers) if not reached[i]]
 
 
-def containment_weights(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
-    """Containment weights ``-T1^{-1} T2`` of (9) and (22), shape (N, M).
+def containment_weights(t1, t2) -> np.ndarray:
+    """Containment weights ``-T1^{-1} T2`` of (9) and (22), shape (N, M), dense.
 
-    Row i holds k_ij of (6): non-negative, summing to one.
+    Row i holds k_ij of (6): non-negative, summing to one. Small teams by LAPACK; above
+    DENSE_EIGEN_LIMIT followers by a sparse LU of T1 (SuperLU), M right-hand sides.
     """
-    return -np.linalg.solve(t1, t2)
+    n = t1.shape[0]
+    rhs = -(t2.toarray() if sparse.issparse(t2) else np.asarray(t2, float))
+    if n <= DENSE_EIGEN_LIMIT or not sparse.issparse(t1):
+        dense = t1.toarray() if sparse.issparse(t1) else np.asarray(t1, float)
+        return np.linalg.solve(dense, rhs)
+    from scipy.sparse.linalg import splu
+
+    return splu(sparse.csc_matrix(t1)).solve(rhs)
 
 
-#: Above this many followers the extreme eigenvalues of T1 come from sparse Lanczos.
+#: Above this many followers T1 is handled sparse: extreme eigenvalues from Lanczos and
+#: the containment weights from a sparse LU.
 DENSE_EIGEN_LIMIT = 300
 
 
-def extreme_eigenvalues(t1: np.ndarray) -> tuple[float, float]:
-    """(lambda_min, lambda_max) of the symmetric T1: all eigenvalues (LAPACK) for small
-    teams; for large ones Lanczos on the sparse matrix (ARPACK; lambda_min by shift-invert
-    about 0, T1 being positive definite when the graph is valid), to ~1e-10 relative."""
+def extreme_eigenvalues(t1) -> tuple[float, float]:
+    """(lambda_min, lambda_max) of the symmetric T1 (dense or sparse): all eigenvalues
+    (LAPACK) for small teams; for large ones Lanczos on the sparse matrix (ARPACK;
+    lambda_min by shift-invert about 0, T1 being positive definite when the graph is
+    valid), to ~1e-10 relative."""
     n = t1.shape[0]
     if n <= DENSE_EIGEN_LIMIT:
-        eig = np.linalg.eigvalsh(t1)
+        eig = np.linalg.eigvalsh(t1.toarray() if sparse.issparse(t1) else t1)
         return float(eig[0]), float(eig[-1])
-    from scipy.sparse import csc_matrix
     from scipy.sparse.linalg import eigsh
 
-    sparse = csc_matrix(t1)
-    lmax = float(eigsh(sparse, k=1, which="LA", return_eigenvectors=False, tol=1e-12)[0])
+    matrix = sparse.csc_matrix(t1)
+    lmax = float(eigsh(matrix, k=1, which="LA", return_eigenvectors=False, tol=1e-12)[0])
     try:
-        lmin = float(eigsh(sparse, k=1, sigma=0.0, which="LM", return_eigenvectors=False,
+        lmin = float(eigsh(matrix, k=1, sigma=0.0, which="LM", return_eigenvectors=False,
                            tol=1e-12)[0])  # fmt: skip
     except RuntimeError:  # singular: T1 not positive definite
         lmin = 0.0
@@ -244,28 +280,34 @@ def containment_graph(
     return graph_from_adjacency(adjacency, n_followers)
 
 
-def graph_from_adjacency(adjacency: np.ndarray, n_followers: int) -> ContainmentGraph:
-    """Check an adjacency matrix and derive the blocks (see :func:`containment_graph`)."""
-    adjacency = np.asarray(adjacency, dtype=float)
+def graph_from_adjacency(adjacency, n_followers: int) -> ContainmentGraph:
+    """Check an adjacency matrix (dense or sparse) and derive the blocks (see
+    :func:`containment_graph`). O(N + E) apart from the weights' sparse LU."""
+    adjacency = sparse.csr_array(adjacency, dtype=float)
+    adjacency.sum_duplicates()
+    adjacency.sort_indices()
     n = n_followers
     m = adjacency.shape[0] - n
     if m < 1:
         raise GraphError("the team needs at least one leader")
-    if np.any(adjacency < 0) or np.any(np.diag(adjacency) != 0):
+    if np.any(adjacency.data < 0) or np.any(adjacency.diagonal() != 0):
         raise GraphError("adjacency weights must be >= 0 with an empty diagonal")
-    if np.any(adjacency[n:] != 0):
+    if adjacency[n:].count_nonzero():
         raise GraphError("leaders only send: the leader rows of the adjacency must be zero")
     ff = adjacency[:n, :n]
-    asym = np.argwhere(ff != ff.T)
-    if asym.size:
-        i, j = asym[0]
+    mismatch = sparse.coo_array(ff - ff.T)
+    mismatch.eliminate_zeros()
+    if mismatch.nnz:
+        order = np.lexsort((mismatch.col, mismatch.row))[0]
+        i, j = int(mismatch.row[order]), int(mismatch.col[order])
         raise GraphError(
             f"directed follower edge {j + 1}->{i + 1} (weight {ff[i, j]}) without a matching "
             f"{i + 1}->{j + 1}; the follower graph must be undirected (Sec. 2.5)"
         )
     lost = unreachable_followers(adjacency, n)
     if lost:
-        raise GraphError(f"follower(s) {lost} are not reached from any leader")
+        shown = lost if len(lost) <= 20 else [*lost[:20], f"... {len(lost) - 20} more"]
+        raise GraphError(f"follower(s) {shown} are not reached from any leader")
     t1, t2 = laplacian_blocks(adjacency, n)
     eig = extreme_eigenvalues(t1)
     if eig[0] <= 1e-12 * max(1.0, eig[-1]):

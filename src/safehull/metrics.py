@@ -89,6 +89,91 @@ def settle_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float | N
     return float(t[above[-1] + 1])
 
 
+#: The logged series are reduced in time slices of about this many bytes per array, the
+#: same slices whether they are in memory or in a file: a streamed run's metrics equal
+#: the in-memory run's, and memory stays bounded.
+SLICE_BYTES = 16 * 2**20
+
+
+def time_slices(samples: int, n_followers: int) -> list[tuple[int, int]]:
+    """Sample ranges [a, b) of about SLICE_BYTES of a (T, N, 3) float array each."""
+    rows = max(1, SLICE_BYTES // max(1, 24 * n_followers))
+    return [(a, min(samples, a + rows)) for a in range(0, samples, rows)]
+
+
+def _series_metrics(scenario, series) -> dict:
+    """Containment (6), (21), the hull distance, the observers (20), (34) and the filter's
+    late activity from the logged series, slice by slice (:func:`time_slices`)."""
+    cfg = scenario.config
+    n = scenario.n_followers
+    t = np.asarray(series["t"][:], dtype=float)
+    samples = len(t)
+    out: dict = {}
+    tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if samples else np.zeros(0, bool)
+    transient = (
+        cfg.metrics.transient_s if cfg.metrics.transient_s is not None else scenario.fto_bound
+    )
+    after = np.nonzero(t >= transient)[0]
+    pick = after[:: max(1, after.size // 2000)]
+    late = t >= scenario.eso_settle_time
+    settled = t >= scenario.fto_bound
+    modified = series.get("qp_modified")
+
+    tail_sq, tail_count, final_err = np.zeros(n), 0, None
+    hull_max = 0.0
+    fto_err = np.zeros(samples)
+    eso_sq, eso_count, eso_max = 0.0, 0, -np.inf
+    modified_sum, modified_count = 0, 0
+    for a, b in time_slices(samples, n):
+        x = np.asarray(series["x"][a:b], dtype=float)
+        err = containment_error(x, np.asarray(series["x_desired"][a:b], dtype=float))
+        rows = tail[a:b]
+        tail_sq += np.sum(err[rows] ** 2, axis=0)
+        tail_count += int(rows.sum())
+        if b == samples:
+            final_err = err[-1]
+        here = pick[(pick >= a) & (pick < b)] - a
+        if here.size:
+            p = np.asarray(series["leader_p"][a:b], dtype=float)[here]  # (S, M, 3)
+            vertices = np.repeat(p, n, axis=0)
+            hull_max = max(hull_max, float(hull_distances(x[here].reshape(-1, 3), vertices)
+                                           .max(initial=0.0)))  # fmt: skip
+        fto_err[a:b] = np.linalg.norm(
+            np.asarray(series["vhat_desired"][a:b]) - np.asarray(series["v_desired"][a:b]),
+            axis=-1,
+        ).max(axis=1, initial=0.0)
+        rows = late[a:b]
+        if rows.any():
+            e = np.linalg.norm(np.asarray(series["delta_hat"][a:b])[rows]
+                               - np.asarray(series["delta"][a:b])[rows], axis=-1)  # fmt: skip
+            eso_sq += float(np.sum(e**2))
+            eso_count += e.size
+            eso_max = max(eso_max, float(e.max(initial=-np.inf)))
+        if modified is not None:
+            rows = settled[a:b]
+            modified_sum += int(np.asarray(modified[a:b])[rows].sum())
+            modified_count += int(rows.sum()) * n
+
+    out["containment_error_final_m"] = [float(e) for e in final_err] if samples else []
+    out["containment_error_final_max_m"] = float(final_err.max()) if samples else None
+    rms_tail = np.sqrt(tail_sq / tail_count) if tail_count else np.full(n, np.nan)
+    out["containment_error_rms_tail_m"] = [_finite(e) for e in rms_tail]
+    out["containment_error_rms_tail_max_m"] = _finite(float(np.max(rms_tail)))
+    out["transient_s"] = float(transient)
+    out["hull_distance_max_m"] = hull_max if after.size else None
+    out["fto_settle_time_s"] = settle_time(t, fto_err, cfg.observers.fto_settle_tolerance)
+    out["fto_settle_tolerance"] = cfg.observers.fto_settle_tolerance
+    out["fto_bound_s"] = scenario.fto_bound
+    out["eso_settle_time_s"] = scenario.eso_settle_time
+    out["eso_error_rms"] = _finite(float(np.sqrt(eso_sq / eso_count))) if eso_count else None
+    out["eso_error_max_after_settle"] = _finite(eso_max) if eso_count else None
+    out["eso_error_bound"] = scenario.eso_error_bound
+    out["qp_modified_fraction_after_fto_bound"] = (
+        modified_sum / modified_count if modified is not None and modified_count else None
+    )
+    return out
+
+
 def _finite(value: float) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
@@ -107,11 +192,13 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     ----------
     scenario : Scenario
     run : engine.EngineRun
-    series : dict with at least t, x, x_desired, vhat_desired, v_desired, delta, delta_hat
+    series : mapping with at least t, x, x_desired, leader_p, vhat_desired, v_desired,
+        delta, delta_hat (qp_modified optional): arrays, or h5py datasets of a streamed
+        result (read in time slices, see :func:`_series_metrics`)
     """
     cfg = scenario.config
     c = run.state.recorder.counters
-    t = series["t"]
+    t = np.asarray(series["t"][:], dtype=float)
     n = scenario.n_followers
     status = {
         counters.OK: "ok",
@@ -157,43 +244,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["max_input_violation"] = violation if violation > 1e-9 * (1 + scenario.alpha.max()) else 0.0
     out["input_form"] = cfg.safety.input_form
 
-    # Containment (6), (21).
-    err = containment_error(series["x"], series["x_desired"])
-    out["containment_error_final_m"] = [float(e) for e in err[-1]] if len(err) else []
-    out["containment_error_final_max_m"] = float(err[-1].max()) if len(err) else None
-    tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if len(t) else np.zeros(0, bool)
-    rms_tail = np.sqrt(np.mean(err[tail] ** 2, axis=0)) if tail.any() else np.full(n, np.nan)
-    out["containment_error_rms_tail_m"] = [_finite(e) for e in rms_tail]
-    out["containment_error_rms_tail_max_m"] = _finite(float(np.max(rms_tail)))
-    transient = (
-        cfg.metrics.transient_s if cfg.metrics.transient_s is not None else scenario.fto_bound
-    )
-    out["transient_s"] = float(transient)
-    after = np.nonzero(t >= transient)[0]
-    if after.size:
-        pick = after[:: max(1, after.size // 2000)]
-        p = series["leader_p"][pick]  # (S, M, 3)
-        x = series["x"][pick]  # (S, N, 3)
-        vertices = np.repeat(p, n, axis=0)
-        out["hull_distance_max_m"] = float(
-            hull_distances(x.reshape(-1, 3), vertices).max(initial=0.0)
-        )
-    else:
-        out["hull_distance_max_m"] = None
-
-    # Observers (20), (34).
-    fto_err = np.linalg.norm(series["vhat_desired"] - series["v_desired"], axis=-1).max(axis=1)
-    out["fto_settle_time_s"] = settle_time(t, fto_err, cfg.observers.fto_settle_tolerance)
-    out["fto_settle_tolerance"] = cfg.observers.fto_settle_tolerance
-    out["fto_bound_s"] = scenario.fto_bound
-    eso_err = np.linalg.norm(series["delta_hat"] - series["delta"], axis=-1)
-    late = t >= scenario.eso_settle_time
-    out["eso_settle_time_s"] = scenario.eso_settle_time
-    out["eso_error_rms"] = (
-        _finite(float(np.sqrt(np.mean(eso_err[late] ** 2)))) if late.any() else None
-    )
-    out["eso_error_max_after_settle"] = _finite(float(eso_err[late].max())) if late.any() else None
-    out["eso_error_bound"] = scenario.eso_error_bound
+    out.update(_series_metrics(scenario, series))
 
     # Filter.
     ticks = max(1.0, c[counters.C_FOLLOWER_TICKS])
@@ -207,12 +258,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["sensing_overflow_ticks"] = int(c[counters.C_SENSING_OVERFLOW])
     out["sensing_speed_exceeded_ticks"] = int(c[counters.C_SENSING_SPEED])
     out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
-    settled = np.nonzero(t >= scenario.fto_bound)[0]
-    modified = series.get("qp_modified")
-    late_fraction = (
-        float(np.mean(modified[settled])) if modified is not None and settled.size else None
-    )
-    out["qp_modified_fraction_after_fto_bound"] = late_fraction
+    late_fraction = out["qp_modified_fraction_after_fto_bound"]
     out["warnings"] = _warnings(cfg, late_fraction)
 
     # Bounds and constants the run relied on.

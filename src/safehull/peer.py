@@ -60,7 +60,7 @@ def run_peer(
     wall = time.perf_counter() - t0
     if code != OK:
         log = truncate_log(log, kept_samples(log, k_done + 1 if k_done > 0 else 0, le))
-    return EngineRun(log, state, int(code), int(k_done), wall, compile_time)
+    return EngineRun(log, state, int(code), int(k_done), wall, compile_time, log.t.shape[0])
 
 
 class _PeerStop(Exception):  # noqa: N818 - a control-flow signal, not an error

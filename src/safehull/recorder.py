@@ -110,6 +110,15 @@ def truncate_log(log: SimLog, kept: int) -> SimLog:
     return SimLog(*(arr[:kept] for arr in log))
 
 
+def clear_log(log: SimLog) -> None:
+    """Back to :func:`empty_log`'s values, for the next chunk of a streamed log: the rows
+    a sample fills only in part (nearest pair, wall and obstacle margins) start empty."""
+    log.pair_margin.fill(np.inf)
+    log.nearest_follower.fill(-1)
+    log.wall_margin.fill(np.inf)
+    log.obstacle_margin.fill(np.inf)
+
+
 @nb.njit(cache=True, inline="always")
 def record_tick(t, team, report, u, rec):
     """Count one team tick's outcomes (the :class:`TeamReport`) and input violations;
@@ -145,9 +154,9 @@ def record_tick(t, team, report, u, rec):
 
 
 @nb.njit(cache=True)
-def barrier_metrics(k, t, barriers, x, rec, log, logged, log_every, point, point_velocity):
-    """Clearances of plant step k to walls and obstacles (control.barriers): the smallest
-    of each kind with when and who in the counters, each follower's nearest in the log.
+def barrier_metrics(t, barriers, x, rec, log, logged, row, point, point_velocity):
+    """Clearances at time t to walls and obstacles (control.barriers): the smallest
+    of each kind with when and who in the counters, each follower's nearest in log row ``row``.
 
     Not inlined: in the loop of a run without barriers its code would cost ~20 % of the
     loop's time (measured) even though it never runs.
@@ -168,16 +177,15 @@ def barrier_metrics(k, t, barriers, x, rec, log, logged, log_every, point, point
             else:
                 nearest_obstacle = min(nearest_obstacle, margin)
         if logged:
-            log.wall_margin[k // log_every, i] = nearest_wall
-            log.obstacle_margin[k // log_every, i] = nearest_obstacle
+            log.wall_margin[row, i] = nearest_wall
+            log.obstacle_margin[row, i] = nearest_obstacle
 
 
 @nb.njit(cache=True, inline="always")
-def pair_metrics(k, t, x, metric, safe_distance, rec, log, logged, log_every, ptr, index,
-                 listed):  # fmt: skip
-    """The follower pairs' barrier (48) at plant step k: the smallest margin with when and
+def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index, listed):
+    """The follower pairs' barrier (48) at time t: the smallest margin with when and
     who (pair i < j as i * N + j), collisions, and in the log each follower's margin to its
-    nearest follower. Squared distances are compared; square roots only for the log and new
+    nearest follower (log row ``row`` when ``logged``). Squared distances are compared; square roots only for the log and new
     minima.
 
     Every pair, or with ``listed`` the pairs in the CSR sensing lists (ptr, index: lists
@@ -192,7 +200,7 @@ def pair_metrics(k, t, x, metric, safe_distance, rec, log, logged, log_every, pt
     ds = safe_distance
     best_h = (c[C_MIN_MARGIN] + ds) ** 2 - ds * ds  # inf before the first step
     collided = False
-    s = k // log_every
+    s = row
     if logged:
         for i in range(n):
             rec.nearest[i] = np.inf

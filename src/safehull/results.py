@@ -150,24 +150,32 @@ def staged_directory(target: Path, replace: bool = False) -> Iterator[Path]:
         raise
 
 
+def _write_header(f: h5py.File, result: Result) -> None:
+    from . import __version__
+
+    f.attrs["scenario_name"] = result.scenario_name
+    f.attrs["scenario_toml"] = result.scenario_text
+    f.attrs["metrics_json"] = strict_json(result.metrics)
+    f.attrs["params_json"] = strict_json(result.params)
+    f.attrs["safehull_version"] = __version__
+
+
+def _describe(ds, name: str) -> None:
+    ds.attrs["units"] = UNITS.get(name, "")
+    ds.attrs["description"] = DESCRIPTIONS.get(name, "")
+
+
 def _hdf5_image(result: Result) -> bytes:
     """The whole result.h5 in memory: HDF5 never writes to a disk that may fill up (a
     full disk then fails in one ordinary ``write`` instead of inside the HDF5 library)."""
-    from . import __version__
-
     buffer = io.BytesIO()
     with h5py.File(buffer, "w") as f:
-        f.attrs["scenario_name"] = result.scenario_name
-        f.attrs["scenario_toml"] = result.scenario_text
-        f.attrs["metrics_json"] = strict_json(result.metrics)
-        f.attrs["params_json"] = strict_json(result.params)
-        f.attrs["safehull_version"] = __version__
+        _write_header(f, result)
         for name, arr in result.arrays.items():
             ds = f.create_dataset(
                 name, data=arr, compression="gzip", compression_opts=4, shuffle=True
             )
-            ds.attrs["units"] = UNITS.get(name, "")
-            ds.attrs["description"] = DESCRIPTIONS.get(name, "")
+            _describe(ds, name)
     return buffer.getvalue()
 
 
@@ -189,6 +197,9 @@ class Result:
     arrays: Mapping[str, np.ndarray]
     metrics: dict
     params: dict = field(default_factory=dict)
+    #: A streamed run's result.h5, already written (the arrays are read from it): saving
+    #: links or copies it and rewrites its header. Removed with the Result.
+    streamed_file: Path | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
@@ -225,7 +236,17 @@ class Result:
     def write_files(self, directory: str | Path) -> None:
         """Write result.h5 and metrics.json into an existing folder (each atomically)."""
         directory = Path(directory)
-        write_bytes_atomic(directory / RESULT_FILE, _hdf5_image(self))
+        if self.streamed_file is not None:
+            with atomic_path(directory / RESULT_FILE) as tmp:
+                os.unlink(tmp)
+                try:  # the stream was written beside the run folder: a link, no copy
+                    os.link(self.streamed_file, tmp)
+                except OSError:
+                    shutil.copyfile(self.streamed_file, tmp)
+                with h5py.File(tmp, "r+") as f:
+                    _write_header(f, self)
+        else:
+            write_bytes_atomic(directory / RESULT_FILE, _hdf5_image(self))
         write_text_atomic(directory / METRICS_FILE, strict_json(self.metrics, indent=2) + "\n")
 
 
@@ -381,34 +402,23 @@ def scenario_params(scenario) -> dict:
     }
 
 
-def simulate(
-    scenario,
-    progress: Callable[[float], None] | None = None,
-    on_compile: Callable[[], None] | None = None,
-) -> Result:
-    """Simulate a scenario.
+#: Above this many bytes of result arrays, :func:`simulate` streams them to a file as it
+#: runs instead of holding them (memory then stays bounded by the engine's buffer).
+STREAM_RESULT_BYTES = 2 * 2**30
 
-    Parameters
-    ----------
-    scenario : Scenario
-        From :func:`safehull.load_scenario`.
-    progress : callable(fraction), optional
-        Called after each chunk of the compiled loop.
-    on_compile : callable(), optional
-        Called once before compiling, when nothing is cached yet.
 
-    Returns
-    -------
-    Result
-        Deterministic: the same scenario gives identical arrays on the same machine.
-    """
-    if scenario.plant == "rotorpy":
-        from .peer import run_peer  # RotorPy is an optional extra
+def result_bytes(scenario) -> int:
+    """Bytes the result arrays of a whole run would take in memory."""
+    from .checks import _LOG_BYTES_PER_FOLLOWER
 
-        run = run_peer(scenario, progress=progress, on_compile=on_compile)
-    else:
-        run = run_engine(scenario, progress=progress, on_compile=on_compile)
-    log = run.log
+    samples = int(scenario.steps) // int(scenario.log_every) + 1
+    return samples * scenario.n_followers * _LOG_BYTES_PER_FOLLOWER
+
+
+def result_arrays(scenario, log) -> dict[str, np.ndarray]:
+    """The datasets of result.h5 for a block of logged samples (the whole log, or one
+    chunk of a streamed one): the log's series and what follows from them and the scenario
+    (a_i, x_id and v_id of (22), the leaders, the true Delta)."""
     t = log.t
     p, q, _ = evaluate_leaders(scenario.maneuver, t)
     weights = scenario.graph.weights
@@ -438,6 +448,121 @@ def simulate(
     if len(scenario.barriers):
         arrays["wall_margin"] = log.wall_margin
         arrays["obstacle_margin"] = log.obstacle_margin
+    return arrays
+
+
+class _StreamWriter:
+    """The engine's sink for a streamed run: each chunk's result arrays appended to
+    resizable, chunked, compressed datasets of an HDF5 file on disk."""
+
+    def __init__(self, scenario, path: Path):
+        self.scenario = scenario
+        self.path = path
+        self.file = h5py.File(path, "w")
+        self.samples = 0
+
+    def __call__(self, log, first: int) -> None:
+        assert first == self.samples, "chunks arrive in order"
+        arrays = result_arrays(self.scenario, log)
+        rows = len(log.t)
+        for name, arr in arrays.items():
+            arr = np.asarray(arr)
+            if name not in self.file:
+                per_row = max(1, arr[0].nbytes) if rows else 1
+                chunk_rows = max(1, min(rows, (1 << 20) // per_row))  # ~1 MB chunks
+                ds = self.file.create_dataset(
+                    name, shape=(0, *arr.shape[1:]), maxshape=(None, *arr.shape[1:]),
+                    dtype=arr.dtype, chunks=(chunk_rows, *arr.shape[1:]),
+                    compression="gzip", compression_opts=4, shuffle=True,
+                )  # fmt: skip
+                _describe(ds, name)
+            ds = self.file[name]
+            ds.resize(self.samples + rows, axis=0)
+            ds[self.samples :] = arr
+        self.samples += rows
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        os.unlink(path)
+
+
+def simulate(
+    scenario,
+    progress: Callable[[float], None] | None = None,
+    on_compile: Callable[[], None] | None = None,
+    stream: bool | None = None,
+    stream_dir: str | Path | None = None,
+    stream_buffer_samples: int | None = None,
+) -> Result:
+    """Simulate a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        From :func:`safehull.load_scenario`.
+    progress : callable(fraction), optional
+        Called after each chunk of the compiled loop.
+    on_compile : callable(), optional
+        Called once before compiling, when nothing is cached yet.
+    stream : bool, optional
+        Stream the result arrays to an HDF5 file while running (memory bounded by the
+        engine's buffer, ~64 MB) instead of holding them. Default: when they would take
+        more than STREAM_RESULT_BYTES.
+    stream_dir : folder for the streamed file (a hidden name; default the system's
+        temporary folder). On the run folder's file system, saving links it, no copy.
+    stream_buffer_samples : samples per streamed chunk (default: ~64 MB of them)
+
+    Returns
+    -------
+    Result
+        Deterministic: the same scenario gives identical arrays on the same machine,
+        streamed or not.
+    """
+    if stream is None:
+        stream = result_bytes(scenario) > STREAM_RESULT_BYTES
+    if scenario.plant == "rotorpy":
+        from .peer import run_peer  # RotorPy is an optional extra
+
+        run = run_peer(scenario, progress=progress, on_compile=on_compile)
+        stream = False
+    elif not stream:
+        run = run_engine(scenario, progress=progress, on_compile=on_compile)
+    else:
+        return _simulate_streamed(scenario, progress, on_compile, stream_dir, stream_buffer_samples)
+    arrays = result_arrays(scenario, run.log)
     metrics = compute_metrics(scenario, run, arrays)
     params = scenario_params(scenario)
     return Result(scenario.name, scenario.text, arrays, metrics, params)
+
+
+def _simulate_streamed(scenario, progress, on_compile, stream_dir, buffer_samples) -> Result:
+    import tempfile
+    import weakref
+
+    folder = Path(stream_dir) if stream_dir is not None else Path(tempfile.gettempdir())
+    path = folder / f".safehull-stream-{os.getpid()}-{uuid.uuid4().hex[:8]}.h5"
+    writer = _StreamWriter(scenario, path)
+    try:
+        run = run_engine(scenario, progress=progress, on_compile=on_compile, sink=writer,
+                         buffer_samples=buffer_samples)  # fmt: skip
+        if writer.samples == 0:  # no sample at all: the datasets still exist, empty
+            from .recorder import empty_log
+
+            writer(empty_log(0, scenario.n_followers), 0)
+        metrics = compute_metrics(scenario, run, writer.file)
+        params = scenario_params(scenario)
+        result = Result(scenario.name, scenario.text, {}, metrics, params, streamed_file=path)
+        _write_header(writer.file, result)
+        shapes = {name: tuple(writer.file[name].shape) for name in writer.file}
+        writer.close()
+    except BaseException:
+        writer.close()
+        _remove(path)
+        raise
+    result.arrays = _LazyArrays(path, shapes)
+    weakref.finalize(result, _remove, path)
+    return result

@@ -313,7 +313,7 @@ def build_scenario(
         problems.append(("leaders.shape", "at least one leader offset is needed"))
 
     # Time grid and budgets first: every later check may cost up to O(steps) or O(N log N).
-    grid = _time_grid(cfg.time, n, problems)
+    grid = _time_grid(cfg.time, n, problems, all_pairs=cfg.safety.sensing_radius_m is None)
     if grid is None:
         raise ScenarioError(problems, source)
     steps, control_dt, control_every, log_every = grid

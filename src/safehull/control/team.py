@@ -64,13 +64,17 @@ def make_report(n: int) -> TeamReport:
     )
 
 
-def compressed_rows(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CSR lists (ptr, index, weight) of the non-zero entries of each row, ascending."""
-    weights = np.asarray(weights, dtype=float)
-    rows, cols = np.nonzero(weights)
-    ptr = np.zeros(weights.shape[0] + 1, dtype=np.int64)
-    np.add.at(ptr, rows + 1, 1)
-    return np.cumsum(ptr), cols.astype(np.int64), np.ascontiguousarray(weights[rows, cols])
+def compressed_rows(weights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR lists (ptr, index, weight) of the non-zero entries of each row, ascending
+    (``weights`` dense or a scipy sparse array)."""
+    from scipy import sparse
+
+    rows = sparse.csr_array(weights, dtype=float)
+    rows.sum_duplicates()
+    rows.eliminate_zeros()
+    rows.sort_indices()
+    return (rows.indptr.astype(np.int64), rows.indices.astype(np.int64),
+            np.ascontiguousarray(rows.data, dtype=float))  # fmt: skip
 
 
 def all_others(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -81,20 +85,22 @@ def all_others(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def team_design(
-    adjacency: np.ndarray, n_followers: int, *, eso_phi: np.ndarray, eso_gamma: np.ndarray,
+    adjacency, n_followers: int, *, eso_phi: np.ndarray, eso_gamma: np.ndarray,
     **shared,
 ) -> TeamDesign:  # fmt: skip
     """A :class:`TeamDesign` from the graph's adjacency (N, N + M) (rows: followers;
     columns: followers, then leaders), the ESO's cached discretization and the remaining
     fields by name (per-follower arrays and shared constants of TeamDesign)."""
-    adjacency = np.asarray(adjacency, dtype=float)
+    from scipy import sparse
+
+    adjacency = sparse.csr_array(adjacency, dtype=float)
     n = n_followers
     nb_ptr, nb_index, nb_weight = compressed_rows(adjacency[:n, :n])
     ld_ptr, ld_index, ld_weight = compressed_rows(adjacency[:n, n:])
     return TeamDesign(
         eso_phi=np.ascontiguousarray(eso_phi),
         eso_gamma=np.ascontiguousarray(eso_gamma),
-        degree=adjacency[:n].sum(axis=1),
+        degree=np.asarray(adjacency[:n].sum(axis=1), dtype=float).ravel(),
         neighbour_ptr=nb_ptr,
         neighbour_index=nb_index,
         neighbour_weight=nb_weight,
