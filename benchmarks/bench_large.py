@@ -135,8 +135,10 @@ def memory_report(n: int, horizons: list[float], radius: float) -> None:
                   f"{row['engine_s']:.0f} s), {row['status']}", flush=True)  # fmt: skip
     if len(rows) >= 2:
         growth = rows[-1]["peak_rss_mib"] / rows[0]["peak_rss_mib"]
-        print(f"peak RSS ratio {horizons[-1]:g} s / {horizons[0]:g} s: {growth:.2f} "
-              f"(the result grew {rows[-1]['samples'] / rows[0]['samples']:.1f}x)")
+        print(
+            f"peak RSS ratio {horizons[-1]:g} s / {horizons[0]:g} s: {growth:.2f} "
+            f"(the result grew {rows[-1]['samples'] / rows[0]['samples']:.1f}x)"
+        )
 
 
 def main() -> None:

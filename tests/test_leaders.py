@@ -145,7 +145,9 @@ def test_rotate_in_a_scenario_and_leaders_by_name():
     scenario = safehull.load_scenario("paper-ecbf", over)
     numbers = [[4, 1], [5, 2], [6, 3], [1, 2], [2, 3]]
     numbered = safehull.load_scenario("paper-ecbf", {**over, "graph.edges": numbers})
-    np.testing.assert_array_equal(scenario.graph.adjacency.toarray(), numbered.graph.adjacency.toarray())
+    np.testing.assert_array_equal(
+        scenario.graph.adjacency.toarray(), numbered.graph.adjacency.toarray()
+    )
     m = safehull.simulate(scenario).metrics
     assert m["status"] == "ok" and m["collision_steps"] == 0
     with pytest.raises(safehull.ScenarioError, match="L1..L3"):

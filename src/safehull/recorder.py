@@ -184,9 +184,9 @@ def barrier_metrics(t, barriers, x, rec, log, logged, row, point, point_velocity
 @nb.njit(cache=True, inline="always")
 def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index, listed):
     """The follower pairs' barrier (48) at time t: the smallest margin with when and
-    who (pair i < j as i * N + j), collisions, and in the log each follower's margin to its
-    nearest follower (log row ``row`` when ``logged``). Squared distances are compared; square roots only for the log and new
-    minima.
+    who (pair i < j as i * N + j), collisions, and in log row ``row`` (when ``logged``)
+    each follower's margin to its nearest follower. Squared distances are compared;
+    square roots only for the log and new minima.
 
     Every pair, or with ``listed`` the pairs in the CSR sensing lists (ptr, index: lists
     symmetric and ascending, as sensing.grid_candidates makes them), visited in the same
