@@ -104,3 +104,36 @@ def test_swarm_1000_loads_fast_and_its_start_is_safe():
     m = safehull.simulate(sc).metrics
     assert m["status"] == "ok" and m["collision_steps"] == 0 and m["qp_infeasible_steps"] == 0
     assert m["sensing_overflow_ticks"] == 0 and m["min_safety_margin_m"] > 0.0
+
+
+def test_the_compiled_loop_releases_the_gil():
+    """While one thread is inside the compiled loop, another thread keeps executing Python
+    bytecode at about its rate alone. Holding the GIL, the loop would let it run only
+    between switch intervals (5 ms) around the call: a few per cent of the call's time."""
+    import threading
+    import time
+
+    from safehull import engine
+
+    scenario = safehull.load_scenario("paper-ecbf", {"time.horizon_s": 300.0})
+    clock, plant, world, team, state, log = engine.setup(scenario)
+    engine.run_steps(0, 0, clock, plant, world, team, state, log)  # compiled / loaded
+    ticks, go, done = [0], threading.Event(), threading.Event()
+
+    def count():
+        go.wait()
+        while not done.is_set():
+            ticks[0] += 1
+
+    counter = threading.Thread(target=count)
+    counter.start()
+    go.set()
+    began, start_ticks = time.perf_counter(), ticks[0]
+    time.sleep(0.2)  # the counter's rate with the main thread idle
+    rate = (ticks[0] - start_ticks) / (time.perf_counter() - began)
+    began, start_ticks = time.perf_counter(), ticks[0]
+    engine.run_steps(0, clock.steps, clock, plant, world, team, state, log)
+    during = (ticks[0] - start_ticks) / (time.perf_counter() - began)
+    done.set()
+    counter.join()
+    assert during > 0.3 * rate, (during, rate)

@@ -320,6 +320,21 @@ class MetricsConfig(_Model):
     transient_s: NonNegative | None = None
 
 
+class CommsConfig(_Model):
+    """Follower-to-follower messages and measurements in the simulator (safehull.comms):
+    each message delayed by max(0, delay_s + U(-jitter_s, jitter_s)), lost with
+    probability ``loss`` per receiving link, the newest arrived one held; positions and
+    velocities measured with Gaussian noise (standard deviation per axis). Draws from the
+    scenario's ``seed``."""
+
+    delay_s: NonNegative = 0.0
+    jitter_s: NonNegative = 0.0
+    loss: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    position_noise_m: NonNegative = 0.0
+    velocity_noise_m_s: NonNegative = 0.0
+    hold_s: Positive = 1.0  # how long back a follower's newest message of another is kept
+
+
 class ScenarioConfig(_Model):
     """A whole scenario file."""
 
@@ -338,6 +353,7 @@ class ScenarioConfig(_Model):
     nominal: NominalConfig = Field(default_factory=NominalConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    comms: CommsConfig = Field(default_factory=CommsConfig)
 
 
 def _format_loc(loc: tuple) -> str:

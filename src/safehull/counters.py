@@ -28,7 +28,9 @@ C_MIN_OBSTACLE_T = 22
 C_MIN_OBSTACLE_WHO = 23
 C_SENSING_OVERFLOW = 24  # control periods whose sensing lists did not fit (rows dropped)
 C_SENSING_SPEED = 25  # control periods with a follower faster than the radius assumes
-N_COUNTERS = 26
+C_STALE_LINK_READS = 26  # follower-to-follower reads with nothing newer in the history window
+C_MESSAGE_AGE_MAX = 27  # the oldest message a follower used, s (delay, loss, jitter)
+N_COUNTERS = 28
 
 #: How a run ended.
 OK = 0

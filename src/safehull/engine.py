@@ -26,9 +26,10 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from .comms import deliver, make_comms, measure
 from .control.follower import make_scratch
 from .control.messages import make_heard
-from .control.team import TeamDesign, all_others, make_report, team_tick
+from .control.team import TeamDesign, all_others, make_report, tick_follower
 from .counters import (  # noqa: F401 - re-exported: the loop's counters and end codes
     C_NONFINITE_T,
     C_SENSING_OVERFLOW,
@@ -154,16 +155,19 @@ class World(NamedTuple):
     fan: tuple  # plant.disturbance.Fan
     oscillator: tuple  # its Oscillator for the half step dt / 2, re-anchored per chunk
     leaders: tuple  # LeaderTable
+    comms: tuple  # safehull.comms.Comms: delays, losses and noise between the followers
 
 
 # --- The loop. --------------------------------------------------------------------------
 
 
 @nb.njit(cache=True, inline="always")
-def control_period(t, clock, plant, world, team, state):
-    """One control period: the leaders now, the bus snapshot, the team tick, its outcomes
-    counted, and (for a plant with attitude) the attitude map (3)-(4). Returns False on a
-    non-finite command.
+def control_period(t, sample, clock, plant, world, team, state):
+    """Control sample ``sample`` at time t: the leaders now, the broadcast (the measured
+    state, :func:`safehull.comms.measure`), the sensing lists, every follower's law on
+    what it holds of the others (:func:`safehull.comms.deliver`; the bus itself with ideal
+    links), the outcomes counted, and (for a plant with attitude) the attitude map
+    (3)-(4). Returns False on a non-finite command.
 
     Inlined into the loop. Compiled on its own, its call would pass every array of the
     team's design, inbox, scratch and state (about 90) on each period: measured, that
@@ -171,12 +175,9 @@ def control_period(t, clock, plant, world, team, state):
     ~15 s more compilation per plant type.
     """
     ps, ctrl, bus, rec = state
+    comms = world.comms
     leaders_at(world.leaders, t, bus.leader_p, bus.leader_q, bus.leader_r)
-    for i in range(ps.x.shape[0]):
-        for d in range(3):
-            bus.x[i, d] = ps.x[i, d]
-            bus.v[i, d] = ps.v[i, d]
-            bus.vhat[i, d] = ctrl.vhat[i, d]
+    measure(comms, sample, ps.x, ps.v, ctrl.vhat, bus.x, bus.v, bus.vhat)
     if team.grid:  # the sensors: who is within the radius now (a superset: Verlet lists)
         radius = team.design.sensing_radius
         needed = refresh_candidates(
@@ -188,12 +189,20 @@ def control_period(t, clock, plant, world, team, state):
             rec.counters[C_SENSING_OVERFLOW] += 1
         if fastest_speed(bus.v) > team.max_speed:
             rec.counters[C_SENSING_SPEED] += 1
-    team_tick(
-        t, clock.control_dt, team.design, bus.x, bus.v, bus.vhat, bus.leader_p, bus.leader_q,
-        team.sensed_ptr, team.sensed_index, ctrl.eso, ctrl.vhat, team.heard, team.scratch,
-        ctrl.u, ctrl.u_nominal, ctrl.report,
-    )  # fmt: skip
-    finite = record_tick(t, team.design, ctrl.report, ctrl.u, rec)
+    design = team.design
+    for i in range(bus.x.shape[0]):
+        if comms.active:
+            deliver(comms, sample, i, design, team.sensed_ptr, team.sensed_index, bus.x, bus.v,
+                    bus.vhat, rec.counters)  # fmt: skip
+            heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
+        else:
+            heard_x, heard_v, heard_vhat = bus.x, bus.v, bus.vhat
+        tick_follower(
+            i, t, clock.control_dt, design, heard_x, heard_v, heard_vhat, bus.leader_p,
+            bus.leader_q, team.sensed_ptr, team.sensed_index, ctrl.eso, ctrl.vhat, team.heard,
+            team.scratch, ctrl.u, ctrl.u_nominal, ctrl.report,
+        )  # fmt: skip
+    finite = record_tick(t, design, ctrl.report, ctrl.u, rec)
     command_attitude(plant, ctrl, rec.counters)
     return finite
 
@@ -236,13 +245,14 @@ def advance_disturbance(t, dt, world, ps):
 RESYNC_STEPS = 1024
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, _nrt=False, nogil=True)
 def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
 
     Compiled without numba's reference counting (``_nrt=False``): nothing in the loop
     allocates, and the atomic refcount traffic on the arrays of the parameter tuples
     would otherwise cost more than the whole control law. Compiled once per plant type.
+    It releases the GIL (``nogil``): runs in threads of one process proceed in parallel.
 
     Returns
     -------
@@ -264,7 +274,7 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
         if k % RESYNC_STEPS == 0 and k != k_start:
             oscillator_reset(world.frequency, world.phase, world.oscillator, t)
         if k % clock.control_every == 0:
-            if not control_period(t, clock, plant, world, team, state):
+            if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
                 return NONFINITE, k
         step_metrics(k, t, clock, team, state, log)
         if k >= clock.steps:
@@ -280,7 +290,7 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     return OK, k_end
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, _nrt=False, nogil=True)
 def peer_step(k, t, clock, plant, world, team, state, log):
     """For a plant stepped outside (a peer simulator): the controller's part of step k.
 
@@ -290,7 +300,7 @@ def peer_step(k, t, clock, plant, world, team, state, log):
     Returns False on a non-finite command.
     """
     if k % clock.control_every == 0:
-        if not control_period(t, clock, plant, world, team, state):
+        if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
             return False
     step_metrics(k, t, clock, team, state, log)
     thrust_commands(plant.vehicle, state.plant, state.controller, state.recorder.counters)
@@ -405,8 +415,10 @@ def make_plant(scenario):
 def make_world(scenario) -> World:
     d = scenario.disturbance
     oscillator = make_oscillator(d, 0.5 * scenario.dt)
+    comms = make_comms(scenario.config.comms, scenario.n_followers, scenario.control_dt,
+                       scenario.config.seed)  # fmt: skip
     return World(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan, oscillator,
-                 leader_table(scenario.maneuver))  # fmt: skip
+                 leader_table(scenario.maneuver), comms)  # fmt: skip
 
 
 def make_clock(scenario) -> Clock:

@@ -257,9 +257,12 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["qp_fallback_steps"] = int(c[counters.C_QP_FALLBACK])
     out["sensing_overflow_ticks"] = int(c[counters.C_SENSING_OVERFLOW])
     out["sensing_speed_exceeded_ticks"] = int(c[counters.C_SENSING_SPEED])
+    # The link model (safehull.comms): the oldest message used, reads past its history.
+    out["message_age_max_s"] = float(c[counters.C_MESSAGE_AGE_MAX])
+    out["stale_link_reads"] = int(c[counters.C_STALE_LINK_READS])
     out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
     late_fraction = out["qp_modified_fraction_after_fto_bound"]
-    out["warnings"] = _warnings(cfg, late_fraction)
+    out["warnings"] = _warnings(cfg, late_fraction, out["stale_link_reads"])
 
     # Bounds and constants the run relied on.
     out["disturbance_bound"] = scenario.disturbance_model_bound
@@ -302,9 +305,15 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
 SGN_CHATTER_WARNING = 0.2
 
 
-def _warnings(cfg, late_modified_fraction: float | None) -> list[str]:
+def _warnings(cfg, late_modified_fraction: float | None, stale_reads: int = 0) -> list[str]:
     """Hints the run summary prints: what in the scenario degrades the result."""
     out = []
+    if stale_reads:
+        out.append(
+            f"{stale_reads} reads of another follower found no message within comms.hold_s "
+            f"= {cfg.comms.hold_s:g} s (plus the delay) and used the oldest kept: the held "
+            "message was older than that; lengthen comms.hold_s"
+        )
     if (
         cfg.safety.enabled
         and cfg.observers.fto_mode == "sgn"

@@ -335,6 +335,7 @@ def build_scenario(
     vehicle, attitude_every = _vehicle(cfg, control_dt, problems)
     fto_bound = _fto_bound(cfg, graph, problems)
     _sensing(cfg, team, metric, used_bound, control_dt, problems)
+    _comms(cfg, control_dt, problems)
 
     if problems:
         raise ScenarioError(problems, source)
@@ -588,6 +589,26 @@ def _sensing(cfg: ScenarioConfig, team: _Team, metric, disturbance_bound, contro
             f"= {sc.sensing_radius_m:g} m is below the {needed:.3g} m that speeds up to "
             f"{v_bar:g} m/s need (accelerations up to {a_bar:.3g} m/s^2, control period "
             f"{control_dt:g} s; docs/implementation-notes.md)",
+        ))  # fmt: skip
+
+
+#: The history of broadcasts a delayed or lossy link model keeps may take this much memory.
+MAX_COMMS_HISTORY_BYTES = 2**30
+
+
+def _comms(cfg: ScenarioConfig, control_dt: float, problems) -> None:
+    """The link model's history (safehull.comms) must fit its memory budget."""
+    from .comms import history_window
+
+    cc = cfg.comms
+    window = history_window(cc.delay_s, cc.jitter_s, cc.hold_s, control_dt)
+    size = window * cfg.team.n_followers * 9 * 8
+    if size > MAX_COMMS_HISTORY_BYTES and (cc.delay_s or cc.jitter_s or cc.loss):
+        problems.append((
+            "comms.hold_s",
+            f"keeping {window} control samples of broadcasts ({size / 2**30:.3g} GiB) for "
+            f"delay_s + jitter_s + hold_s exceeds {MAX_COMMS_HISTORY_BYTES / 2**30:g} GiB: "
+            "shorten hold_s",
         ))  # fmt: skip
 
 

@@ -214,19 +214,31 @@ def team_tick(
     """
     bad = 0
     for i in range(bus_x.shape[0]):
-        hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
-             heard)  # fmt: skip
-        status, modified, slack, rows, fallback = follower_law(
-            t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso[i], vhat[i],
-            scratch, u[i], u_nominal[i],
-        )  # fmt: skip
-        finite = np.isfinite(u[i, 0]) and np.isfinite(u[i, 1]) and np.isfinite(u[i, 2])
-        report.status[i] = status
-        report.modified[i] = modified
-        report.slack[i] = slack
-        report.rows[i] = rows
-        report.fallback[i] = fallback
-        report.finite[i] = finite
-        if not finite:
+        if not tick_follower(i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q,
+                             sensed_ptr, sensed_index, eso, vhat, heard, scratch, u, u_nominal,
+                             report):  # fmt: skip
             bad += 1
     return bad
+
+
+@nb.njit(cache=True, inline="always")
+def tick_follower(
+    i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, eso,
+    vhat, heard, scratch, u, u_nominal, report,
+):  # fmt: skip
+    """Follower i's part of a team tick (arguments as :func:`team_tick`'s): its messages
+    from the bus, its law, its outcome in ``report``. Returns whether its command is
+    finite. The simulator calls it with a bus of what follower i holds (safehull.comms)."""
+    hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
+    status, modified, slack, rows, fallback = follower_law(
+        t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso[i], vhat[i], scratch,
+        u[i], u_nominal[i],
+    )  # fmt: skip
+    finite = np.isfinite(u[i, 0]) and np.isfinite(u[i, 1]) and np.isfinite(u[i, 2])
+    report.status[i] = status
+    report.modified[i] = modified
+    report.slack[i] = slack
+    report.rows[i] = rows
+    report.fallback[i] = fallback
+    report.finite[i] = finite
+    return finite
