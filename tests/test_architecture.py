@@ -42,7 +42,15 @@ RULES = [
     ("station/record.py", ("safehull.station.station", "pydantic")),
     ("recorder.py", ("safehull.scenario", "safehull.config", "pydantic", "safehull.engine")),
     ("metrics.py", ("safehull.engine",)),
-    ("results.py", ("safehull.figures", "matplotlib")),
+    ("results.py", ("safehull.figures", "matplotlib", "plotly")),
+    # the link model is part of the simulated world: it reads a config object, knows no
+    # scenario, and the controllers do not know it
+    ("comms.py", ("safehull.scenario", "safehull.config", "pydantic", "safehull.engine")),
+    ("control", ("safehull.comms",)),
+    # views read results, never the simulator
+    ("report.py", ("safehull.engine", "safehull.scenario", "matplotlib")),
+    ("animate.py", ("safehull.engine", "safehull.scenario", "plotly")),
+    ("figures.py", ("safehull.engine", "safehull.scenario", "plotly")),
 ]  # fmt: skip
 
 

@@ -9,7 +9,7 @@ import safehull
 from safehull.cli import main
 
 SHORT = ["--set", "time.horizon_s=6.0"]
-FIGURES = ["trajectories", "safety_margin", "tracking_error", "control_input"]
+FIGURES = ["trajectories", "trajectories_views", "safety_margin", "tracking_error", "control_input"]
 
 
 def test_run_writes_everything_and_round_trips(tmp_path, capsys):

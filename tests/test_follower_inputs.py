@@ -20,6 +20,7 @@ from safehull.control.eso import eso_discretization
 from safehull.control.follower import FollowerDesign, follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
 from safehull.control.team import PER_FOLLOWER, all_others, make_report, team_tick
+from safehull.counters import C_FOLLOWER_TICKS
 
 
 def _design(team, i) -> FollowerDesign:
@@ -152,21 +153,26 @@ def test_poisoning_what_a_follower_must_not_read_changes_nothing(name):
 
 
 def test_the_simulator_never_shows_the_controllers_the_true_disturbance():
-    """One control period of the compiled loop with the plant's Delta and the leaders'
-    accelerations NaN gives the same commands: neither reaches a follower."""
-    from safehull.engine import control_period, copy_state, setup
+    """One control period of the compiled loop with the plant's Delta NaN gives the same
+    commands and observer states: the true disturbance reaches no follower (it reaches
+    only the plant, whose step after the period then fails)."""
+    from safehull.engine import copy_state, run_steps, setup
 
     scenario = safehull.load_scenario("team-template")
-    clock, plant, world, team, state, _ = setup(scenario)
+    clock, plant, world, team, state, log = setup(scenario)
     rng = np.random.default_rng(5)
     state.plant.x[:] += rng.normal(scale=0.2, size=state.plant.x.shape)
     state.plant.v[:] = rng.normal(scale=0.5, size=state.plant.v.shape)
     poisoned = copy_state(state)
     poisoned.plant.delta[:] = np.nan
+    k = clock.control_every * round(2.0 / scenario.control_dt)  # a control step at t = 2 s
     for s in (state, poisoned):
-        assert control_period(2.0, clock, plant, world, team, s)
+        run_steps(k, k + 1, clock, plant, world, team, s, log)  # the loop already compiled
+    assert poisoned.recorder.counters[C_FOLLOWER_TICKS] == state.recorder.counters[
+        C_FOLLOWER_TICKS] == scenario.n_followers  # fmt: skip
     np.testing.assert_array_equal(state.controller.u, poisoned.controller.u)
     np.testing.assert_array_equal(state.controller.eso, poisoned.controller.eso)
+    assert np.isfinite(state.plant.x).all() and not np.isfinite(poisoned.plant.x).all()
 
 
 def test_a_tick_of_another_length_discretizes_the_eso_for_it():

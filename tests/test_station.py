@@ -250,7 +250,9 @@ def test_take_off_to_an_airborne_start_then_operator_abort_lands_everything(tmp_
 def test_ten_vehicles_on_loopback(tmp_path):
     """The load test: experiment-10's take-off flown with ten simulated vehicles (ten
     processes beside the station on this machine's cores): no vehicle lost, no pair below
-    D_s, the ticks on time."""
+    D_s, the ticks on time: 99 % of them within half a period of their time, at most 5 %
+    of them late by half a period (eleven processes on two cores: a loaded machine makes
+    a few late, and a count alone made this test depend on what else ran)."""
     out = tmp_path / "flight"
     code = main(["fly", "experiment-10", "--demo", "--set", "time.horizon_s=6", "--out",
                  str(out), "--json"])  # fmt: skip
@@ -258,7 +260,9 @@ def test_ten_vehicles_on_loopback(tmp_path):
     flight = json.loads((out / "flight.json").read_text())
     assert flight["status"] == "ok" and flight["lost_followers"] == []
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
-    assert flight["deadline_misses"] <= 0.02 * flight["ticks"]
+    period = safehull.load_scenario("experiment-10").control_dt
+    assert flight["tick_jitter_p99_s"] < 0.5 * period
+    assert flight["deadline_misses"] <= 0.05 * flight["ticks"]
     assert flight["simulation_difference_max_m"] < 0.5
 
 

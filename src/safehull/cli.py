@@ -204,7 +204,8 @@ def _run_and_write(scenario, out: Path, args, chatty: bool) -> int:
                       stream_dir=out.parent)  # fmt: skip
     progress.close()
     try:
-        saved = _write_run(result, out, figures=figures and not streamed, force=args.force)
+        saved = _write_run(result, out, figures=figures and not streamed, force=args.force,
+                           report=figures and not streamed and not args.no_report)  # fmt: skip
     except OSError as exc:
         what = exc.strerror or str(exc)
         sys.stderr.write(f"error: cannot write the run to {out}/: {what}; nothing was kept\n")
@@ -219,6 +220,7 @@ def _run_and_write(scenario, out: Path, args, chatty: bool) -> int:
         print(
             f"  written to {out}/ (result.h5, metrics.json"
             + ("" if args.no_figures or streamed else ", figures")
+            + ("" if args.no_figures or args.no_report or streamed else ", report.html")
             + f") in {saved:.2f} s"
         )
     if not args.quiet:
@@ -302,6 +304,64 @@ def cmd_schema(args) -> int:
 
     json.dump(scenario_schema(), sys.stdout, indent=2)
     sys.stdout.write("\n")
+    return EXIT_OK
+
+
+def cmd_report(args) -> int:
+    from .output import REPORT_FILE, safe_run_name
+    from .report import write_report
+    from .results import ResultFileError, load_result
+
+    if len(args.runs) > 2:
+        raise UsageError("report takes one run folder, or two to show side by side")
+    results = []
+    for directory in args.runs:
+        try:
+            results.append(load_result(directory))
+        except ResultFileError as exc:
+            raise UsageError(f"cannot read a run: {shorten(exc, 300)}") from None
+    if args.out:
+        out = Path(args.out)
+    elif len(args.runs) == 1:
+        out = Path(args.runs[0]) / REPORT_FILE
+    else:
+        out = Path(args.runs[1]) / f"report-vs-{safe_run_name(Path(args.runs[0]).name)}.html"
+    labels = [Path(d).name or r.scenario_name for d, r in zip(args.runs, results, strict=True)]
+    try:
+        write_report(results, out, labels)
+    except (ResultFileError, KeyError, IndexError, ValueError) as exc:
+        raise UsageError(f"{', '.join(args.runs)}: cannot make a report ({exc})") from None
+    except OSError as exc:
+        sys.stderr.write(f"error: cannot write the report {out}: {exc.strerror}\n")
+        return EXIT_INTERNAL
+    print(f"report: {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return EXIT_OK
+
+
+def cmd_animate(args) -> int:
+    from .animate import animate
+    from .results import ResultFileError, load_result
+
+    try:
+        result = load_result(args.run)
+    except ResultFileError as exc:
+        raise UsageError(f"cannot read a run: {shorten(exc, 300)}") from None
+    out = Path(args.out) if args.out else Path(args.run) / "flight.mp4"
+    progress = _Progress(not args.quiet and sys.stderr.isatty())
+    try:
+        path, frames = animate(result, out, speed=args.speed, fps=args.fps, plane=args.plane,
+                               progress=progress)  # fmt: skip
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        sys.stderr.write(f"error: cannot write the animation {out}: {exc.strerror}\n")
+        return EXIT_INTERNAL
+    finally:
+        progress.close()
+    if path != out and not args.quiet:
+        sys.stderr.write(f"note: no mp4 encoder (pip install 'safehull[video]'): wrote {path}\n")
+    if not args.quiet:
+        print(f"animation: {path} ({frames} frames, {path.stat().st_size / 1e6:.1f} MB)")
     return EXIT_OK
 
 
@@ -664,7 +724,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a scenario key, e.g. --set time.horizon_s=20",
     )
-    run.add_argument("--no-figures", action="store_true", help="skip the figures")
+    run.add_argument("--no-figures", action="store_true", help="skip the figures and report")
+    run.add_argument("--no-report", action="store_true", help="skip the HTML report")
     run.add_argument(
         "--force", action="store_true", help="replace an existing run folder (whole) at --out"
     )
@@ -697,6 +758,22 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--out", help="where to write compare_* figures (default DIR_B)")
     cmp_.add_argument("--json", action="store_true")
     cmp_.set_defaults(func=cmd_compare)
+
+    rep = sub.add_parser("report", help="an interactive HTML report of a run (or two)")
+    rep.add_argument("runs", nargs="+", metavar="RUN", help="one run folder, or two side by side")
+    rep.add_argument("--out", help="the page (default RUN/report.html; two runs: "
+                                   "RUN_B/report-vs-<RUN_A>.html)")  # fmt: skip
+    rep.set_defaults(func=cmd_report)
+
+    ani = sub.add_parser("animate", help="an animation of a run (.mp4, or .gif)")
+    ani.add_argument("run", help="a run folder")
+    ani.add_argument("--out", help="the file (.mp4 or .gif; default RUN/flight.mp4)")
+    ani.add_argument("--speed", type=float, default=4.0, help="flight seconds per second")
+    ani.add_argument("--fps", type=float, default=20.0, help="frames per second")
+    ani.add_argument("--plane", choices=["auto", "3d", "xy", "xz"], default="auto",
+                     help="the view (auto: x-y for a level team, else 3-D)")  # fmt: skip
+    ani.add_argument("--quiet", action="store_true")
+    ani.set_defaults(func=cmd_animate)
 
     fly = sub.add_parser("fly", help="fly a scenario with PX4 vehicles over MAVLink")
     fly.add_argument("scenario")

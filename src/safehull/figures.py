@@ -1,11 +1,18 @@
-"""The paper's figures from a :class:`~safehull.results.Result` (PNG and PDF).
+"""The paper's figures from a :class:`~safehull.results.Result` (PNG and PDF), for any team.
 
-- ``trajectories``: x-y paths with formation snapshots (Fig. 2)
-- ``safety_margin``: ||Lambda^-1 x_ij|| per pair against D_s (Fig. 4)
-- ``tracking_error``: x_i - x_id per follower and axis (Figs. 5, 6)
-- ``control_input``: commanded acceleration against the bound alpha (Fig. 7)
+- ``trajectories``: x-y paths with the leaders' hull at snapshot times (Fig. 2)
+- ``trajectories_views``: x-y, x-z and a 3-D view with the hull, walls and obstacles
+- ``safety_margin``: ||Lambda^-1 x_ij|| against D_s (Fig. 4): every pair for small teams;
+  past PAIR_CURVES_FOLLOWERS followers the closest pair over time, quantile bands of each
+  follower's nearest margin, and the closest pairs labelled
+- ``tracking_error``: x_i - x_id (Figs. 5, 6): a panel per follower for small teams, else
+  ||x_i - x_id|| as the worst follower and quantile bands
+- ``control_input``: the commanded acceleration against alpha (Fig. 7), the same way
 
-:func:`save_comparison` overlays two runs (Case 1 against Case 2).
+Followers take the paper's colour cycle up to LEGEND_FOLLOWERS, beyond that a perceptual
+colormap by follower number with a colourbar. The hull is the leaders' convex hull
+(:func:`hull_outline`; a segment or a point when degenerate). The three paper cases keep
+the paper's look. :func:`save_comparison` overlays two runs (Case 1 against Case 2).
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 
 from .control.ecbf import downwash_metric, ellipsoidal_distances  # noqa: E402
 from .results import Result, atomic_path  # noqa: E402
@@ -33,6 +41,16 @@ FOLLOWER_COLORS = (
     "tab:olive",
     "tab:cyan",
 )
+#: Up to this many followers each has a colour of the cycle and a legend entry.
+LEGEND_FOLLOWERS = len(FOLLOWER_COLORS)
+#: Up to this many followers the margin figure draws every pair (15 curves).
+PAIR_CURVES_FOLLOWERS = 6
+#: Up to this many followers the tracking and input figures have a panel per follower.
+PANEL_FOLLOWERS = 6
+#: The colormap past LEGEND_FOLLOWERS (perceptually uniform).
+COLORMAP = "viridis"
+#: Tallest figure, inches (a page).
+MAX_HEIGHT_IN = 10.0
 
 
 def _plain(text: str) -> str:
@@ -40,8 +58,21 @@ def _plain(text: str) -> str:
     return str(text).replace("$", r"\$")
 
 
-def _color(i: int) -> str:
-    return FOLLOWER_COLORS[i % len(FOLLOWER_COLORS)]
+def follower_colors(n: int) -> list:
+    """One colour per follower: the cycle for small teams, the colormap beyond."""
+    if n <= LEGEND_FOLLOWERS:
+        return [FOLLOWER_COLORS[i] for i in range(n)]
+    cmap = plt.get_cmap(COLORMAP)
+    return [cmap(i / max(1, n - 1)) for i in range(n)]
+
+
+def _colorbar(fig, ax, n: int) -> None:
+    """A colourbar of follower numbers (1..N) for a team drawn with the colormap."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    mappable = ScalarMappable(Normalize(1, n), plt.get_cmap(COLORMAP))
+    fig.colorbar(mappable, ax=ax, label="follower", fraction=0.046, pad=0.04)
 
 
 def _save(fig, directory: Path, stem: str) -> list[Path]:
@@ -65,84 +96,240 @@ def _snapshot_indices(t: np.ndarray, count: int = 7) -> np.ndarray:
     return np.unique(np.searchsorted(t, np.linspace(t[0], t[-1], count)).clip(0, len(t) - 1))
 
 
-def draw_barriers(ax, params: dict) -> None:
-    """Walls (segments as thick lines, half-spaces as lines where they cut the x-y plane)
-    and obstacles (circles: cylinders, spheres at their largest) in an x-y plot."""
-    from matplotlib.patches import Circle
+# --- Geometry of the hull. -----------------------------------------------------------------
 
+
+def hull_outline(points: np.ndarray) -> np.ndarray:
+    """The convex hull of 2-D points as a closed polygon (K + 1, 2), counter-clockwise; a
+    segment (3, 2: there and back) for collinear points, the point itself for one."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = np.asarray(points, float)
+    unique = np.unique(points, axis=0)
+    if len(unique) == 1:
+        return unique[[0, 0]]
+    try:
+        hull = ConvexHull(unique)
+        ring = unique[hull.vertices]
+    except QhullError:  # collinear: the segment between the extremes
+        direction = unique[-1] - unique[0]
+        s = (unique - unique[0]) @ direction
+        ring = unique[[int(np.argmin(s)), int(np.argmax(s))]]
+    return np.vstack([ring, ring[:1]])
+
+
+def hull_faces(points: np.ndarray) -> list[np.ndarray]:
+    """The convex hull of 3-D points as polygons (each (3, 3) or, for a flat set, one
+    (K, 3) polygon; a segment or a point as a 2- or 1-vertex polygon)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = np.unique(np.asarray(points, float), axis=0)
+    if len(points) <= 2:
+        return [points]
+    try:
+        hull = ConvexHull(points)
+        return [points[s] for s in hull.simplices]
+    except QhullError:  # coplanar or collinear: the hull in the points' own plane
+        center = points.mean(axis=0)
+        _, sv, vt = np.linalg.svd(points - center)
+        rank = int(np.sum(sv > 1e-9 * max(1.0, sv[0])))
+        if rank <= 1:
+            s = (points - center) @ vt[0]
+            return [points[[int(np.argmin(s)), int(np.argmax(s))]]]
+        plane = (points - center) @ vt[:2].T
+        ring = hull_outline(plane)[:-1]
+        return [center + ring @ vt[:2]]
+
+
+# --- Walls and obstacles. ------------------------------------------------------------------
+
+
+def draw_barriers(ax, params: dict, plane: str = "xy") -> None:
+    """Walls (segments as thick lines, half-spaces where they cut the plane) and obstacles
+    (cylinders and spheres by their outline) in a 2-D view ``plane`` ("xy" or "xz")."""
+    from matplotlib.patches import Circle, Rectangle
+
+    axes = (0, 1) if plane == "xy" else (0, 2)
     for k, wall in enumerate(params.get("walls", [])):
         label = "walls" if k == 0 else None
         if "start" in wall:
+            if plane != "xy":  # a vertical segment wall seen from the side: not drawn
+                continue
             xs, ys = zip(wall["start"], wall["end"], strict=True)
             width = max(2.0, 72.0 * wall.get("thickness_m", 0.0) / 2.0)
             ax.plot(xs, ys, color="0.15", lw=width, solid_capstyle="round", label=label)
         else:
             n, c = np.asarray(wall["normal"], float), float(wall["offset_m"])
-            if abs(n[0]) + abs(n[1]) > 1e-9:  # n . x = c in the plane z = 0 of the plot
-                point = n[:2] * c / (n[:2] @ n[:2])
-                ax.axline(point, point + np.array([-n[1], n[0]]), color="0.15", lw=2.0,
+            m = n[list(axes)]
+            if abs(m[0]) + abs(m[1]) > 1e-9:  # n . x = c where the plane's other axis is 0
+                point = m * c / (m @ m)
+                ax.axline(point, point + np.array([-m[1], m[0]]), color="0.15", lw=2.0,
                           label=label)  # fmt: skip
     for k, obstacle in enumerate(params.get("obstacles", [])):
-        circle = Circle(obstacle["center"][:2], obstacle["radius_m"], color="0.35", alpha=0.6,
-                        label="obstacles" if k == 0 else None)  # fmt: skip
-        ax.add_patch(circle)
+        center, radius = np.asarray(obstacle["center"], float), obstacle["radius_m"]
+        label = "obstacles" if k == 0 else None
+        if plane == "xy" or obstacle.get("kind") == "sphere":
+            patch = Circle(center[list(axes)], radius, color="0.35", alpha=0.6, label=label)
+        else:  # a vertical cylinder seen from the side: a band
+            lo, hi = ax.get_ylim()
+            patch = Rectangle((center[0] - radius, lo - 1e3), 2 * radius, hi - lo + 2e3,
+                              color="0.35", alpha=0.4, label=label)  # fmt: skip
+        ax.add_patch(patch)
+
+
+def _draw_barriers_3d(ax, params: dict) -> None:
+    u = np.linspace(0, 2 * np.pi, 24)
+    zlim = ax.get_zlim()
+    for obstacle in params.get("obstacles", []):
+        c, r = np.asarray(obstacle["center"], float), obstacle["radius_m"]
+        if obstacle.get("kind") == "sphere":
+            v = np.linspace(0, np.pi, 12)
+            xs = c[0] + r * np.outer(np.cos(u), np.sin(v))
+            ys = c[1] + r * np.outer(np.sin(u), np.sin(v))
+            zs = c[2] + r * np.outer(np.ones_like(u), np.cos(v))
+        else:
+            z = np.linspace(*zlim, 2)
+            xs = c[0] + r * np.outer(np.cos(u), np.ones_like(z))
+            ys = c[1] + r * np.outer(np.sin(u), np.ones_like(z))
+            zs = np.outer(np.ones_like(u), z)
+        ax.plot_surface(xs, ys, zs, color="0.35", alpha=0.3, linewidth=0)
+    for wall in params.get("walls", []):
+        if "start" in wall:
+            (x0, y0), (x1, y1) = wall["start"], wall["end"]
+            for z in zlim:
+                ax.plot([x0, x1], [y0, y1], [z, z], color="0.15", lw=1.5)
+            for x, y in ((x0, y0), (x1, y1)):
+                ax.plot([x, x], [y, y], zlim, color="0.15", lw=1.5)
+
+
+# --- Trajectories. -------------------------------------------------------------------------
+
+
+def _paths(ax, x: np.ndarray, axes: tuple[int, int], colors, style: str, label_suffix: str):
+    n = x.shape[1]
+    if n <= LEGEND_FOLLOWERS:
+        for i in range(n):
+            ax.plot(x[:, i, axes[0]], x[:, i, axes[1]], color=colors[i], lw=1.2, ls=style,
+                    label=f"follower {i + 1}{label_suffix}")  # fmt: skip
+    else:
+        segments = np.transpose(x[:, :, list(axes)], (1, 0, 2))
+        ax.add_collection(LineCollection(segments, colors=colors, linewidths=0.6,
+                                         linestyles=style))  # fmt: skip
+        ax.autoscale_view()
+
+
+def _snapshots(ax, t, x, p, axes, colors, label: bool = True) -> None:
+    """The leaders' hull and the team at snapshot times; each time labelled once, and a
+    label skipped where it would overlap an earlier one (3 % of the view's span)."""
+    span = np.ptp(np.concatenate([x[..., list(axes)].reshape(-1, 2),
+                                  p[..., list(axes)].reshape(-1, 2)]), axis=0)  # fmt: skip
+    span = np.where(span > 0, span, 1.0)
+    placed: list[np.ndarray] = []
+    size = 14 if x.shape[1] <= LEGEND_FOLLOWERS else 4
+    for s in _snapshot_indices(t):
+        ring = hull_outline(p[s][:, list(axes)])
+        ax.plot(ring[:, 0], ring[:, 1], color="0.3", lw=0.8)
+        ax.scatter(p[s, :, axes[0]], p[s, :, axes[1]], marker="^", color="0.3", s=18, zorder=3)
+        ax.scatter(x[s, :, axes[0]], x[s, :, axes[1]], c=colors, s=size, zorder=4)
+        if not label:
+            continue
+        anchor = ring[int(np.argmax(ring[:, 1]))]  # the hull's top vertex
+        if any(np.all(np.abs(anchor - q) < 0.03 * span * np.array([4, 1])) for q in placed):
+            continue
+        placed.append(anchor)
+        ax.annotate(f"{t[s]:.0f} s", anchor, fontsize=7, color="0.3", xytext=(2, 3),
+                    textcoords="offset points")  # fmt: skip
 
 
 def plot_trajectories(result: Result, ax=None, label_suffix: str = "", style: str = "-"):
-    """Fig. 2: x-y trajectories of followers and leaders with formation snapshots, walls
-    and obstacles."""
-    t, x, p = result["t"], result["x"], result["leader_p"]
+    """Fig. 2: x-y trajectories of followers and leaders with the leaders' hull and the
+    team at snapshot times, walls and obstacles."""
+    t, x, p = result["t"], np.asarray(result["x"]), np.asarray(result["leader_p"])
+    n = x.shape[1]
+    colors = follower_colors(n)
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(7, 7))
         draw_barriers(ax, result.params)
     for j in range(p.shape[1]):
-        ax.plot(
-            p[:, j, 0],
-            p[:, j, 1],
-            color="0.6",
-            lw=0.8,
-            ls=":",
-            label="leaders" if j == 0 and not label_suffix else None,
-        )
-    for i in range(x.shape[1]):
-        ax.plot(
-            x[:, i, 0],
-            x[:, i, 1],
-            color=_color(i),
-            lw=1.2,
-            ls=style,
-            label=f"follower {i + 1}{label_suffix}",
-        )
+        ax.plot(p[:, j, 0], p[:, j, 1], color="0.6", lw=0.8, ls=":",
+                label="leaders" if j == 0 and not label_suffix else None)  # fmt: skip
+    _paths(ax, x, (0, 1), colors, style, label_suffix)
     if own:
-        for s in _snapshot_indices(t):
-            hull = np.vstack([p[s, :, :2], p[s, :1, :2]])
-            ax.plot(hull[:, 0], hull[:, 1], color="0.3", lw=0.8)
-            ax.scatter(p[s, :, 0], p[s, :, 1], marker="^", color="0.3", s=18, zorder=3)
-            ax.scatter(
-                x[s, :, 0], x[s, :, 1], c=[_color(i) for i in range(x.shape[1])], s=14, zorder=4
-            )
-            ax.annotate(
-                f"{t[s]:.0f} s",
-                p[s, 0, :2],
-                fontsize=7,
-                color="0.3",
-                xytext=(4, 2),
-                textcoords="offset points",
-            )
+        _snapshots(ax, t, x, p, (0, 1), colors)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_title(f"{_plain(result.scenario_name)}: trajectories in the x-y plane")
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(fontsize=8, loc="best")
+        if n > LEGEND_FOLLOWERS:
+            _colorbar(fig, ax, n)
         ax.grid(alpha=0.3)
         return fig
     return None
 
 
+def plot_views(result: Result):
+    """The flight in x-y, x-z and 3-D: paths, the leaders' hull at snapshot times, walls
+    and obstacles."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    t, x, p = result["t"], np.asarray(result["x"]), np.asarray(result["leader_p"])
+    n = x.shape[1]
+    colors = follower_colors(n)
+    fig = plt.figure(figsize=(15, 5.2))
+    for k, (plane, axes) in enumerate((("xy", (0, 1)), ("xz", (0, 2)))):
+        ax = fig.add_subplot(1, 3, k + 1)
+        _paths(ax, x, axes, colors, "-", "")
+        _snapshots(ax, t, x, p, axes, colors, label=k == 0)
+        draw_barriers(ax, result.params, plane)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel(f"{plane[1]} (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{plane[0]}-{plane[1]}")
+        if k == 0 and n <= LEGEND_FOLLOWERS:
+            ax.legend(fontsize=7, loc="best")
+    ax = fig.add_subplot(1, 3, 3, projection="3d")
+    for i in range(n):
+        ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], color=colors[i],
+                lw=1.0 if n <= LEGEND_FOLLOWERS else 0.4)  # fmt: skip
+    for s in _snapshot_indices(t, 3):
+        faces = hull_faces(p[s])
+        if len(faces[0]) >= 3:
+            ax.add_collection3d(Poly3DCollection(faces, facecolor="0.6", edgecolor="0.3",
+                                                 alpha=0.12, linewidths=0.5))  # fmt: skip
+        else:
+            ax.plot(*faces[0].T, color="0.3", lw=0.8)
+        ax.scatter(*x[s].T, c=colors, s=8 if n <= LEGEND_FOLLOWERS else 2, depthshade=False)
+    lo = np.minimum(x.reshape(-1, 3).min(axis=0), p.reshape(-1, 3).min(axis=0))
+    hi = np.maximum(x.reshape(-1, 3).max(axis=0), p.reshape(-1, 3).max(axis=0))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    from matplotlib.ticker import MaxNLocator
+
+    # A flat team keeps a readable height: no axis below a third of the longest.
+    ax.set_box_aspect(np.maximum(hi - lo, float(np.max(hi - lo)) / 3.0 + 1e-9))
+    ax.zaxis.set_major_locator(MaxNLocator(4))
+    _draw_barriers_3d(ax, result.params)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title("3-D")
+    if n > LEGEND_FOLLOWERS:
+        _colorbar(fig, fig.axes, n)
+    fig.suptitle(f"{_plain(result.scenario_name)}: the flight, the leaders' hull at "
+                 f"{', '.join(f'{t[s]:.0f}' for s in _snapshot_indices(t))} s")  # fmt: skip
+    return fig
+
+
+# --- Safety margin. ------------------------------------------------------------------------
+
+
 def pair_distances(result: Result) -> tuple[np.ndarray, np.ndarray]:
     """||Lambda^-1 x_ij|| of every follower pair from the logged positions, (T, P), and the
-    pairs (P, 2), 1-based."""
+    pairs (P, 2), 1-based. All pairs: for small teams."""
     x = np.ascontiguousarray(result["x"], dtype=float)
     n = x.shape[1]
     i, j = np.triu_indices(n, k=1)
@@ -152,16 +339,50 @@ def pair_distances(result: Result) -> tuple[np.ndarray, np.ndarray]:
     return out, np.stack([i + 1, j + 1], axis=1)
 
 
+def closest_pairs(result: Result, count: int = 3) -> list[tuple[int, int, float, float]]:
+    """The ``count`` follower pairs that came closest (from the logged nearest-follower
+    margin): (i, j 1-based, i < j, their smallest margin in m, its time in s)."""
+    t = np.asarray(result["t"])
+    margin = np.asarray(result["pair_margin"])
+    nearest = np.asarray(result["nearest_follower"])
+    best: dict[tuple[int, int], tuple[float, float]] = {}
+    finite = np.isfinite(margin) & (nearest > 0)
+    for s, i in zip(*np.nonzero(finite), strict=True):
+        key = tuple(sorted((int(i) + 1, int(nearest[s, i]))))
+        if key not in best or margin[s, i] < best[key][0]:
+            best[key] = (float(margin[s, i]), float(t[s]))
+    ranked = sorted(best.items(), key=lambda kv: kv[1][0])[:count]
+    return [(a, b, m, when) for (a, b), (m, when) in ranked]
+
+
 def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: str = "-"):
-    """Fig. 4: ||Lambda^-1 x_ij|| for every follower pair against D_s."""
-    t = result["t"]
-    distances, pairs = pair_distances(result)
+    """Fig. 4: ||Lambda^-1 x_ij|| against D_s; every pair for up to PAIR_CURVES_FOLLOWERS
+    followers, else the closest pair over time with quantile bands of the followers'
+    nearest-follower distance and the closest pairs labelled."""
+    t = np.asarray(result["t"])
     safe = result.params.get("safe_distance_m", 0.0)
+    n = int(result.params.get("n_followers", np.asarray(result["pair_margin"]).shape[1]))
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(8, 4))
-    for col, (i, j) in enumerate(pairs):
-        ax.plot(t, distances[:, col], lw=1.0, ls=style, label=f"pair {i}-{j}{label_suffix}")
+    if n <= PAIR_CURVES_FOLLOWERS:
+        distances, pairs = pair_distances(result)
+        for col, (i, j) in enumerate(pairs):
+            ax.plot(t, distances[:, col], lw=1.0, ls=style, label=f"pair {i}-{j}{label_suffix}")
+    else:
+        nearest = np.asarray(result["pair_margin"], float) + safe  # (T, N), inf: none
+        with np.errstate(invalid="ignore"):
+            shown = np.where(np.isfinite(nearest), nearest, np.nan)
+            bands = np.nanpercentile(shown, [5, 50, 95], axis=1) if np.isfinite(shown).any() \
+                else np.full((3, len(t)), np.nan)  # fmt: skip
+        ax.fill_between(t, bands[0], bands[2], color="tab:blue", alpha=0.2,
+                        label=f"5-95 % of followers' nearest{label_suffix}")  # fmt: skip
+        ax.plot(t, bands[1], color="tab:blue", lw=0.8, ls=style, label=f"median{label_suffix}")
+        ax.plot(t, np.nanmin(shown, axis=1, initial=np.inf, where=np.isfinite(shown)),
+                color="tab:red", lw=1.2, ls=style, label=f"closest pair{label_suffix}")
+        for rank, (i, j, m, when) in enumerate(closest_pairs(result)):
+            ax.annotate(f"{i}-{j}", (when, m + safe), fontsize=7, color="tab:red",
+                        xytext=(3 + 22 * rank, -11), textcoords="offset points")  # fmt: skip
     if own:
         ax.axhline(safe, color="k", lw=1.2, ls="--", label=f"D_s = {safe:g} m")
         ax.set_xlabel("t (s)")
@@ -173,10 +394,14 @@ def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: s
     return None
 
 
+# --- Per-follower series. ------------------------------------------------------------------
+
+
 def _per_follower_axes(t, series, unit, title):
     """One subplot per follower with its x, y, z components of ``series`` (T, N, 3)."""
     n = series.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), sharex=True, squeeze=False)
+    height = min(2.2, MAX_HEIGHT_IN / n)
+    fig, axes = plt.subplots(n, 1, figsize=(8, height * n), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         for k, name in enumerate("xyz"):
@@ -189,24 +414,53 @@ def _per_follower_axes(t, series, unit, title):
     return fig, axes[:, 0]
 
 
+def _team_bands(t, values, unit, title, reference=None):
+    """A large team's (T, N) values: the worst follower, the 95 % and 50 % quantiles."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    worst = int(np.nanargmax(np.nanmax(values, axis=0)))
+    q = np.nanpercentile(values, [50, 95], axis=1)
+    ax.fill_between(t, 0, q[1], color="tab:blue", alpha=0.2, label="95 % of followers below")
+    ax.plot(t, q[0], color="tab:blue", lw=0.9, label="median")
+    ax.plot(t, np.nanmax(values, axis=1), color="tab:red", lw=1.0, label="largest")
+    ax.plot(t, values[:, worst], color="k", lw=0.7, ls=":", label=f"follower {worst + 1}")
+    if reference is not None:
+        ax.axhline(reference[0], color="k", ls="--", lw=1.0, label=reference[1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(unit)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig, ax
+
+
 def plot_tracking_error(result: Result):
-    """Figs. 5-6: containment tracking error x_i - x_id per follower and axis."""
-    fig, _ = _per_follower_axes(
-        result["t"],
-        result["x"] - result["x_desired"],
-        "m",
-        f"{_plain(result.scenario_name)}: tracking error x_i − x_id",
-    )
+    """Figs. 5-6: containment tracking error x_i - x_id per follower and axis (a large
+    team: ||x_i - x_id|| over the team)."""
+    error = np.asarray(result["x"]) - np.asarray(result["x_desired"])
+    title = f"{_plain(result.scenario_name)}: tracking error x_i − x_id"
+    if error.shape[1] > PANEL_FOLLOWERS:
+        fig, _ = _team_bands(result["t"], np.linalg.norm(error, axis=-1), "||x_i − x_id|| (m)",
+                             title)  # fmt: skip
+        return fig
+    fig, _ = _per_follower_axes(result["t"], error, "m", title)
     return fig
 
 
 def plot_control_input(result: Result):
-    """Fig. 7: commanded input per follower against the bound ±alpha."""
+    """Fig. 7: commanded input per follower against the bound ±alpha (a large team: the
+    largest component ||a_i||_inf over the team against max alpha)."""
     series, name = _input_series(result)
+    series = np.asarray(series)
     alpha = np.asarray(result.params.get("alpha", [np.nan] * series.shape[1]))
-    fig, axes = _per_follower_axes(
-        result["t"], series, "m/s²", f"{_plain(result.scenario_name)}: commanded {name} against ±α"
-    )
+    title = f"{_plain(result.scenario_name)}: commanded {name} against ±α"
+    if series.shape[1] > PANEL_FOLLOWERS:
+        top = float(np.max(alpha))
+        fig, ax = _team_bands(result["t"], np.abs(series).max(axis=-1), "||·||∞ (m/s²)", title,
+                              reference=(top, f"α = {top:g} m/s²"))  # fmt: skip
+        if np.isfinite(top) and np.abs(series).max() > 1.6 * top:
+            ax.set_ylim(0, 1.6 * top)
+        return fig
+    fig, axes = _per_follower_axes(result["t"], series, "m/s²", title)
     for i, ax in enumerate(axes):
         ax.axhline(alpha[i], color="k", ls="--", lw=1.0)
         ax.axhline(-alpha[i], color="k", ls="--", lw=1.0)
@@ -218,10 +472,11 @@ def plot_control_input(result: Result):
 
 
 def save_figures(result: Result, directory: str | Path) -> list[Path]:
-    """Write the four figures of a run as PNG and PDF into ``directory``."""
+    """Write the figures of a run as PNG and PDF into ``directory``."""
     directory = Path(directory)
     paths = []
     paths += _save(plot_trajectories(result), directory, "trajectories")
+    paths += _save(plot_views(result), directory, "trajectories_views")
     paths += _save(plot_safety_margin(result), directory, "safety_margin")
     paths += _save(plot_tracking_error(result), directory, "tracking_error")
     paths += _save(plot_control_input(result), directory, "control_input")

@@ -18,9 +18,11 @@ class RunFolderError(ValueError):
 
 
 def save_run(
-    result: Result, directory: str | Path, figures: bool = True, replace: bool = False
-) -> Path:
-    """Write result.h5, metrics.json and (optionally) the figures into ``directory``.
+    result: Result, directory: str | Path, figures: bool = True, replace: bool = False,
+    report: bool | None = None,
+) -> Path:  # fmt: skip
+    """Write result.h5, metrics.json, (optionally) the figures and the interactive report
+    into ``directory``.
 
     Everything goes into a hidden folder that takes the run's name at the end (see
     :meth:`Result.save`): a failure leaves nothing under ``directory``.
@@ -31,16 +33,30 @@ def save_run(
     directory : the run's folder; it must not exist or be empty, unless ``replace``
     figures : also write the PNG and PDF figures
     replace : replace an existing ``directory`` whole
+    report : also write report.html (:mod:`safehull.report`); default: with the figures
 
     Returns
     -------
     Path of the directory.
     """
-    if not figures:
-        return result.save(directory, replace=replace)
-    from .figures import save_figures  # matplotlib is loaded only when figures are drawn
+    writers = []
+    if figures:
+        from .figures import save_figures  # matplotlib is loaded only when figures are drawn
 
-    return result.save(directory, replace=replace, writers=(save_figures,))
+        writers.append(save_figures)
+    if figures if report is None else report:
+        writers.append(_write_report)
+    return result.save(directory, replace=replace, writers=writers)
+
+
+def _write_report(result: Result, folder: Path) -> None:
+    from .report import write_report  # plotly is loaded only for a report
+
+    write_report([result], Path(folder) / REPORT_FILE)
+
+
+#: The interactive report's name in a run folder.
+REPORT_FILE = "report.html"
 
 
 def safe_run_name(name: str) -> str:
@@ -97,12 +113,12 @@ def _prepare_output(out: Path, force: bool) -> _OutputLock:
     return lock
 
 
-def _write_run(result, out: Path, figures: bool, force: bool) -> float:
+def _write_run(result, out: Path, figures: bool, force: bool, report: bool | None = None) -> float:
     """Write the run; on Ctrl-C during the write, write it again without figures, marked
     interrupted, with Ctrl-C ignored (the samples are kept). Returns seconds taken."""
     t0 = time.perf_counter()
     try:
-        save_run(result, out, figures=figures, replace=force or out.exists())
+        save_run(result, out, figures=figures, replace=force or out.exists(), report=report)
     except KeyboardInterrupt:
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
