@@ -114,7 +114,6 @@ def run_figure(result: Result, title: str):
     accel = np.asarray(result["u"] if result.params.get("input_form") == "literal"
                        else result["a"], float)  # fmt: skip
     samples, n = x.shape[:2]
-    safe = float(result.params.get("safe_distance_m", 0.0))
     alpha = float(np.max(result.params.get("alpha", [np.nan])))
     shown = np.arange(0, n, _stride(n, MAX_SHOWN_FOLLOWERS))
 
