@@ -58,9 +58,17 @@ def screenshot(html: Path, png: Path) -> None:
 
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=chromium, args=[
-            "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        browser = pw.chromium.launch(
+            executable_path=chromium,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--enable-unsafe-swiftshader",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+            ],
+        )
         page = browser.new_page(viewport={"width": 1400, "height": 820})
         page.goto(html.as_uri())
         page.wait_for_function("() => { const g = document.getElementById('run0');"
@@ -83,13 +91,17 @@ def main() -> None:
         t_fig = median_time(lambda: save_figures(paper, folder), args.repeats)
         t_rep = median_time(lambda: write_report([paper], folder / "r.html"), args.repeats)
         t_ani = median_time(lambda: animate(paper, folder / "f.mp4"), args.repeats)
-        print(f"paper-ecbf (median of {args.repeats}): report {t_rep:.2f} s, animation "
-              f"(mp4, speed 4, 20 fps, {len(frame_samples(paper['t'], 4, 20))} frames) "
-              f"{t_ani:.2f} s (target <= 10 s each); the five figures {t_fig:.2f} s")
+        print(
+            f"paper-ecbf (median of {args.repeats}): report {t_rep:.2f} s, animation "
+            f"(mp4, speed 4, 20 fps, {len(frame_samples(paper['t'], 4, 20))} frames) "
+            f"{t_ani:.2f} s (target <= 10 s each); the five figures {t_fig:.2f} s"
+        )
         big = safehull.simulate(twenty_followers())
         size = write_report([big], folder / "big.html").stat().st_size / 1e6
-        print(f"report of a 100 s, 20-follower run ({len(big['t'])} samples): {size:.1f} MB "
-              "(target <= 20 MB)")
+        print(
+            f"report of a 100 s, 20-follower run ({len(big['t'])} samples): {size:.1f} MB "
+            "(target <= 20 MB)"
+        )
         if args.media:
             args.media.mkdir(parents=True, exist_ok=True)
             swarm = safehull.simulate(safehull.load_scenario("swarm-100"))

@@ -140,8 +140,10 @@ def test_the_report_in_headless_chromium(runs, tmp_path):
         before = page.evaluate(read)
         rail = page.locator("#run0 .slider-rail-rect").first.bounding_box()
         page.mouse.click(rail["x"] + 0.8 * rail["width"], rail["y"] + rail["height"] / 2)
-        page.wait_for_function(f"() => document.getElementById('run0')._fullLayout"
-                               f".sliders[0].active !== {before[3]}", timeout=20_000)
+        page.wait_for_function(
+            f"() => document.getElementById('run0')._fullLayout.sliders[0].active !== {before[3]}",
+            timeout=20_000,
+        )
         page.wait_for_timeout(300)
         after = page.evaluate(read)
         png = page.screenshot()

@@ -42,7 +42,7 @@ def frame_samples(t: np.ndarray, speed: float, fps: float) -> np.ndarray:
 
 
 def auto_plane(result: Result) -> str:
-    """"3d" when the leaders' hull is a polytope (its points not coplanar) at some
+    """ "3d" when the leaders' hull is a polytope (its points not coplanar) at some
     sample, else "xy" when they move in a horizontal plane (the paper's cases), "xz"
     when in a vertical one."""
     p = np.asarray(result["leader_p"], float)
@@ -148,8 +148,11 @@ class _Scene:
         t = self.t
         first = int(np.searchsorted(t, t[s] - TRAIL_S))
         pair = _closest_pair(self.margin[s], self.nearest[s])
-        closest = "" if pair is None else (
-            f"; closest pair {pair[0] + 1}-{pair[1] + 1}: {self.margin[s, pair[0]]:+.2f} m")
+        closest = (
+            ""
+            if pair is None
+            else (f"; closest pair {pair[0] + 1}-{pair[1] + 1}: {self.margin[s, pair[0]]:+.2f} m")
+        )
         label = f"{self.result.scenario_name}  t = {t[s]:6.2f} s{closest}"
         if self.plane == "3d":
             self._draw_3d(s, first, pair)
@@ -196,8 +199,13 @@ class _Scene:
                            lw=0.7, alpha=0.6)  # fmt: skip
         faces = hull_faces(self.p[s])
         if len(faces[0]) >= 3:
-            out.append(ax.add_collection3d(Poly3DCollection(
-                faces, facecolor="0.6", edgecolor="0.3", alpha=0.12, linewidths=0.5)))
+            out.append(
+                ax.add_collection3d(
+                    Poly3DCollection(
+                        faces, facecolor="0.6", edgecolor="0.3", alpha=0.12, linewidths=0.5
+                    )
+                )
+            )
         out.append(ax.scatter(*self.p[s].T, marker="^", color="0.2", s=30, depthshade=False))
         out.append(ax.scatter(*self.xd[s].T, marker="x", color="tab:green", s=10,
                               depthshade=False))  # fmt: skip
@@ -207,8 +215,16 @@ class _Scene:
             ey = self.radius * np.outer(np.sin(u), np.sin(v))
             ez = self.radius * self.scale * np.outer(np.ones_like(u), np.cos(v))
             for i in range(n):
-                out.append(ax.plot_wireframe(x[i, 0] + ex, x[i, 1] + ey, x[i, 2] + ez,
-                                             color=self.colors[i], lw=0.3, alpha=0.5))
+                out.append(
+                    ax.plot_wireframe(
+                        x[i, 0] + ex,
+                        x[i, 1] + ey,
+                        x[i, 2] + ez,
+                        color=self.colors[i],
+                        lw=0.3,
+                        alpha=0.5,
+                    )
+                )
         out.append(ax.scatter(*x.T, c=self.colors, s=10, depthshade=False))
         if pair is not None:
             ends = x[list(pair)]
@@ -308,8 +324,14 @@ class _GifWriter:
 
     def close(self) -> None:
         if self.frames:
-            self.frames[0].save(self.path, format="GIF", save_all=True,
-                                append_images=self.frames[1:], duration=self.duration, loop=0)
+            self.frames[0].save(
+                self.path,
+                format="GIF",
+                save_all=True,
+                append_images=self.frames[1:],
+                duration=self.duration,
+                loop=0,
+            )
 
 
 def _writer(path: Path, suffix: str, fps: float):

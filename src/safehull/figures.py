@@ -378,8 +378,14 @@ def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: s
         ax.fill_between(t, bands[0], bands[2], color="tab:blue", alpha=0.2,
                         label=f"5-95 % of followers' nearest{label_suffix}")  # fmt: skip
         ax.plot(t, bands[1], color="tab:blue", lw=0.8, ls=style, label=f"median{label_suffix}")
-        ax.plot(t, np.nanmin(shown, axis=1, initial=np.inf, where=np.isfinite(shown)),
-                color="tab:red", lw=1.2, ls=style, label=f"closest pair{label_suffix}")
+        ax.plot(
+            t,
+            np.nanmin(shown, axis=1, initial=np.inf, where=np.isfinite(shown)),
+            color="tab:red",
+            lw=1.2,
+            ls=style,
+            label=f"closest pair{label_suffix}",
+        )
         for rank, (i, j, m, when) in enumerate(closest_pairs(result)):
             ax.annotate(f"{i}-{j}", (when, m + safe), fontsize=7, color="tab:red",
                         xytext=(3 + 22 * rank, -11), textcoords="offset points")  # fmt: skip

@@ -90,9 +90,20 @@ def _obstacle_traces(params: dict, lo: np.ndarray, hi: np.ndarray) -> list:
             grid = {others[0]: g0, others[1]: g1}
             grid[axis] = (off - n[others[0]] * g0 - n[others[1]] * g1) / n[axis]
             xs, ys, zs = grid[0], grid[1], grid[2]
-        traces.append(go.Surface(x=xs, y=ys, z=zs, showscale=False, opacity=0.3,
-                                 colorscale=[[0, "black"], [1, "black"]], name=f"wall {k + 1}",
-                                 hoverinfo="name", showlegend=k == 0, legendgroup="walls"))
+        traces.append(
+            go.Surface(
+                x=xs,
+                y=ys,
+                z=zs,
+                showscale=False,
+                opacity=0.3,
+                colorscale=[[0, "black"], [1, "black"]],
+                name=f"wall {k + 1}",
+                hoverinfo="name",
+                showlegend=k == 0,
+                legendgroup="walls",
+            )
+        )
     return traces
 
 
@@ -212,8 +223,16 @@ def run_figure(result: Result, title: str):
         ]  # fmt: skip
         for row in range(4):
             y0, y1 = ranges[row]
-            out.append(go.Scatter(x=[t[s], t[s]], y=[y0, y1], mode="lines", showlegend=False,
-                                  line={"color": "black", "width": 1}, hoverinfo="skip"))
+            out.append(
+                go.Scatter(
+                    x=[t[s], t[s]],
+                    y=[y0, y1],
+                    mode="lines",
+                    showlegend=False,
+                    line={"color": "black", "width": 1},
+                    hoverinfo="skip",
+                )
+            )
         return out
 
     first = animated(frames_at[0])
@@ -337,4 +356,3 @@ def write_report(results: Sequence[Result], out: str | Path,
     out = Path(out)
     write_text_atomic(out, report_html(results, labels))
     return out
-
