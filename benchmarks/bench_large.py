@@ -13,8 +13,9 @@ Target (issue 9): N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
 
     python benchmarks/bench_large.py [--sizes 100 300 1000] [--horizon 1.0] [--repeats 3]
 
-Peak memory (issue 9): ``--memory N --horizons 10 100`` simulates the lattice of N
-followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s),
+Peak memory (issue 9): ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
+of N followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s;
+the plant step does not change what is held, only the time it takes),
 each horizon in a fresh process, and prints the process's peak resident memory beside
 what the in-memory result would take: streamed, the peak must not grow with the horizon.
 """
@@ -34,7 +35,7 @@ from safehull.scenario import build_scenario
 SPACING = 2.5
 
 
-def lattice_scenario(n: int, horizon: float, radius: float | None):
+def lattice_scenario(n: int, horizon: float, radius: float | None, dt: float = 0.001):
     side = math.ceil(math.sqrt(n))
     cells = [(i % side, i // side) for i in range(n)]
     positions = [[SPACING * a, SPACING * b, 5.0] for a, b in cells]
@@ -64,7 +65,7 @@ def lattice_scenario(n: int, horizon: float, radius: float | None):
         safety |= {"sensing_radius_m": radius, "sensing_max_speed_m_s": 0.5}
     config = {
         "name": f"lattice-{n}",
-        "time": {"horizon_s": horizon, "dt_s": 0.001, "log_dt_s": 0.1},
+        "time": {"horizon_s": horizon, "dt_s": dt, "log_dt_s": 0.1},
         "team": {"n_followers": n, "initial_position": positions},
         "graph": {"edges": edges, "mirror_follower_edges": True},
         "leaders": {
@@ -91,14 +92,14 @@ def engine_time(scenario, repeats: int) -> float:
     return float(np.median(times))
 
 
-def memory_child(n: int, horizon: float, radius: float, folder: str) -> None:
+def memory_child(n: int, horizon: float, radius: float, folder: str, dt: float) -> None:
     """In a fresh process: one streamed run; prints a JSON line with its peak memory."""
     import json
     import resource
 
     from safehull.results import result_bytes, simulate
 
-    sc = lattice_scenario(n, horizon, radius)
+    sc = lattice_scenario(n, horizon, radius, dt)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     began = time.perf_counter()
     result = simulate(sc, stream=True, stream_dir=folder)
@@ -113,7 +114,7 @@ def memory_child(n: int, horizon: float, radius: float, folder: str) -> None:
     }))  # fmt: skip
 
 
-def memory_report(n: int, horizons: list[float], radius: float) -> None:
+def memory_report(n: int, horizons: list[float], radius: float, dt: float) -> None:
     import json
     import subprocess
     import sys
@@ -121,10 +122,14 @@ def memory_report(n: int, horizons: list[float], radius: float) -> None:
 
     rows = []
     with tempfile.TemporaryDirectory() as folder:
+        # A first short run compiles (or loads) the loop, whose compilation would
+        # otherwise be the peak of the first horizon (~1.4 GB).
+        subprocess.run([sys.executable, __file__, "--memory-child", "100", "0.1", str(radius),
+                        folder, str(dt)], capture_output=True, check=True)  # fmt: skip
         for horizon in horizons:
             out = subprocess.run(
                 [sys.executable, __file__, "--memory-child", str(n), str(horizon), str(radius),
-                 folder], capture_output=True, text=True, check=True,
+                 folder, str(dt)], capture_output=True, text=True, check=True,
             ).stdout.strip().splitlines()[-1]  # fmt: skip
             row = json.loads(out)
             rows.append(row)
@@ -145,8 +150,8 @@ def main() -> None:
     import sys
 
     if len(sys.argv) > 1 and sys.argv[1] == "--memory-child":
-        n, horizon, radius, folder = sys.argv[2:6]
-        memory_child(int(n), float(horizon), float(radius), folder)
+        n, horizon, radius, folder, dt = sys.argv[2:7]
+        memory_child(int(n), float(horizon), float(radius), folder, float(dt))
         return
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000])
@@ -156,9 +161,10 @@ def main() -> None:
     parser.add_argument("--all-pairs-up-to", type=int, default=300)
     parser.add_argument("--memory", type=int, metavar="N", help="peak memory of N followers")
     parser.add_argument("--horizons", type=float, nargs="+", default=[10.0, 100.0])
+    parser.add_argument("--dt", type=float, default=0.001, help="plant step (--memory), s")
     args = parser.parse_args()
     if args.memory:
-        memory_report(args.memory, args.horizons, args.radius)
+        memory_report(args.memory, args.horizons, args.radius, args.dt)
         return
     rows = []
     for n in args.sizes:

@@ -55,3 +55,21 @@ def test_hull_distances_in_closed_form_equal_least_squares(rng):
         np.testing.assert_allclose(fast, slow, atol=1e-7)
         if m == 3:
             assert np.all(fast[40:60] < 1e-12)
+
+
+def test_distances_to_a_shared_hull_equal_least_squares(rng):
+    """The per-sample hull distance (inside by Qhull's facet planes, outside by the
+    nearest boundary triangle) equals the NNLS projection, for polytopes, flat and
+    collinear leader sets, points inside, on and outside."""
+    from safehull.metrics import distances_to_hull
+
+    cases = [rng.normal(size=(m, 3)) * 3 for m in (4, 5, 6, 8)]
+    flat = rng.normal(size=(5, 3))
+    flat[:, 2] = 1.5
+    line = np.outer(rng.normal(size=5), [1.0, 2.0, -0.5])
+    for vertices in [*cases, flat, line]:
+        points = np.vstack([rng.normal(size=(40, 3)) * 4, vertices[:2],
+                            vertices.mean(axis=0, keepdims=True)])  # fmt: skip
+        got = distances_to_hull(points, vertices)
+        want = np.array([hull_distance(q, vertices) for q in points])
+        np.testing.assert_allclose(got, want, atol=2e-5)

@@ -260,7 +260,7 @@ def test_ten_vehicles_on_loopback(tmp_path):
     flight = json.loads((out / "flight.json").read_text())
     assert flight["status"] == "ok" and flight["lost_followers"] == []
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
-    period = safehull.load_scenario("experiment-10").control_dt
+    period = 1.0 / flight["rate_hz"]
     assert flight["tick_jitter_p99_s"] < 0.5 * period
     assert flight["deadline_misses"] <= 0.05 * flight["ticks"]
     assert flight["simulation_difference_max_m"] < 0.5

@@ -70,6 +70,50 @@ def hull_distances(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return out
 
 
+def distances_to_hull(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Distances (K,) from points (K, 3) to the convex hull of one set of vertices (M, 3), m.
+
+    Exact and vectorised for any M: points inside the polytope (on the inner side of every
+    facet plane of Qhull's hull) are at 0; the others at the smallest distance to a
+    boundary triangle (closed form, :func:`hull_distances` with M = 3). A flat set of
+    leaders is its polygon (a fan of triangles), a collinear one its segment.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = np.asarray(points, float)
+    vertices = np.unique(np.asarray(vertices, float), axis=0)
+    k = len(points)
+    if len(vertices) <= 3:
+        return hull_distances(points, np.broadcast_to(vertices, (k, *vertices.shape)))
+    out = np.zeros(k)
+    try:
+        hull = ConvexHull(vertices)
+        triangles = vertices[hull.simplices]  # (F, 3, 3)
+        scale = 1.0 + float(np.abs(vertices).max())
+        outside = (points @ hull.equations[:, :3].T + hull.equations[:, 3]).max(axis=1) > (
+            1e-12 * scale
+        )
+    except QhullError:  # coplanar or collinear: the polygon (a fan) or the segment
+        center = vertices.mean(axis=0)
+        _, sv, vt = np.linalg.svd(vertices - center)
+        if sv[1] <= 1e-9 * max(1.0, sv[0]):
+            s = (vertices - center) @ vt[0]
+            ends = vertices[[int(np.argmin(s)), int(np.argmax(s))]]
+            return _segment_distances(points, np.broadcast_to(ends[0], points.shape),
+                                      np.broadcast_to(ends[1], points.shape))  # fmt: skip
+        plane = (vertices - center) @ vt[:2].T
+        ring = vertices[ConvexHull(plane).vertices]
+        triangles = np.stack([np.broadcast_to(ring[0], ring[1:-1].shape), ring[1:-1], ring[2:]],
+                             axis=1)  # fmt: skip
+        outside = np.ones(k, dtype=bool)
+    if outside.any():
+        p = points[outside]
+        f = len(triangles)
+        d = hull_distances(np.repeat(p, f, axis=0), np.tile(triangles, (len(p), 1, 1)))
+        out[outside] = d.reshape(len(p), f).min(axis=1)
+    return out
+
+
 def _segment_distances(p, a, b) -> np.ndarray:
     d = b - a
     length2 = np.einsum("ki,ki->k", d, d)
@@ -135,9 +179,9 @@ def _series_metrics(scenario, series) -> dict:
         here = pick[(pick >= a) & (pick < b)] - a
         if here.size:
             p = np.asarray(series["leader_p"][a:b], dtype=float)[here]  # (S, M, 3)
-            vertices = np.repeat(p, n, axis=0)
-            hull_max = max(hull_max, float(hull_distances(x[here].reshape(-1, 3), vertices)
-                                           .max(initial=0.0)))  # fmt: skip
+            for s_rel, leaders in zip(here, p, strict=True):
+                hull_max = max(hull_max, float(distances_to_hull(x[s_rel], leaders)
+                                               .max(initial=0.0)))  # fmt: skip
         fto_err[a:b] = np.linalg.norm(
             np.asarray(series["vhat_desired"][a:b]) - np.asarray(series["v_desired"][a:b]),
             axis=-1,

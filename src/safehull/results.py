@@ -50,23 +50,23 @@ UNITS = {
 }
 
 DESCRIPTIONS = {
-    "t": "sample times",
+    "t": "sample times (T,)",
     "x": "follower positions (T, N, 3), world ENU",
     "v": "follower velocities (T, N, 3)",
     "u": "applied input u_i* (T, N, 3) of (2), includes gravity compensation",
-    "u_nominal": "nominal input u_bar_i (41)",
-    "a": "commanded acceleration a_i = u_i + g_bar",
-    "x_desired": "x_id of (22) (global truth, for evaluation only)",
-    "v_desired": "v_id = d/dt x_id",
+    "u_nominal": "nominal input u_bar_i (41) (T, N, 3)",
+    "a": "commanded acceleration a_i = u_i + g_bar (T, N, 3)",
+    "x_desired": "x_id of (22) (T, N, 3) (global truth, for evaluation only)",
+    "v_desired": "v_id = d/dt x_id (T, N, 3)",
     "leader_p": "leader positions (T, M, 3)",
     "leader_q": "leader velocities (T, M, 3)",
-    "delta": "true lumped disturbance Delta_i",
-    "delta_hat": "ESO estimate Delta_hat_i (17) at t_k, after that period's update",
-    "vhat_desired": "FTO estimate v_hat_id (24) at t_k, after that period's update",
+    "delta": "true lumped disturbance Delta_i (T, N, 3)",
+    "delta_hat": "ESO estimate Delta_hat_i (17) at t_k, after that period's update (T, N, 3)",
+    "vhat_desired": "FTO estimate v_hat_id (24) at t_k, after that period's update (T, N, 3)",
     "pair_margin": "||Lambda^-1 x_ij|| - D_s of each follower i to its nearest follower j (T, N)",
     "nearest_follower": "that nearest follower j (T, N)",
-    "qp_modified": "the filter changed u_bar_i at this sample (T, N)",
-    "qp_infeasible": "the QP was infeasible at this sample (T, N)",
+    "qp_modified": "the filter changed u_bar_i at this sample (T, N); uint8 0/1, logical",
+    "qp_infeasible": "the QP was infeasible at this sample (T, N); uint8 0/1, logical",
     "attitude": "rigid body: attitude R_i (T, N, 3, 3)",
     "wall_margin": "clearance of each follower's ellipsoid to its nearest wall (T, N)",
     "obstacle_margin": "clearance of each follower's ellipsoid to its nearest obstacle (T, N)",
@@ -165,6 +165,57 @@ def _describe(ds, name: str) -> None:
     ds.attrs["description"] = DESCRIPTIONS.get(name, "")
 
 
+#: Datasets that label the axes of the others (HDF5 dimension scales and names): in the
+#: file for any reader (MATLAB, xarray), not among a Result's arrays.
+LABELS = ("follower", "leader", "axis", "follower_name", "leader_name")
+
+
+def _stored(arr: np.ndarray) -> tuple[np.ndarray, dict]:
+    """An array as stored: booleans as uint8 marked MATLAB_class = "logical" (so MATLAB
+    reads a logical; h5py's own boolean type is an enum MATLAB reads as strings)."""
+    arr = np.asarray(arr)
+    if arr.dtype == np.bool_:
+        return arr.astype(np.uint8), {"MATLAB_class": "logical"}
+    return arr, {}
+
+
+def _annotate(f: h5py.File, params: dict) -> None:
+    """Dimension scales on every dataset: t (time), follower (1..N), leader (N+1..N+M, the
+    paper's node numbers) and axis (x, y, z), names of followers and leaders, and the
+    sampling period as an attribute."""
+    n, m = int(params["n_followers"]), int(params["n_leaders"])
+    scales = {
+        "follower": (np.arange(1, n + 1), "follower number (1..N, as in the paper)"),
+        "leader": (np.arange(n + 1, n + m + 1), "leader node number (N+1..N+M, as in the paper)"),
+        "axis": (np.array([b"x", b"y", b"z"]), "vector component: world ENU x, y, z"),
+        "follower_name": (np.array([f"follower {i}".encode() for i in range(1, n + 1)]),
+                          "follower names (N,)"),
+        "leader_name": (np.array([f"leader {j}".encode() for j in range(n + 1, n + m + 1)]),
+                        "leader names (M,)"),
+    }  # fmt: skip
+    for name, (values, text) in scales.items():
+        if name not in f:
+            ds = f.create_dataset(name, data=values)
+            ds.attrs["units"] = "1"
+            ds.attrs["description"] = text
+    for name in ("t", "follower", "leader", "axis"):
+        if not f[name].is_scale:
+            f[name].make_scale("time" if name == "t" else name)
+    period = params.get("log_dt_s")
+    if period is not None:
+        f.attrs["sampling_period_s"] = float(period)
+        f["t"].attrs["sampling_period_s"] = float(period)
+    by_axis = {"T": f["t"], "N": f["follower"], "M": f["leader"], 3: f["axis"]}
+    for name, ds in f.items():
+        axes = _AXES.get(name)
+        if name in LABELS or name == "t" or axes is None:
+            continue
+        for k, axis in enumerate(axes):
+            scale = by_axis[axis]
+            if not any(s == scale for s in ds.dims[k].values()):
+                ds.dims[k].attach_scale(scale)
+
+
 def _hdf5_image(result: Result) -> bytes:
     """The whole result.h5 in memory: HDF5 never writes to a disk that may fill up (a
     full disk then fails in one ordinary ``write`` instead of inside the HDF5 library)."""
@@ -172,10 +223,13 @@ def _hdf5_image(result: Result) -> bytes:
     with h5py.File(buffer, "w") as f:
         _write_header(f, result)
         for name, arr in result.arrays.items():
+            data, attrs = _stored(arr)
             ds = f.create_dataset(
-                name, data=arr, compression="gzip", compression_opts=4, shuffle=True
+                name, data=data, compression="gzip", compression_opts=4, shuffle=True
             )
             _describe(ds, name)
+            ds.attrs.update(attrs)
+        _annotate(f, result.params)
     return buffer.getvalue()
 
 
@@ -264,7 +318,10 @@ class _LazyArrays(Mapping):
         if name not in self._cache:
             try:
                 with h5py.File(self._path, "r") as f:
-                    self._cache[name] = f[name][()]
+                    data = f[name][()]
+                    if f[name].attrs.get("MATLAB_class") == "logical":
+                        data = data.astype(bool)
+                    self._cache[name] = data
             except (OSError, ValueError) as exc:
                 why = f"{self._path}: dataset '{name}' unreadable ({exc})"
                 raise ResultFileError(why) from None
@@ -309,6 +366,9 @@ _AXES = {
         ("T", "N"),
     ),  # fmt: skip
     "attitude": ("T", "N", 3, 3),
+    **dict.fromkeys(("follower", "follower_name"), ("N",)),
+    **dict.fromkeys(("leader", "leader_name"), ("M",)),
+    "axis": (3,),
 }
 
 
@@ -350,7 +410,7 @@ def load_result(directory: str | Path) -> Result:
     except (OSError, ValueError, RuntimeError) as exc:
         raise ResultFileError(f"{path}: not a readable HDF5 result ({exc})") from None
     _check_shapes(path, shapes, params)
-    arrays = _LazyArrays(path, {k: v[0] for k, v in shapes.items()})
+    arrays = _LazyArrays(path, {k: v[0] for k, v in shapes.items() if k not in LABELS})
     return Result(name, text, arrays, metrics, params)
 
 
@@ -393,6 +453,7 @@ def scenario_params(scenario) -> dict:
         "safety_enabled": cfg.safety.enabled,
         "input_form": cfg.safety.input_form,
         "n_followers": scenario.n_followers,
+        "log_dt_s": float(scenario.log_every * scenario.dt),
         "n_leaders": scenario.graph.n_leaders,
         "gravity": cfg.team.gravity,
         "ecbf_gains": scenario.ecbf_gains.tolist(),
@@ -466,7 +527,7 @@ class _StreamWriter:
         arrays = result_arrays(self.scenario, log)
         rows = len(log.t)
         for name, arr in arrays.items():
-            arr = np.asarray(arr)
+            arr, attrs = _stored(arr)
             if name not in self.file:
                 per_row = max(1, arr[0].nbytes) if rows else 1
                 chunk_rows = max(1, min(rows, (1 << 20) // per_row))  # ~1 MB chunks
@@ -476,6 +537,7 @@ class _StreamWriter:
                     compression="gzip", compression_opts=4, shuffle=True,
                 )  # fmt: skip
                 _describe(ds, name)
+                ds.attrs.update(attrs)
             ds = self.file[name]
             ds.resize(self.samples + rows, axis=0)
             ds[self.samples :] = arr
@@ -557,7 +619,9 @@ def _simulate_streamed(scenario, progress, on_compile, stream_dir, buffer_sample
         params = scenario_params(scenario)
         result = Result(scenario.name, scenario.text, {}, metrics, params, streamed_file=path)
         _write_header(writer.file, result)
-        shapes = {name: tuple(writer.file[name].shape) for name in writer.file}
+        _annotate(writer.file, params)
+        shapes = {name: tuple(writer.file[name].shape) for name in writer.file
+                  if name not in LABELS}  # fmt: skip
         writer.close()
     except BaseException:
         writer.close()
