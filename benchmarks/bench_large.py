@@ -15,7 +15,8 @@ Target (issue 9): N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
 
 Peak memory (issue 9): ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
 of N followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s;
-the plant step does not change what is held, only the time it takes),
+the plant step does not change what is held, only the time it takes; ``--radius 0``: the
+swarm-1000 maneuver widened for N instead of the lattice, which keeps its spacing),
 each horizon in a fresh process, and prints the process's peak resident memory beside
 what the in-memory result would take: streamed, the peak must not grow with the horizon.
 """
@@ -28,6 +29,7 @@ import time
 
 import numpy as np
 
+import safehull
 from safehull.config import ScenarioConfig
 from safehull.engine import run_engine
 from safehull.scenario import build_scenario
@@ -92,6 +94,21 @@ def engine_time(scenario, repeats: int) -> float:
     return float(np.median(times))
 
 
+def swarm_scenario(n: int, horizon: float, dt: float):
+    """swarm-1000's maneuver for n followers: its lattice (3 m apart) and its leaders'
+    bipyramid widened by sqrt(n / 1000), barycentric leader weights (the team keeps its
+    spacing, so the cost per step stays that of the start)."""
+    cfg = safehull.load_scenario("swarm-1000").config.model_dump(exclude_none=True)
+    grow = math.sqrt(n / 1000)
+    cfg["team"]["n_followers"] = n
+    cfg["time"].update(horizon_s=horizon, dt_s=dt, control_dt_s=max(dt, 0.01))
+    cfg["leaders"]["shape"] = [[a * grow, b * grow, c] for a, b, c in cfg["leaders"]["shape"]]
+    for move in cfg["leaders"]["maneuver"]:
+        if move["kind"] == "morph":
+            move["shape"] = [[a * grow, b * grow, c] for a, b, c in move["shape"]]
+    return build_scenario(ScenarioConfig.model_validate(cfg))
+
+
 def memory_child(n: int, horizon: float, radius: float, folder: str, dt: float) -> None:
     """In a fresh process: one streamed run; prints a JSON line with its peak memory."""
     import json
@@ -99,7 +116,7 @@ def memory_child(n: int, horizon: float, radius: float, folder: str, dt: float) 
 
     from safehull.results import result_bytes, simulate
 
-    sc = lattice_scenario(n, horizon, radius, dt)
+    sc = swarm_scenario(n, horizon, dt) if radius <= 0 else lattice_scenario(n, horizon, radius, dt)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     began = time.perf_counter()
     result = simulate(sc, stream=True, stream_dir=folder)

@@ -142,10 +142,13 @@ def test_signals_in_a_real_process(tmp_path, sig, code):
     out = tmp_path / "run"
     warm = [sys.executable, "-m", "safehull.cli", "run", "paper-ecbf", "--out", str(tmp_path / "w")]
     subprocess.run([*warm, *QUICK], check=True)
+    # As from a terminal: a launcher without job control (`cmd &` in a script, nohup)
+    # leaves SIGINT ignored in its children, and Python then keeps it ignored.
     proc = subprocess.Popen(
         [sys.executable, "-m", "safehull.cli", "run", "paper-ecbf", "--out", str(out),
          "--set", "time.horizon_s=20000", "--no-figures", "--quiet"],
         stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     time.sleep(4.0)
     proc.send_signal(sig)

@@ -381,6 +381,7 @@ def test_a_vehicle_gone_stale_is_commanded_to_hold_when_configured(tmp_path):
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
 
 
+@pytest.mark.slow
 def test_the_whole_experiment_flown_by_the_ground_station(tmp_path):
     """The paper's experiment end to end on loopback, as in its Section 5: take-off, line
     -> triangle -> line, landing, three simulated vehicles. No pair below D_s, no input
