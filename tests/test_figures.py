@@ -76,3 +76,17 @@ def test_views_fit_a_page_and_colour_a_large_team_by_a_colormap(swarm):
     width, height = fig.get_size_inches()
     assert width <= 16 and height <= 10
     assert any(ax.get_label() == "<colorbar>" for ax in fig.axes)
+
+
+def test_obstacle_surfaces_lie_on_the_obstacles():
+    """The one parametrisation every view draws: sphere points at the radius from the
+    centre, cylinder points at the radius from the axis, spanning the given heights."""
+    from safehull.shapes import obstacle_surface
+
+    xs, ys, zs = obstacle_surface({"kind": "sphere", "center": [1.0, 2.0, 3.0],
+                                   "radius_m": 0.5}, (0.0, 1.0))  # fmt: skip
+    np.testing.assert_allclose(np.sqrt((xs - 1) ** 2 + (ys - 2) ** 2 + (zs - 3) ** 2), 0.5)
+    xs, ys, zs = obstacle_surface({"kind": "cylinder", "center": [1.0, 2.0, 0.0],
+                                   "radius_m": 0.7}, (-1.0, 4.0))  # fmt: skip
+    np.testing.assert_allclose(np.hypot(xs - 1, ys - 2), 0.7)
+    assert zs.min() == -1.0 and zs.max() == 4.0

@@ -178,20 +178,11 @@ def draw_barriers(ax, params: dict, plane: str = "xy") -> None:
 
 
 def _draw_barriers_3d(ax, params: dict) -> None:
-    u = np.linspace(0, 2 * np.pi, 24)
+    from .shapes import obstacle_surface
+
     zlim = ax.get_zlim()
     for obstacle in params.get("obstacles", []):
-        c, r = np.asarray(obstacle["center"], float), obstacle["radius_m"]
-        if obstacle.get("kind") == "sphere":
-            v = np.linspace(0, np.pi, 12)
-            xs = c[0] + r * np.outer(np.cos(u), np.sin(v))
-            ys = c[1] + r * np.outer(np.sin(u), np.sin(v))
-            zs = c[2] + r * np.outer(np.ones_like(u), np.cos(v))
-        else:
-            z = np.linspace(*zlim, 2)
-            xs = c[0] + r * np.outer(np.cos(u), np.ones_like(z))
-            ys = c[1] + r * np.outer(np.sin(u), np.ones_like(z))
-            zs = np.outer(np.ones_like(u), z)
+        xs, ys, zs = obstacle_surface(obstacle, zlim)
         ax.plot_surface(xs, ys, zs, color="0.35", alpha=0.3, linewidth=0)
     for wall in params.get("walls", []):
         if "start" in wall:

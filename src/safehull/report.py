@@ -58,20 +58,11 @@ def _hull_mesh(points: np.ndarray) -> dict:
 def _obstacle_traces(params: dict, lo: np.ndarray, hi: np.ndarray) -> list:
     import plotly.graph_objects as go
 
+    from .shapes import obstacle_surface
+
     traces = []
-    u = np.linspace(0, 2 * np.pi, 25)
     for k, ob in enumerate(params.get("obstacles", [])):
-        c, r = np.asarray(ob["center"], float), float(ob["radius_m"])
-        if ob.get("kind") == "sphere":
-            v = np.linspace(0, np.pi, 13)
-            xs = c[0] + r * np.outer(np.cos(u), np.sin(v))
-            ys = c[1] + r * np.outer(np.sin(u), np.sin(v))
-            zs = c[2] + r * np.outer(np.ones_like(u), np.cos(v))
-        else:
-            z = np.array([lo[2], hi[2]])
-            xs = c[0] + r * np.outer(np.cos(u), np.ones(2))
-            ys = c[1] + r * np.outer(np.sin(u), np.ones(2))
-            zs = np.outer(np.ones_like(u), z)
+        xs, ys, zs = obstacle_surface(ob, (lo[2], hi[2]), around=25)
         traces.append(go.Surface(x=_round(xs), y=_round(ys), z=_round(zs), showscale=False,
                                  opacity=0.35, colorscale=[[0, "gray"], [1, "gray"]],
                                  name=f"obstacle {k + 1}", hoverinfo="name",
