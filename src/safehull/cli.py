@@ -307,19 +307,27 @@ def cmd_schema(args) -> int:
     return EXIT_OK
 
 
-def cmd_report(args) -> int:
-    from .output import REPORT_FILE, safe_run_name
-    from .report import write_report
+def _load_runs(directories) -> list:
+    """The results of run folders; a folder that is not a readable run is a usage error."""
     from .results import ResultFileError, load_result
 
-    if len(args.runs) > 2:
-        raise UsageError("report takes one run folder, or two to show side by side")
     results = []
-    for directory in args.runs:
+    for directory in directories:
         try:
             results.append(load_result(directory))
         except ResultFileError as exc:
             raise UsageError(f"cannot read a run: {shorten(exc, 300)}") from None
+    return results
+
+
+def cmd_report(args) -> int:
+    from .output import REPORT_FILE, safe_run_name
+    from .report import write_report
+    from .results import ResultFileError
+
+    if len(args.runs) > 2:
+        raise UsageError("report takes one run folder, or two to show side by side")
+    results = _load_runs(args.runs)
     if args.out:
         out = Path(args.out)
     elif len(args.runs) == 1:
@@ -340,12 +348,8 @@ def cmd_report(args) -> int:
 
 def cmd_animate(args) -> int:
     from .animate import animate
-    from .results import ResultFileError, load_result
 
-    try:
-        result = load_result(args.run)
-    except ResultFileError as exc:
-        raise UsageError(f"cannot read a run: {shorten(exc, 300)}") from None
+    (result,) = _load_runs([args.run])
     out = Path(args.out) if args.out else Path(args.run) / "flight.mp4"
     progress = _Progress(not args.quiet and sys.stderr.isatty())
     try:
@@ -367,15 +371,9 @@ def cmd_animate(args) -> int:
 
 def cmd_compare(args) -> int:
     from .figures import save_comparison
-    from .results import ResultFileError, load_result
+    from .results import ResultFileError
 
-    results = []
-    for directory in (args.dir_a, args.dir_b):
-        try:
-            results.append(load_result(directory))
-        except ResultFileError as exc:
-            raise UsageError(f"cannot read a run: {shorten(exc, 300)}") from None
-    a, b = results
+    a, b = _load_runs([args.dir_a, args.dir_b])
     out = Path(args.out) if args.out else Path(args.dir_b)
     try:
         save_comparison(a, b, out)

@@ -336,14 +336,18 @@ def closest_pairs(result: Result, count: int = 3) -> list[tuple[int, int, float,
     t = np.asarray(result["t"])
     margin = np.asarray(result["pair_margin"])
     nearest = np.asarray(result["nearest_follower"])
-    best: dict[tuple[int, int], tuple[float, float]] = {}
-    finite = np.isfinite(margin) & (nearest > 0)
-    for s, i in zip(*np.nonzero(finite), strict=True):
-        key = tuple(sorted((int(i) + 1, int(nearest[s, i]))))
-        if key not in best or margin[s, i] < best[key][0]:
-            best[key] = (float(margin[s, i]), float(t[s]))
-    ranked = sorted(best.items(), key=lambda kv: kv[1][0])[:count]
-    return [(a, b, m, when) for (a, b), (m, when) in ranked]
+    s, i = np.nonzero(np.isfinite(margin) & (nearest > 0))
+    if s.size == 0:
+        return []
+    a, b = i + 1, nearest[s, i]
+    low, high = np.minimum(a, b), np.maximum(a, b)
+    value = margin[s, i]
+    order = np.lexsort((s, value, high, low))  # per pair: smallest margin, then earliest
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = (low[order][1:] != low[order][:-1]) | (high[order][1:] != high[order][:-1])
+    best = order[first]
+    ranked = best[np.lexsort((s[best], value[best]))][:count]
+    return [(int(low[k]), int(high[k]), float(value[k]), float(t[s[k]])) for k in ranked]
 
 
 def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: str = "-"):
