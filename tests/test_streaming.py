@@ -76,6 +76,37 @@ def test_streamed_chunks_tile_the_log_exactly():
         assert np.array_equal(joined, getattr(whole.log, field)), field
 
 
+def test_a_chunk_from_anywhere_resumes_the_disturbance_exactly():
+    """A random disturbance over 3.2 s (past three re-anchorings, RESYNC_STEPS = 1024):
+    chunks that go on where the last stopped, and chunks started on phasors of unknown time
+    (brought there from the last anchor) both give the one call's run bit for bit."""
+    from safehull.engine import RESYNC_STEPS, run_steps, setup
+
+    scenario = safehull.load_scenario(
+        "paper-ecbf", {"time.horizon_s": 3.2, "disturbance.random": {"rms": [0.3, 0.2, 0.1]}}
+    )
+    steps = scenario.steps
+    assert steps > 3 * RESYNC_STEPS
+
+    def run(cuts, forget):
+        clock, plant, world, team, state, log = setup(scenario)
+        bounds = [0, *cuts, steps + 1]
+        for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
+            if forget:
+                world.oscillator.at_step[0] = -1
+                world.oscillator.sin[:] = np.nan  # must not be read before the re-anchoring
+            run_steps(k0, k1, clock, plant, world, team, state, log)
+        return state, log
+
+    one_state, one_log = run([], False)
+    cuts = [7, 1023, 1024, 1500, 2049, 3000]
+    for forget in (False, True):
+        state, log = run(cuts, forget)
+        for a, b in zip(one_state.plant, state.plant, strict=True):
+            assert np.array_equal(a, b)
+        assert np.array_equal(one_log.x, log.x) and np.array_equal(one_log.u, log.u)
+
+
 def test_a_diverging_streamed_run_keeps_the_samples_before_divergence(tmp_path):
     """The unstable run of test_simulation: streamed, it stops at the same step with the
     same samples as the in-memory run."""

@@ -153,7 +153,7 @@ class World(NamedTuple):
     frequency: np.ndarray
     phase: np.ndarray
     fan: tuple  # plant.disturbance.Fan
-    oscillator: tuple  # its Oscillator for the half step dt / 2, re-anchored per chunk
+    oscillator: tuple  # its Oscillator for the half step dt / 2, re-anchored every RESYNC_STEPS
     leaders: tuple  # LeaderTable
     comms: tuple  # safehull.comms.Comms: delays, losses and noise between the followers
 
@@ -263,16 +263,21 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     c = state.recorder.counters
     dt = clock.dt
     # The disturbance's phasors are re-anchored to exact values every RESYNC_STEPS steps,
-    # wherever the chunks start: a chunk resumes from the last anchor, so the run does not
-    # depend on how it was cut into chunks (a streamed log's chunks equal one call's).
-    anchor = k_start - k_start % RESYNC_STEPS
-    oscillator_reset(world.frequency, world.phase, world.oscillator, anchor * dt)
-    for _ in range(2 * (k_start - anchor)):
-        oscillator_advance(world.constant, world.amplitude, world.oscillator, ps.delta[1])
+    # wherever the chunks start, so the run does not depend on how it was cut into chunks
+    # (a streamed log's chunks equal one call's). A chunk that resumes where the last one
+    # stopped goes on from the phasors as they are; any other start is brought there from
+    # the last anchor (2 half steps a step: O(N RESYNC_STEPS), once).
+    osc = world.oscillator
+    if osc.at_step[0] != k_start:
+        anchor = k_start - k_start % RESYNC_STEPS
+        oscillator_reset(world.frequency, world.phase, osc, anchor * dt)
+        for _ in range(2 * (k_start - anchor)):
+            oscillator_advance(world.constant, world.amplitude, osc, ps.delta[1])
+        osc.at_step[0] = k_start
     for k in range(k_start, k_end):
         t = k * dt
-        if k % RESYNC_STEPS == 0 and k != k_start:
-            oscillator_reset(world.frequency, world.phase, world.oscillator, t)
+        if k % RESYNC_STEPS == 0:
+            oscillator_reset(world.frequency, world.phase, osc, t)
         if k % clock.control_every == 0:
             if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
                 return NONFINITE, k
@@ -280,6 +285,7 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
         if k >= clock.steps:
             break
         advance_disturbance(t, dt, world, ps)
+        osc.at_step[0] = k + 1
         advance_plant(plant, k, dt, ps, state.controller, c)
         for i in range(ps.x.shape[0]):
             for d in range(3):

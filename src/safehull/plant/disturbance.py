@@ -125,13 +125,17 @@ class Oscillator(NamedTuple):
     ``sin`` and ``cos`` (N, L, 3) hold sin and cos of W t + phi at the current time;
     ``rot_sin`` and ``rot_cos`` the sine and cosine of W h for the half step h. Advancing
     is a rotation (4 multiplications) instead of a sine evaluation; the drift is a few
-    ulps per step and is removed by :func:`oscillator_reset` at every chunk of the loop.
+    ulps per step and is removed by :func:`oscillator_reset` every
+    ``engine.RESYNC_STEPS`` plant steps. ``at_step`` (1,) int64: the plant step whose start
+    time the phasors hold (-1 before the first reset), so that a chunk of the loop that
+    resumes where the last one stopped goes on without re-anchoring.
     """
 
     sin: np.ndarray
     cos: np.ndarray
     rot_sin: np.ndarray
     rot_cos: np.ndarray
+    at_step: np.ndarray
 
 
 def make_oscillator(model: SinusoidSum, half_step: float) -> Oscillator:
@@ -141,6 +145,7 @@ def make_oscillator(model: SinusoidSum, half_step: float) -> Oscillator:
         np.zeros(shape),
         np.sin(model.frequency * half_step),
         np.cos(model.frequency * half_step),
+        np.full(1, -1, dtype=np.int64),
     )
 
 
