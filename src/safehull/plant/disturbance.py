@@ -109,13 +109,14 @@ def sinusoid_sum(
             amps.append(np.broadcast_to(rms * np.sqrt(2.0 / k), (n, 3)))
             freqs.append(draws_w[:, ell])
             phases.append(draws_phi[:, ell])
-    if not amps:
-        amps, freqs, phases = [np.zeros((n, 3))], [np.zeros((n, 3))], [np.zeros((n, 3))]
+    def stacked(parts):  # (N, L, 3); L = 0 without sinusoids: the loop then does no work
+        return np.ascontiguousarray(np.stack(parts, axis=1)) if parts else np.zeros((n, 0, 3))
+
     return SinusoidSum(
         constant=np.broadcast_to(np.asarray(constant, float), (n, 3)).copy(),
-        amplitude=np.ascontiguousarray(np.stack(amps, axis=1)),
-        frequency=np.ascontiguousarray(np.stack(freqs, axis=1)),
-        phase=np.ascontiguousarray(np.stack(phases, axis=1)),
+        amplitude=stacked(amps),
+        frequency=stacked(freqs),
+        phase=stacked(phases),
     )
 
 
