@@ -31,6 +31,7 @@ from safehull.counters import C_FOLLOWER_TICKS
 
 def _design(team, i) -> FollowerDesign:
     """Follower i's design, picked by field name from the team's arrays."""
+
     def pick(name):
         if name in PER_FOLLOWER:
             return getattr(team, name)[i]

@@ -109,6 +109,7 @@ def sinusoid_sum(
             amps.append(np.broadcast_to(rms * np.sqrt(2.0 / k), (n, 3)))
             freqs.append(draws_w[:, ell])
             phases.append(draws_phi[:, ell])
+
     def stacked(parts):  # (N, L, 3); L = 0 without sinusoids: the loop then does no work
         return np.ascontiguousarray(np.stack(parts, axis=1)) if parts else np.zeros((n, 0, 3))
 
