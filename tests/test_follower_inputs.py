@@ -19,27 +19,18 @@ import safehull
 from safehull.control.eso import eso_discretization
 from safehull.control.follower import FollowerDesign, follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
-from safehull.control.team import (
-    PER_ESO_GROUP,
-    PER_FOLLOWER,
-    all_others,
-    make_report,
-    team_tick,
-)
+from safehull.control.team import PER_FOLLOWER, all_others, make_report, team_tick
 from safehull.counters import C_FOLLOWER_TICKS
 
 
 def _design(team, i) -> FollowerDesign:
     """Follower i's design, picked by field name from the team's arrays."""
-
-    def pick(name):
-        if name in PER_FOLLOWER:
-            return getattr(team, name)[i]
-        if name in PER_ESO_GROUP:
-            return getattr(team, name)[team.eso_group[i]]
-        return getattr(team, name)
-
-    return FollowerDesign(**{name: pick(name) for name in FollowerDesign._fields})
+    return FollowerDesign(
+        **{
+            name: (getattr(team, name)[i] if name in PER_FOLLOWER else getattr(team, name))
+            for name in FollowerDesign._fields
+        }
+    )
 
 
 def test_the_compiled_design_view_picks_every_field_by_name():
@@ -50,31 +41,6 @@ def test_the_compiled_design_view_picks_every_field_by_name():
         compiled, by_name = follower_design(team, i), _design(team, i)
         for name, a, b in zip(FollowerDesign._fields, compiled, by_name, strict=True):
             np.testing.assert_array_equal(a, b, err_msg=name)
-
-
-def test_followers_with_other_eso_bandwidths_keep_their_own_discretization():
-    """The team keeps one ESO discretization per distinct bandwidths; each follower's
-    design view holds its own bandwidths' (phi, gamma), as scipy's expm gives them."""
-    import dataclasses
-
-    from safehull.control.eso import eso_discretization
-    from safehull.control.team import follower_design
-    from safehull.scenario import controller_params
-
-    base = safehull.load_scenario("team-template")
-    n = base.n_followers
-    omega = np.tile([20.0, 20.0, 20.0], (n, 1))
-    omega[1] = [25.0, 20.0, 20.0]
-    omega[-1] = [20.0, 20.0, 31.0]
-    team = controller_params(dataclasses.replace(base, eso_bandwidth=omega))
-    assert team.eso_phi.shape[0] == 3 and len(team.eso_group) == n
-    phi, gamma = eso_discretization(omega, base.control_dt)
-    for i in range(n):
-        own = follower_design(team, i)
-        np.testing.assert_array_equal(own.eso_omega, omega[i])
-        np.testing.assert_allclose(own.eso_phi, phi[i], rtol=0, atol=1e-15)
-        np.testing.assert_allclose(own.eso_gamma, gamma[i], rtol=0, atol=1e-15)
-    assert controller_params(base).eso_phi.shape[0] == 1  # identical observers: one copy
 
 
 def _inbox(scenario, i, x, v, vhat_bus, leader_p, leader_q):

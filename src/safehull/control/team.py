@@ -24,26 +24,19 @@ from .messages import LEADERS, NEIGHBOURS, SENSED
 
 #: The FollowerDesign fields that differ per follower: the team holds them as arrays
 #: with one row per follower (the others are shared).
-PER_FOLLOWER = ("drag", "alpha", "degree")
-
-#: The ESO's fields, held once per distinct set of bandwidths: follower i's are row
-#: ``eso_group[i]`` (a team of identical observers keeps one discretization instead of
-#: N copies, ~360 bytes a follower that every tick would otherwise stream from memory).
-PER_ESO_GROUP = ("eso_omega", "eso_phi", "eso_gamma")
+PER_FOLLOWER = ("drag", "alpha", "degree", "eso_omega", "eso_phi", "eso_gamma")
 
 #: Every follower's design: the fields of :class:`FollowerDesign` (those in PER_FOLLOWER as
-#: per-follower arrays: drag (N, 3), alpha (N,), degree (N,); those in PER_ESO_GROUP per
-#: group of equal bandwidths: eso_omega (G, 3), eso_phi (G, 3, 3, 3), eso_gamma
-#: (G, 3, 3, 2)), then the graph as CSR lists: neighbour_ptr (N + 1,), neighbour_index (E,)
-#: 0-based followers ascending, neighbour_weight (E,); the same for leader links (0-based
-#: leader indices); then eso_group (N,) int64, each follower's row of the ESO's fields.
+#: per-follower arrays: drag (N, 3), alpha (N,), degree (N,), eso_omega (N, 3), eso_phi
+#: (N, 3, 3, 3), eso_gamma (N, 3, 3, 2)), then the graph as CSR lists: neighbour_ptr
+#: (N + 1,), neighbour_index (E,) 0-based followers ascending, neighbour_weight (E,); the
+#: same for leader links (0-based leader indices).
 TeamDesign = NamedTuple(
     "TeamDesign",
     [
         *FollowerDesign.__annotations__.items(),
         *((name, np.ndarray) for name in ("neighbour_ptr", "neighbour_index", "neighbour_weight",
-                                          "leader_ptr", "leader_index", "leader_weight",
-                                          "eso_group")),
+                                          "leader_ptr", "leader_index", "leader_weight")),
     ],
 )  # fmt: skip
 TeamDesign.__module__ = __name__
@@ -92,27 +85,21 @@ def all_others(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def team_design(
-    adjacency, n_followers: int, *, eso_omega: np.ndarray, eso_phi: np.ndarray,
-    eso_gamma: np.ndarray, **shared,
+    adjacency, n_followers: int, *, eso_phi: np.ndarray, eso_gamma: np.ndarray,
+    **shared,
 ) -> TeamDesign:  # fmt: skip
     """A :class:`TeamDesign` from the graph's adjacency (N, N + M) (rows: followers;
-    columns: followers, then leaders), every follower's ESO bandwidths (N, 3) with their
-    cached discretization (N, 3, 3, 3), (N, 3, 3, 2) (kept once per distinct bandwidths),
-    and the remaining fields by name (per-follower arrays and shared constants of
-    TeamDesign)."""
+    columns: followers, then leaders), the ESO's cached discretization and the remaining
+    fields by name (per-follower arrays and shared constants of TeamDesign)."""
     from scipy import sparse
 
     adjacency = sparse.csr_array(adjacency, dtype=float)
     n = n_followers
     nb_ptr, nb_index, nb_weight = compressed_rows(adjacency[:n, :n])
     ld_ptr, ld_index, ld_weight = compressed_rows(adjacency[:n, n:])
-    eso_omega = np.asarray(eso_omega, dtype=float).reshape(n, 3)
-    _, first, group = np.unique(eso_omega, axis=0, return_index=True, return_inverse=True)
     return TeamDesign(
-        eso_omega=np.ascontiguousarray(eso_omega[first]),
-        eso_phi=np.ascontiguousarray(np.asarray(eso_phi, dtype=float)[first]),
-        eso_gamma=np.ascontiguousarray(np.asarray(eso_gamma, dtype=float)[first]),
-        eso_group=np.ascontiguousarray(group.reshape(-1), dtype=np.int64),
+        eso_phi=np.ascontiguousarray(eso_phi),
+        eso_gamma=np.ascontiguousarray(eso_gamma),
         degree=np.asarray(adjacency[:n].sum(axis=1), dtype=float).ravel(),
         neighbour_ptr=nb_ptr,
         neighbour_index=nb_index,
@@ -128,10 +115,9 @@ def team_design(
 def follower_design(team, i):
     """Follower i's own :class:`FollowerDesign`, a view into the team's arrays (the fields
     in the order of FollowerDesign; a test checks it against the names)."""
-    g = team.eso_group[i]
     return FollowerDesign(
-        team.gravity, team.drag[i], team.alpha[i], team.degree[i], team.eso_omega[g],
-        team.eso_dt, team.eso_phi[g], team.eso_gamma[g], team.fto_k1, team.fto_k2,
+        team.gravity, team.drag[i], team.alpha[i], team.degree[i], team.eso_omega[i],
+        team.eso_dt, team.eso_phi[i], team.eso_gamma[i], team.fto_k1, team.fto_k2,
         team.fto_exponent, team.fto_mode, team.fto_boundary, team.k3, team.k4,
         team.safety_enabled, team.safe_distance, team.metric, team.gain_h, team.gain_hdot,
         team.input_form, team.margin_mode, team.disturbance_bound, team.eso_error_bound,
