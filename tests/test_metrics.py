@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from scipy.optimize import minimize
 
 from safehull.metrics import hull_distance, settle_time
@@ -73,3 +74,24 @@ def test_distances_to_a_shared_hull_equal_least_squares(rng):
         got = distances_to_hull(points, vertices)
         want = np.array([hull_distance(q, vertices) for q in points])
         np.testing.assert_allclose(got, want, atol=2e-5)
+
+
+def test_largest_hull_distance_over_samples_equals_least_squares(rng):
+    """The run metric's reduction: over S samples of N followers, each sample with its own
+    leaders (M = 1, 2, 3 in one vectorised call, M = 5 per sample), the largest distance
+    equals the largest NNLS projection, and it is the sample and follower that have it."""
+    from safehull.metrics import _largest_hull_distance
+
+    samples, n = 30, 7
+    for m in (1, 2, 3, 5):
+        leaders = rng.normal(scale=2.0, size=(samples, m, 3))
+        x = rng.normal(scale=3.0, size=(samples, n, 3))
+        want = np.array([[hull_distance(x[s, i], leaders[s]) for i in range(n)]
+                         for s in range(samples)])  # fmt: skip
+        assert _largest_hull_distance(x, leaders) == pytest.approx(want.max(), abs=2e-5)
+        # only one follower of one sample outside (the others at their sample's centroid):
+        # the maximum must come from that sample's own leaders
+        inside = np.repeat(leaders.mean(axis=1, keepdims=True), n, axis=1)
+        inside[11, 4] = leaders[11, 0] + [0.0, 0.0, 9.0]
+        far = hull_distance(inside[11, 4], leaders[11])
+        assert _largest_hull_distance(inside, leaders) == pytest.approx(far, abs=2e-5)

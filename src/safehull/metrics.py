@@ -179,9 +179,7 @@ def _series_metrics(scenario, series) -> dict:
         here = pick[(pick >= a) & (pick < b)] - a
         if here.size:
             p = np.asarray(series["leader_p"][a:b], dtype=float)[here]  # (S, M, 3)
-            for s_rel, leaders in zip(here, p, strict=True):
-                hull_max = max(hull_max, float(distances_to_hull(x[s_rel], leaders)
-                                               .max(initial=0.0)))  # fmt: skip
+            hull_max = max(hull_max, _largest_hull_distance(x[here], p))
         fto_err[a:b] = np.linalg.norm(
             np.asarray(series["vhat_desired"][a:b]) - np.asarray(series["v_desired"][a:b]),
             axis=-1,
@@ -216,6 +214,18 @@ def _series_metrics(scenario, series) -> dict:
         modified_sum / modified_count if modified is not None and modified_count else None
     )
     return out
+
+
+def _largest_hull_distance(x: np.ndarray, leaders: np.ndarray) -> float:
+    """max over samples and followers of the distance from x (S, N, 3) to the hull of that
+    sample's leaders (S, M, 3), m: for M <= 3 in one vectorised call over all of them
+    (a per-sample call cost a 100 s paper run ~0.7 s of Python), else per sample (Qhull)."""
+    samples, n = x.shape[0], x.shape[1]
+    if leaders.shape[1] <= 3:
+        vertices = np.repeat(leaders, n, axis=0)  # (S N, M, 3), sample-major like x
+        return float(hull_distances(x.reshape(samples * n, 3), vertices).max(initial=0.0))
+    return max((float(distances_to_hull(x[s], leaders[s]).max(initial=0.0))
+                for s in range(samples)), default=0.0)  # fmt: skip
 
 
 def _finite(value: float) -> float | None:
