@@ -30,7 +30,7 @@ def runs():
 
 
 def _named(fig_or_frame, name):
-    return next(d for d in fig_or_frame.data if d.name == name)
+    return next(d for d in fig_or_frame["data"] if d.get("name") == name)
 
 
 def test_frames_hold_the_run_at_their_times(runs):
@@ -40,20 +40,22 @@ def test_frames_hold_the_run_at_their_times(runs):
     result = runs[1]
     fig = run_figure(result, "paper-ecbf")
     t = np.asarray(result["t"])
-    assert 2 <= len(fig.frames) <= MAX_FRAMES
-    for frame in fig.frames[:: max(1, len(fig.frames) // 7)]:
-        s = int(np.argmin(np.abs(t - float(frame.name))))
+    assert 2 <= len(fig["frames"]) <= MAX_FRAMES
+    for frame in fig["frames"][:: max(1, len(fig["frames"]) // 7)]:
+        s = int(np.argmin(np.abs(t - float(frame["name"]))))
         followers = _named(frame, "followers")
-        drawn = np.column_stack([followers.x, followers.y, followers.z])
+        drawn = np.column_stack([followers["x"], followers["y"], followers["z"]])
         np.testing.assert_allclose(drawn, np.asarray(result["x"])[s], atol=5e-4)
         targets = _named(frame, "targets x_id")
-        np.testing.assert_allclose(targets.x, np.asarray(result["x_desired"])[s, :, 0], atol=5e-4)
+        want = np.asarray(result["x_desired"])[s, :, 0]
+        np.testing.assert_allclose(targets["x"], want, atol=5e-4)
         leaders = _named(frame, "leaders")
-        np.testing.assert_allclose(leaders.y, np.asarray(result["leader_p"])[s, :, 1], atol=5e-4)
-        markers = [d for d in frame.data if d.type == "scatter"]
-        assert len(markers) == 4 and all(m.x[0] == m.x[1] == t[s] for m in markers)
+        want = np.asarray(result["leader_p"])[s, :, 1]
+        np.testing.assert_allclose(leaders["y"], want, atol=5e-4)
+        markers = [d for d in frame["data"] if d["type"] == "scatter"]
+        assert len(markers) == 4 and all(m["x"][0] == m["x"][1] == t[s] for m in markers)
         hull = _named(frame, "leaders' hull")
-        assert len(hull.i) in (0, 2)  # three leaders: a flat triangle, both faces or none
+        assert len(hull["i"]) in (0, 2)  # three leaders: a flat triangle, both faces or none
 
 
 def test_the_closest_pair_curve_keeps_every_dip(runs):
@@ -63,10 +65,10 @@ def test_the_closest_pair_curve_keeps_every_dip(runs):
     fig = run_figure(result, "paper-nominal")
     curve = _named(fig, "closest pair")
     logged = np.asarray(result["pair_margin"])
-    assert min(v for v in curve.y if v is not None) == pytest.approx(
+    assert min(v for v in curve["y"] if v is not None) == pytest.approx(
         float(np.min(logged[np.isfinite(logged)])), abs=1e-5
     )
-    assert min(v for v in curve.y if v is not None) < 0  # Case 1 collides
+    assert min(v for v in curve["y"] if v is not None) < 0  # Case 1 collides
 
 
 def test_the_page_is_self_contained(runs, tmp_path):
@@ -150,11 +152,11 @@ def test_the_report_in_headless_chromium(runs, tmp_path):
         browser.close()
     assert not errors, errors
     assert requests and all(url == path.as_uri() for url in requests), requests
-    assert before[3] == 0 and after[3] > len(fig.frames) // 2
-    frame = fig.frames[after[3]]
-    np.testing.assert_allclose(after[0], _named(frame, "followers").x, atol=1e-9)
-    np.testing.assert_allclose(after[1], _named(frame, "followers").y, atol=1e-9)
+    assert before[3] == 0 and after[3] > len(fig["frames"]) // 2
+    frame = fig["frames"][after[3]]
+    np.testing.assert_allclose(after[0], _named(frame, "followers")["x"], atol=1e-9)
+    np.testing.assert_allclose(after[1], _named(frame, "followers")["y"], atol=1e-9)
     assert not np.allclose(after[1], before[1])
-    assert after[2] == pytest.approx(float(frame.name), abs=0.01) and after[2] > before[2]
+    assert after[2] == pytest.approx(float(frame["name"]), abs=0.01) and after[2] > before[2]
     image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     assert image.std() > 20 and len(np.unique(image.reshape(-1, 3), axis=0)) > 200

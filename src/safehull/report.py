@@ -98,9 +98,9 @@ def _obstacle_traces(params: dict, lo: np.ndarray, hi: np.ndarray) -> list:
     return traces
 
 
-def run_figure(result: Result, title: str):
-    """The Plotly figure of one run: the 3-D flight with its slider and the linked time
-    plots (see the module docstring)."""
+def run_figure(result: Result, title: str) -> dict:
+    """The Plotly figure of one run, as a figure dict ("data", "layout", "frames"): the
+    3-D flight with its slider and the linked time plots (see the module docstring)."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
@@ -192,38 +192,33 @@ def run_figure(result: Result, title: str):
         hover = np.column_stack([shown + 1, _round(np.linalg.norm(v[s, shown], axis=1)),
                                  _round(margin[s, shown]), nearest[s, shown],
                                  modified[s, shown].astype(int)])  # fmt: skip
+        # Plain dicts: a frame's traces are not validated one by one (graph_objs took
+        # ~0.7 s for the 120 frames of a paper run); the first frame's are, once.
         out = [
-            go.Mesh3d(**mesh, color="gray", opacity=0.15, name="leaders' hull",
-                      hoverinfo="skip", showlegend=True),
-            go.Scatter3d(x=_round(p[s, :, 0]), y=_round(p[s, :, 1]), z=_round(p[s, :, 2]),
-                         mode="markers", name="leaders",
-                         marker={"symbol": "diamond", "size": 5, "color": "black"}),
-            go.Scatter3d(x=_round(xd[s, shown, 0]), y=_round(xd[s, shown, 1]),
-                         z=_round(xd[s, shown, 2]), mode="markers", name="targets x_id",
-                         marker={"symbol": "cross", "size": 2.5, "color": "#2ca02c"},
-                         hoverinfo="skip"),
-            go.Scatter3d(x=_round(followers[:, 0]), y=_round(followers[:, 1]),
-                         z=_round(followers[:, 2]), mode="markers", name="followers",
-                         customdata=hover,
-                         marker={"size": 4 if len(shown) <= 50 else 2,
-                                 "color": shown + 1, "colorscale": "Viridis"},
-                         hovertemplate="follower %{customdata[0]}<br>x = (%{x}, %{y}, %{z}) m"
-                         "<br>|v| = %{customdata[1]} m/s<br>nearest follower "
-                         "%{customdata[3]}: margin %{customdata[2]} m<br>filter changed "
-                         "the command: %{customdata[4]}<extra></extra>"),
+            {"type": "mesh3d", **mesh, "color": "gray", "opacity": 0.15,
+             "name": "leaders' hull", "hoverinfo": "skip", "showlegend": True},
+            {"type": "scatter3d", "x": _round(p[s, :, 0]), "y": _round(p[s, :, 1]),
+             "z": _round(p[s, :, 2]), "mode": "markers", "name": "leaders",
+             "marker": {"symbol": "diamond", "size": 5, "color": "black"}},
+            {"type": "scatter3d", "x": _round(xd[s, shown, 0]), "y": _round(xd[s, shown, 1]),
+             "z": _round(xd[s, shown, 2]), "mode": "markers", "name": "targets x_id",
+             "marker": {"symbol": "cross", "size": 2.5, "color": "#2ca02c"},
+             "hoverinfo": "skip"},
+            {"type": "scatter3d", "x": _round(followers[:, 0]), "y": _round(followers[:, 1]),
+             "z": _round(followers[:, 2]), "mode": "markers", "name": "followers",
+             "customdata": hover,
+             "marker": {"size": 4 if len(shown) <= 50 else 2, "color": shown + 1,
+                        "colorscale": "Viridis"},
+             "hovertemplate": "follower %{customdata[0]}<br>x = (%{x}, %{y}, %{z}) m"
+             "<br>|v| = %{customdata[1]} m/s<br>nearest follower "
+             "%{customdata[3]}: margin %{customdata[2]} m<br>filter changed "
+             "the command: %{customdata[4]}<extra></extra>"},
         ]  # fmt: skip
         for row in range(4):
             y0, y1 = ranges[row]
-            out.append(
-                go.Scatter(
-                    x=[t[s], t[s]],
-                    y=[y0, y1],
-                    mode="lines",
-                    showlegend=False,
-                    line={"color": "black", "width": 1},
-                    hoverinfo="skip",
-                )
-            )
+            out.append({"type": "scatter", "x": [t[s], t[s]], "y": [y0, y1], "mode": "lines",
+                        "showlegend": False, "line": {"color": "black", "width": 1},
+                        "hoverinfo": "skip"})  # fmt: skip
         return out
 
     first = animated(frames_at[0])
@@ -232,8 +227,8 @@ def run_figure(result: Result, title: str):
     for row, trace in enumerate(first[4:]):
         fig.add_trace(trace, row=row + 1, col=2)
     indices = list(range(animated_start, animated_start + len(first)))
-    fig.frames = [go.Frame(data=animated(s), traces=indices, name=f"{t[s]:.2f}")
-                  for s in frames_at]  # fmt: skip
+    frames = [{"data": animated(s), "traces": indices, "name": f"{t[s]:.2f}"}
+              for s in frames_at]  # fmt: skip
 
     # True proportions, but no axis shorter than a third of the longest (a flat team).
     extent = np.maximum(hi - lo, 1e-9)
@@ -263,12 +258,14 @@ def run_figure(result: Result, title: str):
         sliders=[{
             "active": 0, "x": 0.1, "len": 0.45, "y": -0.02, "currentvalue": {"prefix": "t = ",
                                                                               "suffix": " s"},
-            "steps": [{"label": f.name, "method": "animate", "args": [[f.name], step_args]}
-                      for f in fig.frames],
+            "steps": [{"label": f["name"], "method": "animate",
+                       "args": [[f["name"]], step_args]} for f in frames],
         }],
     )  # fmt: skip
     fig.update_xaxes(title_text="t (s)", row=4, col=2)
-    return fig
+    spec = fig.to_dict()
+    spec["frames"] = frames
+    return spec
 
 
 def _metrics_table(results: Sequence[Result], labels: Sequence[str]) -> str:
@@ -320,6 +317,7 @@ pre {{ background: #f6f6f6; padding: 0.5em; font-size: 11px; max-height: 30em; o
 
 def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) -> str:
     """The report page of one or more runs (side by side), as a string."""
+    import plotly.io as pio
     from plotly.offline import get_plotlyjs
 
     from . import __version__
@@ -328,8 +326,9 @@ def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) 
     runs, scenarios = [], []
     for index, (result, label) in enumerate(zip(results, labels, strict=True)):
         fig = run_figure(result, f"{label}: {result.metrics.get('status', '?')}")
-        div = fig.to_html(full_html=False, include_plotlyjs=False, div_id=f"run{index}",
-                          auto_play=False, config={"responsive": True})  # fmt: skip
+        div = pio.to_html(fig, validate=False, full_html=False, include_plotlyjs=False,
+                          div_id=f"run{index}", auto_play=False,
+                          config={"responsive": True})  # fmt: skip
         runs.append(f'<div class="run">{div}</div>')
         scenarios.append(f"<h3>{html.escape(label)}</h3><pre>"
                          f"{html.escape(result.scenario_text)}</pre>")  # fmt: skip
