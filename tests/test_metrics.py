@@ -78,13 +78,20 @@ def test_distances_to_a_shared_hull_equal_least_squares(rng):
 
 def test_largest_hull_distance_over_samples_equals_least_squares(rng):
     """The run metric's reduction: over S samples of N followers, each sample with its own
-    leaders (M = 1, 2, 3 in one vectorised call, M = 5 per sample), the largest distance
-    equals the largest NNLS projection, and it is the sample and follower that have it."""
+    leaders (M = 1, 2, 3 in closed form; 5, 8, flat and repeated leaders through Qhull), the
+    largest distance equals the largest NNLS projection, and it is the sample and follower
+    that have it."""
     from safehull.metrics import _largest_hull_distance
 
     samples, n = 30, 7
-    for m in (1, 2, 3, 5):
-        leaders = rng.normal(scale=2.0, size=(samples, m, 3))
+    flat = rng.normal(scale=2.0, size=(samples, 5, 3))
+    flat[:, :, 2] = 1.0  # coplanar leaders: Qhull refuses, the polygon is measured
+    repeated = rng.normal(scale=2.0, size=(samples, 6, 3))
+    repeated[::3, 5] = repeated[::3, 4]  # a leader twice in some samples
+    for leaders in [rng.normal(scale=2.0, size=(samples, m, 3)) for m in (1, 2, 3, 5, 8)] + [
+        flat,
+        repeated,
+    ]:  # random polytopes: samples of several facet counts in one call
         x = rng.normal(scale=3.0, size=(samples, n, 3))
         want = np.array([[hull_distance(x[s, i], leaders[s]) for i in range(n)]
                          for s in range(samples)])  # fmt: skip

@@ -218,14 +218,47 @@ def _series_metrics(scenario, series) -> dict:
 
 def _largest_hull_distance(x: np.ndarray, leaders: np.ndarray) -> float:
     """max over samples and followers of the distance from x (S, N, 3) to the hull of that
-    sample's leaders (S, M, 3), m: for M <= 3 in one vectorised call over all of them
-    (a per-sample call cost a 100 s paper run ~0.7 s of Python), else per sample (Qhull)."""
+    sample's leaders (S, M, 3), m, vectorised over samples (a call per sample cost a 100 s
+    paper run ~0.7 s of Python): for M <= 3 in closed form; for more, Qhull's facets per
+    sample, then the inside test and the nearest boundary triangle for all samples with
+    the same number of facets at once (as :func:`distances_to_hull`, which a flat or
+    collinear set of leaders still takes)."""
+    from scipy.spatial import ConvexHull, QhullError
+
     samples, n = x.shape[0], x.shape[1]
     if leaders.shape[1] <= 3:
         vertices = np.repeat(leaders, n, axis=0)  # (S N, M, 3), sample-major like x
         return float(hull_distances(x.reshape(samples * n, 3), vertices).max(initial=0.0))
-    return max((float(distances_to_hull(x[s], leaders[s]).max(initial=0.0))
-                for s in range(samples)), default=0.0)  # fmt: skip
+    best = 0.0
+    by_facets: dict[int, list] = {}
+    for s in range(samples):
+        vertices = leaders[s]  # Qhull leaves a repeated leader out by itself
+        try:
+            hull = ConvexHull(vertices)
+        except (QhullError, ValueError):
+            best = max(best, float(distances_to_hull(x[s], leaders[s]).max(initial=0.0)))
+            continue
+        scale = 1.0 + float(np.abs(vertices).max())
+        by_facets.setdefault(len(hull.simplices), []).append(
+            (s, vertices[hull.simplices], hull.equations, scale)
+        )
+    for facets, group in by_facets.items():
+        # blocks of samples of about 2e6 (point, facet) pairs each: bounded memory
+        step = max(1, 2_000_000 // max(1, n * facets))
+        for b in range(0, len(group), step):
+            part = group[b : b + step]
+            pts = x[[g[0] for g in part]]  # (G, N, 3)
+            triangles = np.stack([g[1] for g in part])  # (G, F, 3, 3)
+            planes = np.stack([g[2] for g in part])  # (G, F, 4)
+            scale = np.array([g[3] for g in part])
+            signed = np.einsum("gnk,gfk->gnf", pts, planes[:, :, :3]) + planes[:, None, :, 3]
+            g_out, n_out = np.nonzero(signed.max(axis=2) > 1e-12 * scale[:, None])
+            if g_out.size:
+                p = pts[g_out, n_out]  # (K, 3)
+                d = hull_distances(np.repeat(p, facets, axis=0),
+                                   triangles[g_out].reshape(-1, 3, 3))  # fmt: skip
+                best = max(best, float(d.reshape(len(p), facets).min(axis=1).max()))
+    return best
 
 
 def _finite(value: float) -> float | None:
