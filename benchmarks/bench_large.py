@@ -12,6 +12,7 @@ exponent of cost per step against N fitted over the radius-limited runs (goal <=
 Target (issue 9): N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
 
     python benchmarks/bench_large.py [--sizes 100 300 1000] [--horizon 1.0] [--repeats 3]
+                                     [--disturbed]   # under paper-ecbf's disturbance
 
 Peak memory (issue 9): ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
 of N followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s;
@@ -37,7 +38,21 @@ from safehull.scenario import build_scenario
 SPACING = 2.5
 
 
-def lattice_scenario(n: int, horizon: float, radius: float | None, dt: float = 0.001):
+#: paper-ecbf's disturbance (two sinusoids a follower and axis, phases per follower).
+PAPER_DISTURBANCE = {
+    "constant": [0.0, 0.0, -0.15],
+    "follower_phase_step": [1.3, 2.1, 0.7],
+    "follower_phase_offset": [0.0, 1.0, 2.0],
+    "sinusoids": [
+        {"amplitude": [0.25, 0.25, 0.10], "frequency": [0.7, 0.5, 0.9], "phase_multiplier": 1.0},
+        {"amplitude": [0.08, 0.08, 0.05], "frequency": [3.1, 2.3, 2.7], "phase_multiplier": 2.0},
+    ],
+}
+
+
+def lattice_scenario(
+    n: int, horizon: float, radius: float | None, dt: float = 0.001, disturbed: bool = False
+):
     side = math.ceil(math.sqrt(n))
     cells = [(i % side, i // side) for i in range(n)]
     positions = [[SPACING * a, SPACING * b, 5.0] for a, b in cells]
@@ -81,6 +96,8 @@ def lattice_scenario(n: int, horizon: float, radius: float | None, dt: float = 0
         "observers": {"fto_mode": "implicit", "fto_k2": 2.0},
         "safety": safety,
     }
+    if disturbed:
+        config["disturbance"] = PAPER_DISTURBANCE
     return build_scenario(ScenarioConfig.model_validate(config), allow_unsafe_start=True)
 
 
@@ -179,18 +196,21 @@ def main() -> None:
     parser.add_argument("--memory", type=int, metavar="N", help="peak memory of N followers")
     parser.add_argument("--horizons", type=float, nargs="+", default=[10.0, 100.0])
     parser.add_argument("--dt", type=float, default=0.001, help="plant step (--memory), s")
+    parser.add_argument("--disturbed", action="store_true",
+                        help="under paper-ecbf's disturbance (2 sinusoids)")  # fmt: skip
     args = parser.parse_args()
     if args.memory:
         memory_report(args.memory, args.horizons, args.radius, args.dt)
         return
     rows = []
     for n in args.sizes:
-        sc = lattice_scenario(n, args.horizon, args.radius)
+        sc = lattice_scenario(n, args.horizon, args.radius, disturbed=args.disturbed)
         t_radius = engine_time(sc, args.repeats)
         steps = sc.steps
         t_pairs = None
         if n <= args.all_pairs_up_to:
-            t_pairs = engine_time(lattice_scenario(n, args.horizon, None), args.repeats)
+            all_pairs = lattice_scenario(n, args.horizon, None, disturbed=args.disturbed)
+            t_pairs = engine_time(all_pairs, args.repeats)
         rows.append((n, steps, t_radius, t_pairs))
         rate = n * steps / t_radius
         ratio = f"{t_pairs / t_radius:.2f}x" if t_pairs else "-"
