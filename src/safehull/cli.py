@@ -320,10 +320,24 @@ def _load_runs(directories) -> list:
     return results
 
 
+def _written(write, runs: str, problem: str, target: str) -> bool:
+    """Call ``write()`` for views of loaded runs: contents it cannot use are a usage error
+    (``runs: problem (why)``); a failed write is reported on stderr and gives False."""
+    from .results import ResultFileError
+
+    try:
+        write()
+    except (ResultFileError, KeyError, IndexError, ValueError) as exc:
+        raise UsageError(f"{runs}: {problem} ({exc})") from None
+    except OSError as exc:
+        sys.stderr.write(f"error: cannot write {target}: {exc.strerror}\n")
+        return False
+    return True
+
+
 def cmd_report(args) -> int:
     from .output import REPORT_FILE, safe_run_name
     from .report import write_report
-    from .results import ResultFileError
 
     if len(args.runs) > 2:
         raise UsageError("report takes one run folder, or two to show side by side")
@@ -335,12 +349,8 @@ def cmd_report(args) -> int:
     else:
         out = Path(args.runs[1]) / f"report-vs-{safe_run_name(Path(args.runs[0]).name)}.html"
     labels = [Path(d).name or r.scenario_name for d, r in zip(args.runs, results, strict=True)]
-    try:
-        write_report(results, out, labels)
-    except (ResultFileError, KeyError, IndexError, ValueError) as exc:
-        raise UsageError(f"{', '.join(args.runs)}: cannot make a report ({exc})") from None
-    except OSError as exc:
-        sys.stderr.write(f"error: cannot write the report {out}: {exc.strerror}\n")
+    if not _written(lambda: write_report(results, out, labels), ", ".join(args.runs),
+                    "cannot make a report", f"the report {out}"):  # fmt: skip
         return EXIT_INTERNAL
     print(f"report: {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return EXIT_OK
@@ -371,16 +381,11 @@ def cmd_animate(args) -> int:
 
 def cmd_compare(args) -> int:
     from .figures import save_comparison
-    from .results import ResultFileError
 
     a, b = _load_runs([args.dir_a, args.dir_b])
     out = Path(args.out) if args.out else Path(args.dir_b)
-    try:
-        save_comparison(a, b, out)
-    except (ResultFileError, KeyError, IndexError, ValueError) as exc:
-        raise UsageError(f"{args.dir_a}, {args.dir_b}: not comparable runs ({exc})") from None
-    except OSError as exc:
-        sys.stderr.write(f"error: cannot write the figures to {out}/: {exc.strerror}\n")
+    if not _written(lambda: save_comparison(a, b, out), f"{args.dir_a}, {args.dir_b}",
+                    "not comparable runs", f"the figures to {out}/"):  # fmt: skip
         return EXIT_INTERNAL
     keys = [
         "min_safety_margin_m",

@@ -88,11 +88,6 @@ def distances_to_hull(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     out = np.zeros(k)
     try:
         hull = ConvexHull(vertices)
-        triangles = vertices[hull.simplices]  # (F, 3, 3)
-        scale = 1.0 + float(np.abs(vertices).max())
-        outside = (points @ hull.equations[:, :3].T + hull.equations[:, 3]).max(axis=1) > (
-            1e-12 * scale
-        )
     except QhullError:  # coplanar or collinear: the polygon (a fan) or the segment
         center = vertices.mean(axis=0)
         _, sv, vt = np.linalg.svd(vertices - center)
@@ -105,13 +100,31 @@ def distances_to_hull(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
         ring = vertices[ConvexHull(plane).vertices]
         triangles = np.stack([np.broadcast_to(ring[0], ring[1:-1].shape), ring[1:-1], ring[2:]],
                              axis=1)  # fmt: skip
-        outside = np.ones(k, dtype=bool)
-    if outside.any():
-        p = points[outside]
-        f = len(triangles)
-        d = hull_distances(np.repeat(p, f, axis=0), np.tile(triangles, (len(p), 1, 1)))
-        out[outside] = d.reshape(len(p), f).min(axis=1)
+        return _nearest_triangle(points, np.broadcast_to(triangles, (k, *triangles.shape)))
+    scale = np.array([1.0 + float(np.abs(vertices).max())])
+    _, which, d = _outside_hulls(points[None], vertices[hull.simplices][None],
+                                 hull.equations[None], scale)  # fmt: skip
+    out[which] = d
     return out
+
+
+def _outside_hulls(points, triangles, planes, scale):
+    """Points (G, N, 3) against G polytopes given by their boundary triangles (G, F, 3, 3),
+    facet planes (G, F, 4) (Qhull's outward equations) and sizes (G,): the points outside
+    (beyond a facet plane by more than 1e-12 of the size) as indices (g, n), with their
+    distances to the boundary, m."""
+    signed = np.einsum("gnk,gfk->gnf", points, planes[:, :, :3]) + planes[:, None, :, 3]
+    g_out, n_out = np.nonzero(signed.max(axis=2) > 1e-12 * scale[:, None])
+    return g_out, n_out, _nearest_triangle(points[g_out, n_out], triangles[g_out])
+
+
+def _nearest_triangle(points, triangles) -> np.ndarray:
+    """Distances (K,) from points (K, 3) to the nearest of their own triangles (K, F, 3, 3)."""
+    k, f = triangles.shape[0], triangles.shape[1]
+    if k == 0:
+        return np.zeros(0)
+    d = hull_distances(np.repeat(points, f, axis=0), triangles.reshape(k * f, 3, 3))
+    return d.reshape(k, f).min(axis=1)
 
 
 def _segment_distances(p, a, b) -> np.ndarray:
@@ -247,17 +260,10 @@ def _largest_hull_distance(x: np.ndarray, leaders: np.ndarray) -> float:
         step = max(1, 2_000_000 // max(1, n * facets))
         for b in range(0, len(group), step):
             part = group[b : b + step]
-            pts = x[[g[0] for g in part]]  # (G, N, 3)
-            triangles = np.stack([g[1] for g in part])  # (G, F, 3, 3)
-            planes = np.stack([g[2] for g in part])  # (G, F, 4)
-            scale = np.array([g[3] for g in part])
-            signed = np.einsum("gnk,gfk->gnf", pts, planes[:, :, :3]) + planes[:, None, :, 3]
-            g_out, n_out = np.nonzero(signed.max(axis=2) > 1e-12 * scale[:, None])
-            if g_out.size:
-                p = pts[g_out, n_out]  # (K, 3)
-                d = hull_distances(np.repeat(p, facets, axis=0),
-                                   triangles[g_out].reshape(-1, 3, 3))  # fmt: skip
-                best = max(best, float(d.reshape(len(p), facets).min(axis=1).max()))
+            _, _, d = _outside_hulls(x[[g[0] for g in part]], np.stack([g[1] for g in part]),
+                                     np.stack([g[2] for g in part]),
+                                     np.array([g[3] for g in part]))  # fmt: skip
+            best = max(best, float(d.max(initial=0.0)))
     return best
 
 
