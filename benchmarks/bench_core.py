@@ -32,7 +32,7 @@ import numpy as np
 import safehull
 from safehull.control.ecbf import downwash_metric, ecbf_row
 from safehull.control.qp import make_workspace, solve_safety_qp
-from safehull.engine import run_engine
+from safehull.sim.drive import run_engine
 
 
 def median_of(values):
@@ -200,7 +200,7 @@ def _run_cli(env, out_dir) -> tuple[float, dict, int]:
     cmd = [
         sys.executable,
         "-c",
-        "import resource, sys; from safehull.cli import main; rc = main(sys.argv[1:]); "
+        "import resource, sys; from safehull.cli.main import main; rc = main(sys.argv[1:]); "
         "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)",
         "run",
         "paper-ecbf",

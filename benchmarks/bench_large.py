@@ -31,9 +31,9 @@ import time
 import numpy as np
 
 import safehull
-from safehull.config import ScenarioConfig
-from safehull.engine import run_engine
-from safehull.scenario import build_scenario
+from safehull.config.schema import ScenarioConfig
+from safehull.scenario.build import build_scenario
+from safehull.sim.drive import run_engine
 
 SPACING = 2.5
 
@@ -131,7 +131,7 @@ def memory_child(n: int, horizon: float, radius: float, folder: str, dt: float) 
     import json
     import resource
 
-    from safehull.results import result_bytes, simulate
+    from safehull.run import result_bytes, simulate
 
     sc = swarm_scenario(n, horizon, dt) if radius <= 0 else lattice_scenario(n, horizon, radius, dt)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

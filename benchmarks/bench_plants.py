@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 import safehull
-from safehull.engine import run_engine
-from safehull.peer import run_peer
+from safehull.sim.drive import run_engine
+from safehull.sim.rotorpy_peer import run_peer
 
 
 def main() -> None:

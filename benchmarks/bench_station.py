@@ -31,7 +31,7 @@ def isolated_tick_cost(scenario, repeats: int = 2000) -> tuple[float, float]:
 
     import numpy as np
 
-    from safehull.station.run import free_udp_ports
+    from safehull.station.launch import free_udp_ports
     from safehull.station.station import GroundStation
     from safehull.station.vehicles import demo_vehicles, parse_vehicles
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 import safehull
-from safehull.animate import _Scene, animate, auto_plane, frame_samples
-from safehull.figures import save_figures
-from safehull.report import write_report
+from safehull.views.animate import _Scene, animate, auto_plane, frame_samples
+from safehull.views.figures import save_figures
+from safehull.views.report import write_report
 
 
 def median_time(fn, repeats: int) -> float:

@@ -1,4 +1,4 @@
-"""Animations of a run (safehull.animate): what the frames show, and the files."""
+"""Animations of a run (safehull.views.animate): what the frames show, and the files."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.animate import _Scene, animate, auto_plane, frame_samples
-from safehull.cli import main
+from safehull.cli.main import main
+from safehull.views.animate import _Scene, animate, auto_plane, frame_samples
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 
 import safehull
-from safehull.cli import main
+from safehull.cli.main import main
 
 SHORT = ["--set", "time.horizon_s=6.0"]
 FIGURES = ["trajectories", "trajectories_views", "safety_margin", "tracking_error", "control_input"]

@@ -1,4 +1,4 @@
-"""The simulator's link and measurement model (safehull.comms; issue 9, item 6)."""
+"""The simulator's link and measurement model (safehull.sim.comms; issue 9, item 6)."""
 
 from __future__ import annotations
 
@@ -8,13 +8,15 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull import comms
-from safehull.config import CommsConfig, ScenarioError
-from safehull.counters import C_MESSAGE_AGE_MAX, C_STALE_LINK_READS, N_COUNTERS
+from safehull.config.errors import ScenarioError
+from safehull.config.schema import CommsConfig
+from safehull.scenario.safety import link_settings
+from safehull.sim import comms
+from safehull.sim.counters import C_MESSAGE_AGE_MAX, C_STALE_LINK_READS, N_COUNTERS
 
 
 def _model(n=4, control_dt=0.01, **kw):
-    return comms.make_comms(CommsConfig(**kw), n, control_dt, seed=7)
+    return comms.make_comms(link_settings(CommsConfig(**kw)), n, control_dt, seed=7)
 
 
 def _reference_newest(model, now, sender, receiver):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from safehull.plant.disturbance import sinusoid_sum
-from safehull.scenario import load_scenario
+from safehull.scenario.build import load_scenario
 
 
 def test_paper_disturbance_bounds():

@@ -7,14 +7,9 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.figures import (
-    PAIR_CURVES_FOLLOWERS,
-    closest_pairs,
-    hull_faces,
-    hull_outline,
-    plot_safety_margin,
-    plot_views,
-)
+from safehull.views.figures import closest_pairs, plot_safety_margin, plot_views
+from safehull.views.scene import hull_faces, hull_outline
+from safehull.views.style import PAIR_CURVES_FOLLOWERS
 
 
 def test_hull_outline_is_the_convex_hull_in_any_order(rng):

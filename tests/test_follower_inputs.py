@@ -20,7 +20,7 @@ from safehull.control.eso import eso_discretization
 from safehull.control.follower import FollowerDesign, follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
 from safehull.control.team import PER_FOLLOWER, all_others, make_report, team_tick
-from safehull.counters import C_FOLLOWER_TICKS
+from safehull.sim.counters import C_FOLLOWER_TICKS
 
 
 def _design(team, i) -> FollowerDesign:
@@ -156,7 +156,8 @@ def test_the_simulator_never_shows_the_controllers_the_true_disturbance():
     """One control period of the compiled loop with the plant's Delta NaN gives the same
     commands and observer states: the true disturbance reaches no follower (it reaches
     only the plant, whose step after the period then fails)."""
-    from safehull.engine import copy_state, run_steps, setup
+    from safehull.sim.assemble import copy_state, setup
+    from safehull.sim.loop import run_steps
 
     scenario = safehull.load_scenario("team-template")
     clock, plant, world, team, state, log = setup(scenario)

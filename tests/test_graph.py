@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from safehull.graph import (
+from safehull.graph.containment import (
     GraphError,
     containment_graph,
     fixed_time_bound,
@@ -108,8 +108,9 @@ def test_extreme_eigenvalues_of_a_large_team_by_lanczos_equal_lapack():
     Lanczos (shift-invert for lambda_min): the same values as the full decomposition."""
     import numpy as np
 
-    from safehull.graph import DENSE_EIGEN_LIMIT, extreme_eigenvalues, generated_edges
-    from safehull.graph import containment_graph as build
+    from safehull.graph.containment import DENSE_EIGEN_LIMIT, extreme_eigenvalues
+    from safehull.graph.containment import containment_graph as build
+    from safehull.graph.generators import generated_edges
 
     rng = np.random.default_rng(0)
     n = DENSE_EIGEN_LIMIT + 150
@@ -127,7 +128,8 @@ def test_large_team_graph_is_sparse_and_its_weights_equal_the_dense_solve():
     dense solve, row-stochastic and non-negative; nothing in the graph is stored dense."""
     from scipy import sparse
 
-    from safehull.graph import DENSE_EIGEN_LIMIT, generated_edges
+    from safehull.graph.containment import DENSE_EIGEN_LIMIT
+    from safehull.graph.generators import generated_edges
 
     rng = np.random.default_rng(3)
     n = DENSE_EIGEN_LIMIT + 200

@@ -13,8 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from safehull.cli import main
-from safehull.scenario import MAX_PROBLEM_LINES, ScenarioError, load_scenario
+from safehull.cli.main import main
+from safehull.config.errors import MAX_PROBLEM_LINES, ScenarioError
+from safehull.scenario.build import load_scenario
 
 PAPER = tomllib.loads(resources.files("safehull.scenarios").joinpath("paper-ecbf.toml").read_text())
 
@@ -215,7 +216,7 @@ def test_bad_arguments_exit_2_and_version(capsys):
 
 def test_broken_pipe_is_quiet():
     proc = subprocess.run(
-        f"{sys.executable} -m safehull.cli validate paper-ecbf | head -1",
+        f"{sys.executable} -m safehull.cli.main validate paper-ecbf | head -1",
         shell=True,
         capture_output=True,
         text=True,

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.graph import GraphError, generated_edges
-from safehull.scenario import ScenarioError, lattice_positions
+from safehull.config.errors import ScenarioError
+from safehull.graph.containment import GraphError
+from safehull.graph.generators import generated_edges
+from safehull.scenario.team import lattice_positions
 
 
 def test_lattice_positions_exact():
@@ -113,11 +115,11 @@ def test_the_compiled_loop_releases_the_gil():
     import threading
     import time
 
-    from safehull import engine
+    from safehull.sim import assemble, loop
 
     scenario = safehull.load_scenario("paper-ecbf", {"time.horizon_s": 300.0})
-    clock, plant, world, team, state, log = engine.setup(scenario)
-    engine.run_steps(0, 0, clock, plant, world, team, state, log)  # compiled / loaded
+    clock, plant, world, team, state, log = assemble.setup(scenario)
+    loop.run_steps(0, 0, clock, plant, world, team, state, log)  # compiled / loaded
     ticks, go, done = [0], threading.Event(), threading.Event()
 
     def count():
@@ -132,7 +134,7 @@ def test_the_compiled_loop_releases_the_gil():
     time.sleep(0.2)  # the counter's rate with the main thread idle
     rate = (ticks[0] - start_ticks) / (time.perf_counter() - began)
     began, start_ticks = time.perf_counter(), ticks[0]
-    engine.run_steps(0, clock.steps, clock, plant, world, team, state, log)
+    loop.run_steps(0, clock.steps, clock, plant, world, team, state, log)
     during = (ticks[0] - start_ticks) / (time.perf_counter() - began)
     done.set()
     counter.join()

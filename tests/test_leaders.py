@@ -11,7 +11,7 @@ from safehull.leaders import (
     maneuver_conflicts,
     max_leader_acceleration,
 )
-from safehull.scenario import load_scenario
+from safehull.scenario.build import load_scenario
 
 
 def _finite_difference_check(maneuver, t):

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from safehull.metrics import hull_distance, settle_time
+from safehull.metrics.hull import hull_distance
+from safehull.metrics.run import settle_time
 
 
 def test_hull_distance_against_slsqp(rng):
@@ -41,7 +42,7 @@ def test_hull_distances_in_closed_form_equal_least_squares(rng):
     triangle's inside, outside, edge regions and a collinear triangle included."""
     import numpy as np
 
-    from safehull.metrics import hull_distance, hull_distances
+    from safehull.metrics.hull import hull_distance, hull_distances
 
     for m in (1, 2, 3):
         vertices = rng.normal(scale=3.0, size=(400, m, 3))
@@ -62,7 +63,7 @@ def test_distances_to_a_shared_hull_equal_least_squares(rng):
     """The per-sample hull distance (inside by Qhull's facet planes, outside by the
     nearest boundary triangle) equals the NNLS projection, for polytopes, flat and
     collinear leader sets, points inside, on and outside."""
-    from safehull.metrics import distances_to_hull
+    from safehull.metrics.hull import distances_to_hull
 
     cases = [rng.normal(size=(m, 3)) * 3 for m in (4, 5, 6, 8)]
     flat = rng.normal(size=(5, 3))
@@ -81,7 +82,7 @@ def test_largest_hull_distance_over_samples_equals_least_squares(rng):
     leaders (M = 1, 2, 3 in closed form; 5, 8, flat and repeated leaders through Qhull), the
     largest distance equals the largest NNLS projection, and it is the sample and follower
     that have it."""
-    from safehull.metrics import _largest_hull_distance
+    from safehull.metrics.hull import largest_hull_distance
 
     samples, n = 30, 7
     flat = rng.normal(scale=2.0, size=(samples, 5, 3))
@@ -95,10 +96,10 @@ def test_largest_hull_distance_over_samples_equals_least_squares(rng):
         x = rng.normal(scale=3.0, size=(samples, n, 3))
         want = np.array([[hull_distance(x[s, i], leaders[s]) for i in range(n)]
                          for s in range(samples)])  # fmt: skip
-        assert _largest_hull_distance(x, leaders) == pytest.approx(want.max(), abs=2e-5)
+        assert largest_hull_distance(x, leaders) == pytest.approx(want.max(), abs=2e-5)
         # only one follower of one sample outside (the others at their sample's centroid):
         # the maximum must come from that sample's own leaders
         inside = np.repeat(leaders.mean(axis=1, keepdims=True), n, axis=1)
         inside[11, 4] = leaders[11, 0] + [0.0, 0.0, 9.0]
         far = hull_distance(inside[11, 4], leaders[11])
-        assert _largest_hull_distance(inside, leaders) == pytest.approx(far, abs=2e-5)
+        assert largest_hull_distance(inside, leaders) == pytest.approx(far, abs=2e-5)

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from safehull.config import ScenarioError
+from safehull.config.errors import ScenarioError
 from safehull.geometry import quat_wxyz_from_matrix
 
 pytest.importorskip("pymavlink")
@@ -92,7 +92,7 @@ def test_a_pose_file_is_checked_line_by_line(tmp_path, rng):
 def test_forwarded_poses_arrive_as_recorded(tmp_path, rng, message):
     """A recorded file replayed to a simulated vehicle: every pose it receives is the
     file's pose of that sample time (to the float32 of the wire), none twice."""
-    from safehull.station.run import free_udp_ports
+    from safehull.station.launch import free_udp_ports
 
     poses = tmp_path / "poses.csv"
     truth = _write_poses(poses, rng)
@@ -126,7 +126,7 @@ def test_the_demo_replays_a_simulated_run_to_every_vehicle(capsys):
     exactly the poses sent, equal to the run's to the float32 of the wire."""
     import json
 
-    from safehull.cli import main
+    from safehull.cli.main import main
 
     assert main(["mocap", "--demo", "--set", "time.horizon_s=2", "--message", "odometry",
                  "--json"]) == 0  # fmt: skip

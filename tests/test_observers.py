@@ -13,7 +13,7 @@ from safehull.control.eso import (
     eso_update,
 )
 from safehull.control.fto import BOUNDARY_LAYER, IMPLICIT, SGN, fto_rate, synchronization_error
-from safehull.graph import containment_graph, fixed_time_bound
+from safehull.graph.containment import containment_graph, fixed_time_bound
 
 PAPER_EDGES = [[4, 1], [5, 2], [6, 3], [1, 2], [2, 3]]
 

@@ -40,7 +40,7 @@ def test_estimate_margin_is_sound_and_less_conservative(estimate_run, paper_runs
     m = res.metrics
     assert m["collision_steps"] == 0 and m["max_input_violation"] <= 1e-9
     settled = res["t"] >= scenario.eso_settle_time
-    sub = safehull.results.Result(
+    sub = safehull.results.result.Result(
         res.scenario_name,
         "",
         {

@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull import engine, results
-from safehull.cli import _OutputLock, main, safe_run_name
-from safehull.results import ResultFileError, load_result
+from safehull import atomic
+from safehull.cli.main import main
+from safehull.output import OutputLock, safe_run_name
+from safehull.results.result import ResultFileError, load_result
+from safehull.sim import drive
 
 QUICK = ["--set", "time.horizon_s=0.5", "--no-figures", "--quiet"]
 
@@ -77,7 +79,7 @@ def test_unwritable_output_is_an_input_error_before_simulating(tmp_path, capsys)
 
 def test_a_second_run_on_a_locked_folder_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
-    lock = _OutputLock(out)
+    lock = OutputLock(out)
     lock.acquire()
     try:
         assert main(["run", "paper-ecbf", "--out", str(out), *QUICK]) == 2
@@ -105,7 +107,7 @@ def test_full_disk_is_one_line_exit_1_and_nothing_left(tmp_path, capsys, monkeyp
     def no_space(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(results.os, "fsync", no_space)
+    monkeypatch.setattr(atomic.os, "fsync", no_space)
     out = tmp_path / "run"
     assert main(["run", "paper-ecbf", "--out", str(out), *QUICK]) == 1
     err = capsys.readouterr().err
@@ -114,7 +116,7 @@ def test_full_disk_is_one_line_exit_1_and_nothing_left(tmp_path, capsys, monkeyp
 
 
 def test_ctrl_c_keeps_the_samples_so_far(tmp_path, capsys, monkeypatch):
-    real = engine.run_steps
+    real = drive.run_steps
     calls = []
 
     def interrupted_after_three(*args):
@@ -123,7 +125,7 @@ def test_ctrl_c_keeps_the_samples_so_far(tmp_path, capsys, monkeypatch):
             raise KeyboardInterrupt
         return real(*args)
 
-    monkeypatch.setattr(engine, "run_steps", interrupted_after_three)
+    monkeypatch.setattr(drive, "run_steps", interrupted_after_three)
     out = tmp_path / "run"
     code = main(["run", "paper-ecbf", "--out", str(out), "--set", "time.horizon_s=20",
                  "--no-figures", "--quiet"])  # fmt: skip
@@ -140,12 +142,20 @@ def test_ctrl_c_keeps_the_samples_so_far(tmp_path, capsys, monkeypatch):
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signals_in_a_real_process(tmp_path, sig, code):
     out = tmp_path / "run"
-    warm = [sys.executable, "-m", "safehull.cli", "run", "paper-ecbf", "--out", str(tmp_path / "w")]
+    warm = [
+        sys.executable,
+        "-m",
+        "safehull",
+        "run",
+        "paper-ecbf",
+        "--out",
+        str(tmp_path / "w"),
+    ]
     subprocess.run([*warm, *QUICK], check=True)
     # As from a terminal: a launcher without job control (`cmd &` in a script, nohup)
     # leaves SIGINT ignored in its children, and Python then keeps it ignored.
     proc = subprocess.Popen(
-        [sys.executable, "-m", "safehull.cli", "run", "paper-ecbf", "--out", str(out),
+        [sys.executable, "-m", "safehull", "run", "paper-ecbf", "--out", str(out),
          "--set", "time.horizon_s=20000", "--no-figures", "--quiet"],
         stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),

@@ -61,7 +61,7 @@ def test_delay_line_holds_drops_and_cuts_as_configured():
 
 
 def _ports(n):
-    from safehull.station.run import free_udp_ports
+    from safehull.station.launch import free_udp_ports
 
     return [("127.0.0.1", p) for p in free_udp_ports(n)]
 

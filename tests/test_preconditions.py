@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.cli import main
-from safehull.engine import initial_state
-from safehull.scenario import ScenarioError
+from safehull.cli.main import main
+from safehull.config.errors import ScenarioError
+from safehull.sim.assemble import initial_state
 
 ISSUE_START = {"team.initial_velocity": [[0.0, 0.0, 0.0], [-3.0, 0.0, 0.0], [3.0, 0.0, 0.0]]}
 

@@ -10,16 +10,9 @@ import zlib
 import numpy as np
 import pytest
 
-from safehull.control.qp import (
-    CERT_TOL,
-    FAILED,
-    OPTIMAL,
-    RELAXED,
-    enumerate_projection,
-    make_workspace,
-    minimal_violation,
-    solve_safety_qp,
-)
+from safehull.control.qp import CERT_TOL, FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
+from safehull.control.qp_enumerate import enumerate_projection
+from safehull.control.qp_exact import minimal_violation
 
 pytest.importorskip("daqp")
 

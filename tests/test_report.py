@@ -1,4 +1,4 @@
-"""The interactive report (safehull.report): its content, and the page in a real browser.
+"""The interactive report (safehull.views.report): its content, and the page in a real browser.
 
 The browser tests open the page in headless Chromium (Debian's ``chromium``, installed by
 the README's test command) driven by Playwright with that system browser. Where it is
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.cli import main
-from safehull.report import MAX_FRAMES, report_html, run_figure, write_report
+from safehull.cli.main import main
+from safehull.views.report import MAX_FRAMES, report_html, run_figure, write_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.results import _AXES, LABELS, load_result, simulate
+from safehull.results.hdf5 import DATASET_AXES, LABELS
+from safehull.results.result import load_result
+from safehull.run import simulate
 
 
 def results_axes(name):
-    return _AXES[name]
+    return DATASET_AXES[name]
 
 
 @pytest.mark.parametrize("stream", [False, True])

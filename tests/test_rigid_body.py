@@ -249,7 +249,7 @@ def test_case2_on_the_rigid_body():
 
 def test_eso_faster_than_the_attitude_loop_is_rejected():
     import safehull
-    from safehull.scenario import ScenarioError
+    from safehull.config.errors import ScenarioError
 
     with pytest.raises(ScenarioError, match="observers.eso_bandwidth"):
         safehull.load_scenario("paper-ecbf-rigid", {"observers.eso_bandwidth": 20.0})

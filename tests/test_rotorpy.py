@@ -118,7 +118,7 @@ def test_case2_on_rotorpy_matches_the_rigid_body_in_closed_loop():
 
 def test_rotorpy_scenario_errors():
     import safehull
-    from safehull.scenario import ScenarioError
+    from safehull.config.errors import ScenarioError
 
     with pytest.raises(ScenarioError, match="team.mass_kg"):
         safehull.load_scenario("paper-ecbf-rotorpy", {"team.mass_kg": 1.0})
@@ -137,7 +137,7 @@ def test_rotorpy_scenario_errors():
 
 def test_rotorpy_wind_acts_and_parameters_can_be_overridden():
     import safehull
-    from safehull.scenario import ScenarioError
+    from safehull.config.errors import ScenarioError
 
     base = {"time.horizon_s": 8.0, "rotorpy.aero": True}
     calm = safehull.simulate(safehull.load_scenario("paper-ecbf-rotorpy", base))

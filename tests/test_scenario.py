@@ -7,8 +7,9 @@ from importlib import resources
 import pytest
 
 import safehull
-from safehull.cli import main
-from safehull.scenario import ScenarioError, load_scenario, parse_scenario
+from safehull.cli.main import main
+from safehull.config.errors import ScenarioError
+from safehull.scenario.build import load_scenario, parse_scenario
 
 PAPER = resources.files("safehull.scenarios").joinpath("paper-ecbf.toml").read_text()
 POSITIONS = [[7.0, 0.1, 9.8], [4.5, 0.1, 9.8], [1.0, -0.1, 10.1]]
@@ -133,7 +134,9 @@ def test_cli_entry_point_prints_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(PAPER.replace("k3 = 3.0", "k3 = 'three'"))
     proc = subprocess.run(
-        [sys.executable, "-m", "safehull.cli", "validate", str(bad)], capture_output=True, text=True
+        [sys.executable, "-m", "safehull", "validate", str(bad)],
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.cli import main
-from safehull.scenario import ScenarioError, load_scenario, parse_scenario
+from safehull.cli.main import main
+from safehull.config.errors import ScenarioError
+from safehull.scenario.build import load_scenario, parse_scenario
 
 
 def test_stored_scenario_reruns_bit_for_bit(tmp_path):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from safehull.control.ecbf import downwash_metric
-from safehull.sensing import brute_force_candidates, grid_candidates
+from safehull.neighbours import brute_force_candidates, grid_candidates
 
 
 def _grid(x, metric, radius, capacity=None):
@@ -80,12 +80,12 @@ def test_the_radius_limited_engine_equals_the_all_pairs_engine_bit_for_bit(monke
     """Candidates from the grid, or every other follower with the law dropping those beyond
     the radius: the same rows in the same order, so the same run to the last bit."""
     import safehull
-    from safehull import engine
+    from safehull.sim import assemble
 
     sc = safehull.load_scenario("obstacle-field", {"safety.sensing_radius_m": radius,
                                                    "time.horizon_s": 12.0})  # fmt: skip
     grid = safehull.simulate(sc)
-    monkeypatch.setattr(engine, "make_team", _all_pairs_team(engine.make_team))
+    monkeypatch.setattr(assemble, "make_team", _all_pairs_team(assemble.make_team))
     pairs = safehull.simulate(sc)
     for key in ("x", "v", "u", "u_nominal"):
         np.testing.assert_array_equal(grid[key], pairs[key], err_msg=key)
@@ -110,8 +110,8 @@ def test_the_radius_limited_engine_equals_the_all_pairs_engine_bit_for_bit(monke
 
 def test_a_radius_too_small_for_the_speed_bound_is_refused_and_speeding_is_counted():
     import safehull
-    from safehull.scenario import ScenarioError
-    from safehull.sensing import radius_needed
+    from safehull.config.errors import ScenarioError
+    from safehull.neighbours import radius_needed
 
     with pytest.raises(ScenarioError) as err:
         safehull.load_scenario("obstacle-field", {"safety.sensing_radius_m": 3.0,
@@ -139,7 +139,7 @@ def test_a_radius_too_small_for_the_speed_bound_is_refused_and_speeding_is_count
 def test_verlet_lists_always_hold_every_pair_within_the_radius():
     """Rebuilt only after someone moved skin / 2, the lists still hold every pair within R
     at every step (and nothing beyond R + skin of the last build)."""
-    from safehull.sensing import refresh_candidates
+    from safehull.neighbours import refresh_candidates
 
     rng = np.random.default_rng(5)
     n, radius, skin = 150, 2.0, 0.4

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.cli import main
+from safehull.cli.main import main
 from safehull.geometry import rotation_about
 
 pytest.importorskip("pymavlink")
@@ -120,7 +120,7 @@ def test_fly_refuses_bad_input_with_exit_2(tmp_path, capsys):
 
 
 def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
-    from safehull.station.run import free_udp_ports
+    from safehull.station.launch import free_udp_ports
 
     ports = free_udp_ports(3)
     text = "heartbeat_timeout_s = 1.0\n" + _vehicle_tables(ports)
@@ -183,7 +183,7 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
 
 def test_signed_links_refuse_a_vehicle_with_another_key(tmp_path):
     """With MAVLink 2 signing the station hears only vehicles signed with its key."""
-    from safehull.station.run import free_udp_ports, start_simulated_vehicles, stop
+    from safehull.station.launch import free_udp_ports, start_simulated_vehicles, stop
 
     ports = free_udp_ports(3)
     theirs, ours = "ab" * 32, "cd" * 32
@@ -202,7 +202,7 @@ def test_signed_links_refuse_a_vehicle_with_another_key(tmp_path):
 
 
 def test_a_leader_script_leaving_the_arena_is_refused(tmp_path, capsys):
-    from safehull.station.run import free_udp_ports
+    from safehull.station.launch import free_udp_ports
 
     ports = free_udp_ports(3)
     text = "arena = [[-5.0, -6.0, 0.0], [5.0, 1.0, 3.0]]\n" + _vehicle_tables(ports)
@@ -268,7 +268,7 @@ def test_ten_vehicles_on_loopback(tmp_path):
 
 def test_a_lost_vehicle_becomes_a_cylinder_for_the_others_and_leaves_their_sensing():
     from safehull.control.barriers import CYLINDER, static_h_hdot
-    from safehull.station.run import free_udp_ports
+    from safehull.station.launch import free_udp_ports
     from safehull.station.station import GroundStation
     from safehull.station.vehicles import demo_vehicles
 

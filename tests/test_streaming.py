@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull import engine
-from safehull.engine import run_engine
-from safehull.results import load_result, result_bytes, simulate
+from safehull.results.result import load_result
+from safehull.run import result_bytes, simulate
+from safehull.sim import drive
+from safehull.sim.drive import run_engine
 
 #: Everything but the run's own timings must be equal.
 TIMINGS = {"wall_time_s", "compile_time_s", "realtime_factor"}
@@ -80,7 +81,8 @@ def test_a_chunk_from_anywhere_resumes_the_disturbance_exactly():
     """A random disturbance over 3.2 s (past three re-anchorings, RESYNC_STEPS = 1024):
     chunks that go on where the last stopped, and chunks started on phasors of unknown time
     (brought there from the last anchor) both give the one call's run bit for bit."""
-    from safehull.engine import RESYNC_STEPS, run_steps, setup
+    from safehull.sim.assemble import setup
+    from safehull.sim.loop import RESYNC_STEPS, run_steps
 
     scenario = safehull.load_scenario(
         "paper-ecbf", {"time.horizon_s": 3.2, "disturbance.random": {"rms": [0.3, 0.2, 0.1]}}
@@ -126,7 +128,7 @@ def test_ctrl_c_during_a_streamed_run_keeps_what_was_streamed(tmp_path, monkeypa
     samples up to the last finished chunk, equal to an uninterrupted run's."""
     scenario = safehull.load_scenario("paper-ecbf", {"time.horizon_s": 10.0})
     whole = simulate(scenario)
-    real, calls = engine.run_steps, []
+    real, calls = drive.run_steps, []
 
     def interrupted(*args):
         calls.append(args[1])
@@ -134,7 +136,7 @@ def test_ctrl_c_during_a_streamed_run_keeps_what_was_streamed(tmp_path, monkeypa
             raise KeyboardInterrupt
         return real(*args)
 
-    monkeypatch.setattr(engine, "run_steps", interrupted)
+    monkeypatch.setattr(drive, "run_steps", interrupted)
     streamed = simulate(scenario, stream=True, stream_dir=tmp_path, stream_buffer_samples=40)
     assert streamed.metrics["status"] == "interrupted"
     reached = calls[3]  # the end step of the last finished chunk
@@ -150,7 +152,7 @@ def test_streaming_bounds_the_memory_a_run_takes(tmp_path, monkeypatch):
     least its whole result, growing with the horizon; streamed it holds a small part of
     it, and what it adds for a four times longer horizon is the time axis and per-sample
     reductions (O(T), ~24 bytes a sample), not the O(T N) series."""
-    from safehull import metrics
+    from safehull.metrics import run as metrics
 
     monkeypatch.setattr(metrics, "SLICE_BYTES", 64 * 1024)
     peaks, sizes = {}, {}
@@ -177,10 +179,10 @@ def test_streaming_bounds_the_memory_a_run_takes(tmp_path, monkeypatch):
 def test_simulate_streams_by_itself_above_the_memory_threshold(tmp_path, monkeypatch):
     """Above STREAM_RESULT_BYTES simulate streams without being asked (into the system's
     temporary folder unless told): the CLI's run says so and skips the figures."""
-    from safehull import results
-    from safehull.cli import main
+    from safehull import run
+    from safehull.cli.main import main
 
-    monkeypatch.setattr(results, "STREAM_RESULT_BYTES", 1000)
+    monkeypatch.setattr(run, "STREAM_RESULT_BYTES", 1000)
     scenario = safehull.load_scenario("paper-ecbf", {"time.horizon_s": 2.0})
     assert result_bytes(scenario) > 1000
     assert simulate(scenario).streamed_file is not None

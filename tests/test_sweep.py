@@ -17,7 +17,7 @@ pytest.importorskip("distributed")
 
 import pyarrow.parquet as pq  # noqa: E402
 
-from safehull.config import ScenarioError  # noqa: E402
+from safehull.config.errors import ScenarioError
 from safehull.sweep import CRASH_ENV, load_spec, run_key, run_sweep  # noqa: E402
 
 SPEC = """

@@ -9,19 +9,23 @@ safety filter) on a compiled simulator. Start with::
     safehull.save_run(result, "runs/paper-ecbf")
 """
 
-from ._numba_cache import configure as _configure_numba_cache
+from safehull._numba_cache import configure as _configure_numba_cache
 
 _configure_numba_cache()
 
-from .output import save_run  # noqa: E402
-from .results import Result, load_result, simulate  # noqa: E402
-from .scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
+from safehull._version import __version__  # noqa: E402
+from safehull.config.errors import ScenarioError  # noqa: E402
+from safehull.output import save_run  # noqa: E402
+from safehull.results.result import Result, load_result  # noqa: E402
+from safehull.run import simulate  # noqa: E402
+from safehull.scenario.build import load_scenario  # noqa: E402
+from safehull.scenario.model import Scenario  # noqa: E402
 
-__version__ = "0.2.0"
 __all__ = [
     "Result",
     "Scenario",
     "ScenarioError",
+    "__version__",
     "load_result",
     "load_scenario",
     "save_run",

@@ -41,6 +41,6 @@ def configure() -> None:
 
 
 def has_cached_engine(function: str = "run_steps") -> bool:
-    """Whether an engine function (the simulation loop by default) is compiled on disk."""
+    """Whether a function of the loop (sim/loop.py; run_steps by default) is compiled on disk."""
     root = cache_dir()
-    return root.is_dir() and any(root.rglob(f"engine.{function}-*.nbi"))
+    return root.is_dir() and any(root.rglob(f"loop.{function}-*.nbi"))

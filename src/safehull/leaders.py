@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .geometry import cross3, rotation_about
+from safehull.geometry import cross3, rotation_about
 
 
 @nb.njit(cache=True, inline="always")

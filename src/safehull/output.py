@@ -10,7 +10,7 @@ import signal
 import time
 from pathlib import Path
 
-from .results import Result
+from safehull.results.result import Result
 
 
 class RunFolderError(ValueError):
@@ -33,7 +33,7 @@ def save_run(
     directory : the run's folder; it must not exist or be empty, unless ``replace``
     figures : also write the PNG and PDF figures
     replace : replace an existing ``directory`` whole
-    report : also write report.html (:mod:`safehull.report`); default: with the figures
+    report : also write report.html (:mod:`safehull.views.report`); default: with the figures
 
     Returns
     -------
@@ -41,7 +41,9 @@ def save_run(
     """
     writers = []
     if figures:
-        from .figures import save_figures  # matplotlib is loaded only when figures are drawn
+        from safehull.views.figures import (
+            save_figures,  # matplotlib is loaded only when figures are drawn
+        )
 
         writers.append(save_figures)
     if figures if report is None else report:
@@ -50,7 +52,7 @@ def save_run(
 
 
 def _write_report(result: Result, folder: Path) -> None:
-    from .report import write_report  # plotly is loaded only for a report
+    from safehull.views.report import write_report  # plotly is loaded only for a report
 
     write_report([result], Path(folder) / REPORT_FILE)
 
@@ -67,7 +69,7 @@ def safe_run_name(name: str) -> str:
     return cleaned or "run"
 
 
-class _OutputLock:
+class OutputLock:
     """An exclusive lock on a run folder (a hidden lock file beside it), held while the
     run simulates and writes: a second run on the same folder is refused at once."""
 
@@ -95,7 +97,7 @@ class _OutputLock:
             self.fd = None
 
 
-def _prepare_output(out: Path, force: bool) -> _OutputLock:
+def prepare_output(out: Path, force: bool) -> OutputLock:
     """Check, before simulating, that ``out`` can take this run; lock it. Exit 2 if not."""
     if out.exists() and not out.is_dir():
         raise RunFolderError(f"{out}: exists and is not a folder")
@@ -108,12 +110,12 @@ def _prepare_output(out: Path, force: bool) -> _OutputLock:
         os.rmdir(probe)
     except OSError as exc:
         raise RunFolderError(f"{out}: cannot write there ({exc.strerror})") from None
-    lock = _OutputLock(out)
+    lock = OutputLock(out)
     lock.acquire()
     return lock
 
 
-def _write_run(result, out: Path, figures: bool, force: bool, report: bool | None = None) -> float:
+def write_run(result, out: Path, figures: bool, force: bool, report: bool | None = None) -> float:
     """Write the run; on Ctrl-C during the write, write it again without figures, marked
     interrupted, with Ctrl-C ignored (the samples are kept). Returns seconds taken."""
     t0 = time.perf_counter()

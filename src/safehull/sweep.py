@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import ScenarioError
+from safehull.config.errors import ScenarioError
 
 #: The columns every row has, before the varied keys and the metrics.
 ROW_KEYS = ("key", "status", "error", "wall_s")
@@ -174,8 +174,8 @@ def run_key(scenario: str, overrides: dict) -> str:
 
 def run_one(scenario: str, overrides: dict, varied: dict, metrics, crash_marker=None) -> dict:
     """One run of a sweep, in a worker: its row (never raises for a bad scenario)."""
-    from .results import simulate
-    from .scenario import load_scenario
+    from safehull.run import simulate
+    from safehull.scenario.build import load_scenario
 
     key = run_key(scenario, overrides)
     if os.environ.get(CRASH_ENV) == key and crash_marker and not Path(crash_marker).exists():
@@ -279,7 +279,7 @@ def run_sweep(
 def _check_base(spec: dict, source: str) -> None:
     """The scenario with the fixed overrides must load: a typo there would make every run
     an invalid row."""
-    from .scenario import load_scenario
+    from safehull.scenario.build import load_scenario
 
     try:
         load_scenario(spec["scenario"], dict(spec["fixed"]))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..geometry import cross3
+from safehull.geometry import cross3
 
 THRUST_SATURATED = 1
 TILT_SATURATED = 2

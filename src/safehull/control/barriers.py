@@ -32,7 +32,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .ecbf import barrier, barrier_rate, ecbf_row
+from safehull.control.ecbf import barrier, barrier_rate, ecbf_row
 
 WALL, SEGMENT, SPHERE, CYLINDER = 0, 1, 2, 3
 #: Columns of the static barrier table: kind, a (3), b (3), radius, metric (3).

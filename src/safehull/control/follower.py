@@ -20,13 +20,13 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .barriers import static_row
-from .ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
-from .eso import eso_discretize, eso_update
-from .fto import fto_rate, synchronization_error
-from .messages import LEADERS, NEIGHBOURS, SENSED
-from .nominal import nominal_command
-from .qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
+from safehull.control.barriers import static_row
+from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
+from safehull.control.eso import eso_discretize, eso_update
+from safehull.control.fto import fto_rate, synchronization_error
+from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
+from safehull.control.nominal import nominal_command
+from safehull.control.qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
 
 __all__ = [
     "FollowerDesign",

@@ -48,13 +48,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .qp_exact import (  # noqa: F401 - the exact path, re-exported with the solver
-    MAX_DIM,
-    _clip_to_box,
-    _robust_solve,
-    enumerate_projection,
-    minimal_violation,
-)
+from safehull.control.qp_enumerate import robust_solve
+from safehull.control.qp_exact import MAX_DIM, clip_to_box
 
 OPTIMAL = 0
 RELAXED = 1
@@ -353,7 +348,7 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
             ws.rows[c, k] = G[c, k] * inv
         ws.rhs[c] = h[c] * inv
     if not finite:
-        _clip_to_box(y0, lo, hi, out)
+        clip_to_box(y0, lo, hi, out)
         return FAILED, 0.0, False
     scale = max(scale, 1e-300)
     _load_box(ws, m, n, lo, hi)
@@ -362,11 +357,11 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     max_iter = 8 * (m + 2 * n + 1) + 32
     status = solve_projection(ws, m + 2 * n, n, max_iter, _FEAS_TOL * scale)
     if status == OPTIMAL:
-        _clip_to_box(ws.y, lo, hi, out)
+        clip_to_box(ws.y, lo, hi, out)
         if _certified(ws, m, out, CERT_TOL * scale):
             return OPTIMAL, 0.0, False
-    s_star = _robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
-    _clip_to_box(ws.points[1], lo, hi, out)
+    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
+    clip_to_box(ws.points[1], lo, hi, out)
     if s_star > _FEAS_TOL * scale:
         # Infeasible: a fallback only if the fast path had claimed an optimum.
         return RELAXED, s_star, status != RELAXED

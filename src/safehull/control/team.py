@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .follower import FollowerDesign, follower_law
-from .messages import LEADERS, NEIGHBOURS, SENSED
+from safehull.control.follower import FollowerDesign, follower_law
+from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 
 #: The FollowerDesign fields that differ per follower: the team holds them as arrays
 #: with one row per follower (the others are shared).
@@ -228,7 +228,7 @@ def tick_follower(
 ):  # fmt: skip
     """Follower i's part of a team tick (arguments as :func:`team_tick`'s): its messages
     from the bus, its law, its outcome in ``report``. Returns whether its command is
-    finite. The simulator calls it with a bus of what follower i holds (safehull.comms)."""
+    finite. The simulator calls it with a bus of what follower i holds (safehull.sim.comms)."""
     hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
     status, modified, slack, rows, fallback = follower_law(
         t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso[i], vhat[i], scratch,

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import matrix_from_quat_xyzw, quat_xyzw_from_matrix
-from .rigid_body import VehicleParams, vehicle_params
+from safehull.geometry import matrix_from_quat_xyzw, quat_xyzw_from_matrix
+from safehull.plant.rigid_body import VehicleParams, vehicle_params
 
 #: RotorPy's gravitational acceleration (fixed inside its Multirotor), m/s^2.
 ROTORPY_GRAVITY = 9.81

@@ -21,8 +21,8 @@ import os
 import numba as nb
 import numpy as np
 
-from ..control.attitude import collective_thrust, desired_attitude
-from ..geometry import (
+from safehull.control.attitude import collective_thrust, desired_attitude
+from safehull.geometry import (
     attitude_enu_flu_to_ned_frd,
     attitude_ned_frd_to_enu_flu,
     enu_to_ned,

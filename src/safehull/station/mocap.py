@@ -32,9 +32,9 @@ from typing import Protocol
 
 import numpy as np
 
-from ..config import ScenarioError
-from ..geometry import matrix_from_quat_wxyz
-from . import mavlink as ml
+from safehull.config.errors import ScenarioError
+from safehull.geometry import matrix_from_quat_wxyz
+from safehull.station import mavlink as ml
 
 #: MAVLink component id of a visual-inertial odometry source (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
 MOCAP_COMPONENT = 197

@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .faults import DelayLine, LinkFaults
+from safehull.station.faults import DelayLine, LinkFaults
 
 MAGIC = b"SHP1"
 _BODY = struct.Struct("<4sBBHIdd9d")

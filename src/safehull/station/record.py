@@ -1,5 +1,5 @@
 """The record of a flight: its per-tick log, its metrics (named as a simulation's where
-they mean the same), and the flight as a :class:`~safehull.results.Result`, so that
+they mean the same), and the flight as a :class:`~safehull.results.result.Result`, so that
 ``safehull compare`` overlays a flight and a simulation."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..leaders import evaluate_leaders
+from safehull.leaders import evaluate_leaders
 
 #: The log's status of a follower whose vehicle is lost (its law's output is not sent).
 NOT_FLOWN = -1
@@ -136,9 +136,10 @@ def flight_summary(self, reference=None) -> dict:
 
 
 def flight_result(self, reference=None):
-    """The flight as a :class:`~safehull.results.Result` (result.h5 like a simulation's,
+    """The flight as a :class:`~safehull.results.result.Result` (result.h5 like a simulation's,
     so ``safehull compare`` overlays a flight and a simulation)."""
-    from ..results import Result, scenario_params
+    from safehull.results.result import Result
+    from safehull.run import scenario_params
 
     sc = self.scenario
     n = self.n
@@ -210,7 +211,7 @@ def save_follower_log(station, path: str | Path) -> None:
         "events": [list(e) for e in log.events],
         "round_trip_ns": [int(r) for r in log.round_trip],
     }
-    from ..results import write_bytes_atomic
+    from safehull.atomic import write_bytes_atomic
 
     buffer = io.BytesIO()
     np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)

@@ -4,10 +4,8 @@ simulated vehicles on loopback for ``--demo``."""
 from __future__ import annotations
 
 import contextlib
-import os
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -15,80 +13,15 @@ import threading
 import time
 from pathlib import Path
 
-from .._textio import strict_json
-from .vehicles import demo_vehicles, load_vehicles, parse_vehicles
-
-
-def free_udp_ports(count: int) -> list[int]:
-    """Loopback UDP ports free right now (the OS picks them)."""
-    sockets, ports = [], []
-    for _ in range(count):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        sockets.append(s)
-        ports.append(s.getsockname()[1])
-    for s in sockets:
-        s.close()
-    return ports
-
-
-def start_simulated_vehicles(
-    scenario_arg: str,
-    overrides: list[str],
-    ports: list[int],
-    kill_link: dict[int, float] | None = None,
-    duration_s: float = 600.0,
-    extra: list[str] = (),
-    each: list[list[str]] | None = None,
-) -> list[subprocess.Popen]:
-    """One ``safehull vehicle-sim`` process per follower, listening on ``ports`` (with
-    ``extra`` arguments, and ``each[i]`` for vehicle i); returns once each has said it is
-    ready (its compiled model loaded)."""
-    procs = []
-    for i, port in enumerate(ports):
-        cmd = [
-            sys.executable,
-            "-m",
-            "safehull",
-            "vehicle-sim",
-            scenario_arg,
-            "--follower",
-            str(i + 1),
-            "--port",
-            str(port),
-            "--duration",
-            str(duration_s),
-        ]
-        for item in overrides:
-            cmd += ["--set", item]
-        cmd += list(extra) + (list(each[i]) if each else [])
-        if kill_link and (i + 1) in kill_link:
-            cmd += ["--kill-link-at", str(kill_link[i + 1])]
-        procs.append(
-            subprocess.Popen(
-                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ)
-            )
-        )
-    deadline = time.monotonic() + 120.0
-    for i, proc in enumerate(procs):
-        line = proc.stdout.readline() if time.monotonic() < deadline else ""
-        if "ready" not in line:
-            for p in procs:
-                p.kill()
-            err = proc.stderr.read()[-500:] if proc.poll() is not None else ""
-            raise RuntimeError(f"simulated vehicle {i + 1} did not start: {line.strip()} {err}")
-    return procs
-
-
-def stop(procs: list[subprocess.Popen]) -> None:
-    for proc in procs:
-        if proc.poll() is None:
-            proc.terminate()
-    for proc in procs:
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+from safehull._textio import strict_json
+from safehull.station.launch import (
+    relay_events,
+    free_udp_ports,
+    proc_tail,
+    start_simulated_vehicles,
+    stop,
+)
+from safehull.station.vehicles import demo_vehicles, load_vehicles, parse_vehicles
 
 
 def fly(
@@ -120,7 +53,7 @@ def fly(
     every ``--demo`` vehicle (``safehull vehicle-sim``); ``kill_state`` {follower: T}: that
     vehicle stops streaming its state at T s (its link stays up); ``lost_action``: of the
     demo's VEHICLES.toml."""
-    from .station import GroundStation
+    from safehull.station.station import GroundStation
 
     procs: list[subprocess.Popen] = []
     if demo:
@@ -175,10 +108,10 @@ def fly(
     # The vehicles are down: the simulator's run of the same scenario, for the record.
     reference = None
     with contextlib.suppress(Exception):
-        from ..results import simulate
+        from safehull.run import simulate
 
         reference = simulate(scenario)
-    from .record import flight_result
+    from safehull.station.record import flight_result
 
     result = flight_result(flight, reference)
     if vehicles.signing_key_hex:  # the record does not keep the key
@@ -199,7 +132,7 @@ def fly_followers(
     """One ``safehull follower`` process per follower, on this machine; waits for them all
     (an operator's Ctrl-C or SIGTERM is passed on: each lands its vehicle) and merges
     their logs (:func:`~safehull.station.record.merge_follower_logs`)."""
-    from .record import load_follower_log, merge_follower_logs
+    from safehull.station.record import load_follower_log, merge_follower_logs
 
     n = scenario.n_followers
     cfg = vehicles
@@ -226,7 +159,7 @@ def fly_followers(
             )
             proc.tail, proc.started, proc.follower = [], None, i + 1
             procs.append(proc)
-            reader = threading.Thread(target=_relay, args=(proc, on_event), daemon=True)
+            reader = threading.Thread(target=relay_events, args=(proc, on_event), daemon=True)
             reader.start()
             readers.append(reader)
         handlers = {}
@@ -281,28 +214,12 @@ def fly_followers(
         return merge_follower_logs(scenario, cfg, logs, failures)
 
 
-def proc_tail(proc) -> str:
-    return " | ".join(line.strip() for line in proc.tail[-3:])[-400:]
-
-
-def _relay(proc, on_event) -> None:
-    """Pass a follower process's operator log on (when the flight prints events), note
-    when its mission started (for ``kill_follower_at``), keep its last lines."""
-    for line in proc.stderr:
-        if proc.started is None and "mission start" in line:
-            proc.started = time.monotonic()
-        proc.tail = (proc.tail + [line])[-20:]
-        if on_event is not None:
-            sys.stderr.write(f"[F{proc.follower}] {line}")
-            sys.stderr.flush()
-
-
 def run_follower(scenario, vehicles_path, follower, log_out, peer_faults, on_event=None) -> dict:
     """Follower ``follower`` (1-based) alone: its vehicle, its law, its peers; the flight's
     log to ``log_out``; returns its own summary."""
-    from .faults import LinkFaults
-    from .record import save_follower_log
-    from .station import GroundStation
+    from safehull.station.faults import LinkFaults
+    from safehull.station.record import save_follower_log
+    from safehull.station.station import GroundStation
 
     vehicles = load_vehicles(vehicles_path, scenario.n_followers)
     delay, jitter, loss = peer_faults
@@ -334,8 +251,8 @@ def mocap_demo(scenario, scenario_arg, overrides, message="vision", rate_hz=100.
     and the largest position (m) and attitude (Frobenius) difference."""
     import numpy as np
 
-    from ..results import simulate
-    from .mocap import ResultReplay, forward
+    from safehull.run import simulate
+    from safehull.station.mocap import ResultReplay, forward
 
     run = simulate(scenario)
     source = ResultReplay.from_result(run, scenario.yaw)
@@ -391,8 +308,8 @@ def run_vehicle_sim(
     R, ENU / FLU) when it stops."""
     import numpy as np
 
-    from .faults import LinkFaults
-    from .vehicle_sim import SimulatedVehicle, fly_steps
+    from safehull.station.faults import LinkFaults
+    from safehull.station.vehicle_sim import SimulatedVehicle, fly_steps
 
     i = follower - 1
     start = np.array(scenario.initial_position[i], float)
@@ -434,7 +351,7 @@ def run_vehicle_sim(
         v.scratch,
         v.e_R,
     )
-    from ..control.attitude import collective_thrust, desired_attitude
+    from safehull.control.attitude import collective_thrust, desired_attitude
 
     u = np.array([0.0, 0.0, scenario.gravity])
     desired_attitude(u, v.vp.mass, 0.0, v.vp.tilt_max, np.eye(3))
@@ -447,7 +364,7 @@ def run_vehicle_sim(
         if vision_log is not None:
             import io
 
-            from ..results import write_bytes_atomic
+            from safehull.atomic import write_bytes_atomic
 
             poses = vehicle.vision
             buffer = io.BytesIO()

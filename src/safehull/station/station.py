@@ -39,14 +39,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.barriers import static_barrier_table
-from ..control.follower import make_scratch
-from ..control.messages import make_heard
-from ..control.team import follower_tick, make_report, team_tick
-from ..leaders import evaluate_leaders, leader_table, leaders_at
-from . import mavlink as ml
-from . import peers as pr
-from .record import NOT_FLOWN, FlightLog, flight_result, flight_summary
+from safehull.control.barriers import static_barrier_table
+from safehull.control.follower import make_scratch
+from safehull.control.messages import make_heard
+from safehull.control.team import follower_tick, make_report, team_tick
+from safehull.leaders import evaluate_leaders, leader_table, leaders_at
+from safehull.station import mavlink as ml
+from safehull.station import peers as pr
+from safehull.station.record import NOT_FLOWN, FlightLog, flight_result, flight_summary
 
 
 class StationError(RuntimeError):

@@ -30,16 +30,16 @@ import time
 import numba as nb
 import numpy as np
 
-from ..control.attitude import collective_thrust, desired_attitude
-from ..plant.rigid_body import (
+from safehull.control.attitude import collective_thrust, desired_attitude
+from safehull.plant.rigid_body import (
     attitude_control,
     ground_contact,
     hover_rotor_speed,
     make_rigid_scratch,
     step_rigid_rk4,
 )
-from . import mavlink as ml
-from .faults import DelayLine, LinkFaults
+from safehull.station import mavlink as ml
+from safehull.station.faults import DelayLine, LinkFaults
 
 __all__ = ["LinkFaults", "SimulatedVehicle", "fly_steps"]
 

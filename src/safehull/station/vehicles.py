@@ -29,7 +29,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..config import ScenarioError, _pydantic_problems
+from safehull.config.errors import ScenarioError, pydantic_problems
 
 _ENDPOINT = re.compile(r"^(udpin|udpout|tcp):([^:]+):(\d{1,5})$")
 _PEER = re.compile(r"^([0-9.]+|localhost):(\d{1,5})$")
@@ -94,7 +94,7 @@ def parse_vehicles(text: str, n_followers: int, source: str = "vehicles") -> Veh
     try:
         cfg = VehiclesConfig.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(_pydantic_problems(exc), source) from None
+        raise ScenarioError(pydantic_problems(exc), source) from None
     problems: list[tuple[str, str]] = []
     followers = [v.follower for v in cfg.vehicle]
     for k, link in enumerate(cfg.vehicle):

@@ -1,0 +1,110 @@
+"""What every command shares: exit codes, the usage error, --set overrides, the progress bar,
+numbers and tables for a terminal, the event line of a flight."""
+
+from __future__ import annotations
+
+import sys
+import time
+import tomllib
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
+
+
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C (partial run kept, nothing half-written left)."""
+
+
+class UsageError(Exception):
+    """Bad command-line input: reported as one line, exit status 2."""
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set expects KEY=VALUE (TOML value), got '{item}'")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        out[key.strip()] = value
+    return out
+
+
+class Progress:
+    """A one-line progress bar on stderr, shown only once a run has taken over 1 s."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, fraction: float) -> None:
+        if not self.enabled or time.perf_counter() - self.start < 1.0:
+            return
+        self.shown = True
+        width = 30
+        filled = int(round(width * fraction))
+        sys.stderr.write(f"\r  [{'#' * filled}{'.' * (width - filled)}] {100 * fraction:5.1f} %")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+
+
+def fmt(value, unit: str = "", digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, list):
+        return ", ".join(fmt(v, "", digits) for v in value) + (f" {unit}" if unit else "")
+    if isinstance(value, float):
+        return f"{value:.{digits}g}" + (f" {unit}" if unit else "")
+    return f"{value}" + (f" {unit}" if unit else "")
+
+
+def print_table(rows: list[tuple[str, str]], stream=None) -> None:
+    stream = stream or sys.stdout
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        stream.write(f"  {key:<{width}}  {value}\n")
+
+
+def print_event(t: float, who: int | None, text: str) -> None:
+    """A flight event, as it happens, on stderr (the operator's log)."""
+    sys.stderr.write(f"{t:8.3f} s  {'station' if who is None else f'follower {who}':<11} {text}\n")
+    sys.stderr.flush()
+
+
+def require_station() -> None:
+    """The station's optional extra, or one line and exit 2."""
+    try:
+        from safehull.station.mavlink import require_pymavlink
+
+        require_pymavlink()
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def peer_fault_options(args) -> tuple[float, float, float]:
+    if args.peer_delay_ms < 0 or args.peer_jitter_ms < 0:
+        raise UsageError("--peer-delay-ms and --peer-jitter-ms must be >= 0")
+    if not 0.0 <= args.peer_loss < 1.0:
+        raise UsageError("--peer-loss must be in [0, 1)")
+    return args.peer_delay_ms / 1e3, args.peer_jitter_ms / 1e3, args.peer_loss
+
+
+def add_peer_faults(parser) -> None:
+    parser.add_argument(
+        "--peer-delay-ms",
+        type=float,
+        default=0.0,
+        help="emulated delay of each follower's messages to its peers",
+    )
+    parser.add_argument("--peer-jitter-ms", type=float, default=0.0)
+    parser.add_argument("--peer-loss", type=float, default=0.0,
+                        help="fraction of peer messages lost (each link alone)")  # fmt: skip

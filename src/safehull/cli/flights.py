@@ -1,0 +1,377 @@
+"""The commands that fly: fly (the ground station, real or simulated vehicles), follower (one
+follower's law as its own process), mocap (poses to the vehicles), vehicle-sim (a simulated
+PX4 vehicle)."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from safehull._textio import strict_json
+from safehull.cli.common import (
+    EXIT_DIVERGED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_TERMINATED,
+    UsageError,
+    add_peer_faults,
+    fmt,
+    parse_overrides,
+    peer_fault_options,
+    print_event,
+    print_table,
+    require_station,
+)
+from safehull.output import (
+    prepare_output,
+    safe_run_name,
+)
+
+
+def cmd_fly(args) -> int:
+    from safehull.scenario.build import load_scenario
+
+    require_station()
+    from safehull.station.run import fly
+    from safehull.station.station import StationError
+
+    scenario = load_scenario(args.scenario, parse_overrides(args.set))
+    if args.demo and scenario.vehicle is None:
+        raise UsageError(
+            "--demo flies simulated rigid-body vehicles: the scenario needs plant = "
+            "'rigid_body' (e.g. 'experiment')"
+        )
+    if not args.demo and not args.vehicles:
+        raise UsageError("give --vehicles VEHICLES.toml, or --demo for simulated vehicles")
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    name = f"fly-{safe_run_name(scenario.name)}-{stamp}"
+    out = Path(args.out) if args.out else Path("runs") / name
+    kill = kill_process = kill_state = None
+    if any(a is not None for a in (args.kill_link_at, args.kill_process_at, args.kill_state_at)):
+        if not 1 <= args.kill_follower <= scenario.n_followers:
+            raise UsageError(f"--kill-follower must be 1..{scenario.n_followers}")
+    if args.kill_link_at is not None:
+        kill = {args.kill_follower: args.kill_link_at}
+    if args.kill_state_at is not None:
+        kill_state = {args.kill_follower: args.kill_state_at}
+    if args.kill_process_at is not None:
+        if not args.per_vehicle:
+            raise UsageError("--kill-process-at needs --per-vehicle")
+        kill_process = {args.kill_follower: args.kill_process_at}
+    demo_only = args.start_on_ground or args.signing or args.kill_link_at is not None
+    demo_only = demo_only or args.kill_state_at is not None or args.lost_action != "land"
+    demo_only = demo_only or args.state_messages != "local_position" or args.state_rate_hz != 50
+    if demo_only and not args.demo:
+        raise UsageError("--start-on-ground, --signing, --kill-link-at, --kill-state-at, "
+                         "--lost-action, --state-messages and --state-rate-hz are for --demo "
+                         "(with --vehicles, lost_action is in VEHICLES.toml)")  # fmt: skip
+    if not 20.0 <= args.state_rate_hz <= 1000.0:
+        raise UsageError("--state-rate-hz must be in [20, 1000]")
+    peer_faults = peer_fault_options(args)
+    if any(peer_faults) and not args.per_vehicle:
+        raise UsageError("--peer-delay-ms, --peer-jitter-ms and --peer-loss need --per-vehicle")
+    lock = prepare_output(out, args.force)
+    try:
+        summary = fly(
+            scenario, args.scenario, args.set, args.vehicles, args.demo, out, kill,
+            args.setpoint, args.start_on_ground, args.signing,
+            on_event=None if args.quiet else print_event, per_vehicle=args.per_vehicle,
+            peer_faults=peer_faults, kill_follower_at=kill_process,
+            vehicle_args=["--state-messages", args.state_messages, "--state-rate-hz",
+                          str(args.state_rate_hz)], kill_state=kill_state,
+            lost_action=args.lost_action,
+        )  # fmt: skip
+    except StationError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        lock.release()
+    if args.json:
+        sys.stdout.write(strict_json({"out": str(out), "flight": summary}, indent=2) + "\n")
+    else:
+        how = "per-vehicle follower processes" if args.per_vehicle else "the ground station"
+        print(f"{scenario.name}: flown by {how}" + (" (demo)" if args.demo else ""))
+        margin = summary["min_safety_margin_m"]
+        print_table(
+            [
+                (
+                    "status",
+                    summary["status"]
+                    + (f" ({summary['abort_reason']})" if summary["abort_reason"] else ""),
+                ),
+                (
+                    "ticks",
+                    f"{summary['ticks']} (dt median {summary['tick_dt_median_s'] * 1e3:.2f}"
+                    f" ms, max {summary['tick_dt_max_s'] * 1e3:.2f} ms)",
+                ),
+                ("min safety margin", fmt(margin, "m")),
+                ("QP infeasible ticks", str(summary["qp_infeasible_steps"])),
+                ("lost followers", str(summary["lost_followers"] or "none")),
+            ]
+        )
+        if summary.get("simulation_difference_max_m") is not None:
+            print(f"  against the simulation: max {summary['simulation_difference_max_m']:.3f} m, "
+                  f"rms {summary['simulation_difference_rms_m']:.3f} m")  # fmt: skip
+        print(f"  written to {out}/ (result.h5, metrics.json, flight.json with every event, "
+              "vehicles.toml)")  # fmt: skip
+    if summary.get("signal") is not None:
+        return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
+    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+
+
+def cmd_follower(args) -> int:
+    from safehull.scenario.build import load_scenario
+
+    require_station()
+    from safehull.station.run import run_follower
+    from safehull.station.station import StationError
+
+    scenario = load_scenario(args.scenario, parse_overrides(args.set))
+    if not 1 <= args.id <= scenario.n_followers:
+        raise UsageError(f"--id must be 1..{scenario.n_followers}")
+    peer_faults = peer_fault_options(args)
+    try:
+        summary = run_follower(
+            scenario, args.vehicles, args.id, args.log_out, peer_faults,
+            on_event=None if args.quiet else print_event,
+        )  # fmt: skip
+    except StationError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        sys.stdout.write(strict_json(summary, indent=2) + "\n")
+    if summary.get("signal") is not None:
+        return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
+    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+
+
+def cmd_mocap(args) -> int:
+    require_station()
+    from safehull.station.mocap import FileReplay, ResultReplay, forward
+    from safehull.station.vehicles import load_vehicles
+
+    if not 1.0 <= args.rate_hz <= 1000.0:
+        raise UsageError("--rate-hz must be in [1, 1000]")
+    if args.demo:
+        return mocap_demo_command(args)
+    if args.source is None or args.vehicles is None:
+        raise UsageError("give SOURCE and --vehicles VEHICLES.toml, or --demo")
+    source_path = Path(args.source)
+    if source_path.is_dir():
+        from safehull.results.result import load_result
+
+        result = load_result(source_path)
+        source = ResultReplay.from_result(result)
+        n = result["x"].shape[1]
+    else:
+        source = FileReplay.from_csv(source_path)
+        n = max(source.series)
+    vehicles = load_vehicles(args.vehicles, n)
+    stop: list[int] = []
+
+    def on_signal(signum, _frame):
+        stop.append(signum)
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):
+            previous[sig] = signal.signal(sig, on_signal)
+    try:
+        sent = forward(source, vehicles, args.message, args.rate_hz, args.duration,
+                       should_stop=lambda: bool(stop))  # fmt: skip
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if args.json:
+        sys.stdout.write(strict_json({"sent": {str(k): v for k, v in sent.items()}}) + "\n")
+    else:
+        print("poses sent: " + ", ".join(f"follower {f}: {c}" for f, c in sorted(sent.items())))
+    if stop:
+        return EXIT_TERMINATED if stop[0] == signal.SIGTERM else EXIT_INTERRUPTED
+    return EXIT_OK
+
+
+def mocap_demo_command(args) -> int:
+    from safehull.scenario.build import load_scenario
+    from safehull.station.run import mocap_demo
+
+    scenario = load_scenario(args.scenario, parse_overrides(args.set))
+    if scenario.vehicle is None:
+        raise UsageError("--demo replays to simulated rigid-body vehicles: use e.g. 'experiment'")
+    rows = mocap_demo(scenario, args.scenario, args.set, args.message, args.rate_hz)
+    ok = all(
+        r["received"] == r["sent"] > 0
+        and r["max_position_error_m"] < 1e-5
+        and r["max_attitude_error"] < 1e-5
+        for r in rows.values()
+    )
+    if args.json:
+        sys.stdout.write(strict_json({"ok": ok, "followers": rows}, indent=2) + "\n")
+    else:
+        print(f"{scenario.name}: the simulator's run replayed as motion capture "
+              f"({args.message}) to {len(rows)} simulated vehicles")  # fmt: skip
+        for f, r in rows.items():
+            err = (f", max error {r['max_position_error_m']:.1e} m, attitude "
+                   f"{r['max_attitude_error']:.1e}" if r["received"] else "")  # fmt: skip
+            print(f"  follower {f}: sent {r['sent']}, received {r['received']}{err}")
+        print("  every pose arrived as sent" if ok else "  MISMATCH: see above")
+    return EXIT_OK if ok else EXIT_DIVERGED
+
+
+def cmd_vehicle_sim(args) -> int:
+    from safehull.scenario.build import load_scenario
+
+    require_station()
+    from safehull.station.run import run_vehicle_sim
+
+    scenario = load_scenario(args.scenario, parse_overrides(args.set))
+    if scenario.vehicle is None:
+        raise UsageError(
+            "vehicle-sim flies the rigid body: use a scenario with plant = "
+            "'rigid_body' (e.g. 'experiment')"
+        )
+    if not 1 <= args.follower <= scenario.n_followers:
+        raise UsageError(f"--follower must be 1..{scenario.n_followers}")
+    if not 0.0 <= args.loss < 1.0:
+        raise UsageError("--loss must be in [0, 1)")
+    if not 20.0 <= args.state_rate_hz <= 1000.0:
+        raise UsageError("--state-rate-hz must be in [20, 1000]")
+    if args.host not in ("127.0.0.1", "localhost") and not args.allow_remote:
+        raise UsageError(f"--host {args.host} is not loopback: add --allow-remote")
+    run_vehicle_sim(
+        scenario,
+        args.follower,
+        args.port,
+        args.host,
+        args.system_id,
+        args.delay_ms / 1e3,
+        args.jitter_ms / 1e3,
+        args.loss,
+        args.kill_link_at,
+        args.duration,
+        start_on_ground=args.start_on_ground,
+        signing_key_hex=args.signing_key_hex,
+        state_rate_hz=args.state_rate_hz,
+        state_messages=args.state_messages,
+        vision_log=args.vision_log,
+        kill_state_at_s=args.kill_state_at,
+    )
+    return EXIT_OK
+
+
+def add_flight_commands(sub) -> None:
+    """The sub-commands ``fly``, ``follower``, ``mocap``, ``vehicle-sim``."""
+    fly = sub.add_parser("fly", help="fly a scenario with PX4 vehicles over MAVLink")
+    fly.add_argument("scenario")
+    fly.add_argument("--vehicles", help="VEHICLES.toml: followers to MAVLink endpoints")
+    fly.add_argument(
+        "--demo",
+        action="store_true",
+        help="fly simulated PX4 vehicles on loopback (safehull vehicle-sim)",
+    )
+    fly.add_argument(
+        "--setpoint",
+        choices=["attitude", "acceleration"],
+        default="attitude",
+        help="--demo only: the setpoint message",
+    )
+    fly.add_argument(
+        "--kill-link-at",
+        type=float,
+        metavar="T",
+        help="--demo: cut one vehicle's link at T s (see --kill-follower)",
+    )
+    fly.add_argument("--kill-follower", type=int, default=1)
+    fly.add_argument(
+        "--kill-state-at",
+        type=float,
+        metavar="T",
+        help="--demo: one vehicle stops streaming its state at T s",
+    )
+    fly.add_argument("--lost-action", choices=["land", "hold"], default="land",
+                     help="--demo: what a vehicle gone stale is commanded to do")  # fmt: skip
+    fly.add_argument(
+        "--per-vehicle",
+        action="store_true",
+        help="each follower's law in its own process (safehull follower), over UDP",
+    )
+    fly.add_argument(
+        "--kill-process-at",
+        type=float,
+        metavar="T",
+        help="--per-vehicle: kill one follower's process T s into its mission",
+    )
+    add_peer_faults(fly)
+    fly.add_argument(
+        "--state-messages",
+        choices=["local_position", "odometry"],
+        default="local_position",
+        help="--demo: what the vehicles stream",
+    )
+    fly.add_argument("--state-rate-hz", type=float, default=50.0,
+                     help="--demo: how often the vehicles stream their state")  # fmt: skip
+    fly.add_argument("--quiet", action="store_true", help="no event log on stderr")
+    fly.add_argument(
+        "--start-on-ground", action="store_true", help="--demo: vehicles start below the start"
+    )
+    fly.add_argument(
+        "--signing", action="store_true", help="--demo: sign every message (MAVLink 2)"
+    )
+    fly.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    fly.add_argument("--out", help="record folder (default runs/fly-<scenario>-<timestamp>)")
+    fly.add_argument("--force", action="store_true")
+    fly.add_argument("--json", action="store_true")
+    fly.set_defaults(func=cmd_fly)
+
+    fo = sub.add_parser("follower", help="one follower's law as its own process (per vehicle)")
+    fo.add_argument("scenario")
+    fo.add_argument("--vehicles", required=True, help="VEHICLES.toml, with each peer address")
+    fo.add_argument("--id", type=int, required=True, help="the follower, 1-based")
+    fo.add_argument("--log-out", help="write this follower's flight log (.npz) here")
+    add_peer_faults(fo)
+    fo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    fo.add_argument("--quiet", action="store_true")
+    fo.add_argument("--json", action="store_true")
+    fo.set_defaults(func=cmd_follower)
+
+    mo = sub.add_parser("mocap", help="send each vehicle its motion-capture pose (EKF2)")
+    mo.add_argument("source", nargs="?",
+                    help="a pose CSV (t,follower,x,y,z,qw,qx,qy,qz) or a run folder")  # fmt: skip
+    mo.add_argument("--vehicles", help="VEHICLES.toml")
+    mo.add_argument(
+        "--demo",
+        action="store_true",
+        help="replay the simulator's run of --scenario to simulated vehicles",
+    )
+    mo.add_argument("--scenario", default="experiment", help="--demo: its scenario")
+    mo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    mo.add_argument("--message", choices=["vision", "odometry"], default="vision",
+                    help="VISION_POSITION_ESTIMATE or ODOMETRY")  # fmt: skip
+    mo.add_argument("--rate-hz", type=float, default=100.0)
+    mo.add_argument("--duration", type=float, help="s (default: the source's length)")
+    mo.add_argument("--json", action="store_true")
+    mo.set_defaults(func=cmd_mocap)
+
+    vs = sub.add_parser("vehicle-sim", help="a simulated PX4 vehicle on UDP (rigid body)")
+    vs.add_argument("scenario", help="its vehicle model and start come from this scenario")
+    vs.add_argument("--follower", type=int, required=True, help="1-based")
+    vs.add_argument("--port", type=int, required=True, help="UDP port it listens on")
+    vs.add_argument("--host", default="127.0.0.1")
+    vs.add_argument("--allow-remote", action="store_true")
+    vs.add_argument("--system-id", type=int)
+    vs.add_argument("--delay-ms", type=float, default=0.0)
+    vs.add_argument("--jitter-ms", type=float, default=0.0)
+    vs.add_argument("--loss", type=float, default=0.0, help="fraction of messages lost")
+    vs.add_argument("--kill-link-at", type=float, metavar="T", help="cut the link at T s")
+    vs.add_argument("--duration", type=float, default=float("inf"), help="s")
+    vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    vs.add_argument("--start-on-ground", action="store_true")
+    vs.add_argument("--signing-key-hex", help="64 hex digits: accept and send only signed")
+    vs.add_argument("--state-rate-hz", type=float, default=50.0, help="state messages, 20-1000")
+    vs.add_argument("--state-messages", choices=["local_position", "odometry"],
+                    default="local_position")  # fmt: skip
+    vs.add_argument("--vision-log", help="write the mocap poses it receives here (.npz)")
+    vs.add_argument("--kill-state-at", type=float, metavar="T",
+                    help="stop streaming its state at T s (its link stays up)")  # fmt: skip
+    vs.set_defaults(func=cmd_vehicle_sim)

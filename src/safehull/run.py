@@ -1,0 +1,215 @@
+"""simulate(): a Scenario through the simulator into a Result (the result arrays derived from
+the log, the metrics; streamed to a file for large runs)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from safehull.leaders import evaluate_leaders
+from safehull.metrics.run import compute_metrics
+from safehull.plant.disturbance import total_disturbance
+from safehull.results.hdf5 import (
+    LABELS,
+    annotate_axes,
+    describe_dataset,
+    stored_form,
+    write_header,
+)
+from safehull.results.result import LazyArrays, Result
+from safehull.sim.drive import run_engine
+
+
+def scenario_params(scenario) -> dict:
+    """What a result records of the scenario's design (for figures and comparisons)."""
+    cfg = scenario.config
+    return {
+        "safe_distance_m": cfg.safety.safe_distance_m,
+        "downwash_scale": cfg.safety.downwash_scale,
+        "alpha": scenario.alpha.tolist(),
+        "safety_enabled": cfg.safety.enabled,
+        "input_form": cfg.safety.input_form,
+        "n_followers": scenario.n_followers,
+        "log_dt_s": float(scenario.log_every * scenario.dt),
+        "n_leaders": scenario.graph.n_leaders,
+        "gravity": cfg.team.gravity,
+        "ecbf_gains": scenario.ecbf_gains.tolist(),
+        "plant": scenario.config.plant,
+        "walls": [w.model_dump(exclude_none=True) for w in cfg.safety.walls],
+        "obstacles": [o.model_dump() for o in cfg.safety.obstacles],
+    }
+
+
+#: Above this many bytes of result arrays, :func:`simulate` streams them to a file as it
+#: runs instead of holding them (memory then stays bounded by the engine's buffer).
+STREAM_RESULT_BYTES = 2 * 2**30
+
+
+def result_bytes(scenario) -> int:
+    """Bytes the result arrays of a whole run would take in memory."""
+    from safehull.scenario.checks import LOG_BYTES_PER_FOLLOWER
+
+    samples = int(scenario.steps) // int(scenario.log_every) + 1
+    return samples * scenario.n_followers * LOG_BYTES_PER_FOLLOWER
+
+
+def result_arrays(scenario, log) -> dict[str, np.ndarray]:
+    """The datasets of result.h5 for a block of logged samples (the whole log, or one
+    chunk of a streamed one): the log's series and what follows from them and the scenario
+    (a_i, x_id and v_id of (22), the leaders, the true Delta)."""
+    t = log.t
+    p, q, _ = evaluate_leaders(scenario.maneuver, t)
+    weights = scenario.graph.weights
+    gravity = np.array([0.0, 0.0, -scenario.config.team.gravity])
+    arrays = {
+        "t": t,
+        "x": log.x,
+        "v": log.v,
+        "u": log.u,
+        "u_nominal": log.u_nominal,
+        "a": log.u + gravity,
+        "x_desired": np.einsum("nm,tmk->tnk", weights, p),
+        "v_desired": np.einsum("nm,tmk->tnk", weights, q),
+        "leader_p": p,
+        "leader_q": q,
+        "delta": total_disturbance(scenario.disturbance, scenario.fan, t, log.x),
+        "delta_hat": log.delta_hat,
+        "vhat_desired": log.vhat,
+        "pair_margin": log.pair_margin,
+        "nearest_follower": log.nearest_follower + 1,
+        "qp_modified": log.modified,
+        "qp_infeasible": log.infeasible,
+    }
+    if scenario.vehicle is not None:
+        arrays["attitude"] = log.R
+        arrays["thrust"] = log.thrust
+    if len(scenario.barriers):
+        arrays["wall_margin"] = log.wall_margin
+        arrays["obstacle_margin"] = log.obstacle_margin
+    return arrays
+
+
+class StreamWriter:
+    """The engine's sink for a streamed run: each chunk's result arrays appended to
+    resizable, chunked, compressed datasets of an HDF5 file on disk."""
+
+    def __init__(self, scenario, path: Path):
+        self.scenario = scenario
+        self.path = path
+        self.file = h5py.File(path, "w")
+        self.samples = 0
+
+    def __call__(self, log, first: int) -> None:
+        assert first == self.samples, "chunks arrive in order"
+        arrays = result_arrays(self.scenario, log)
+        rows = len(log.t)
+        for name, arr in arrays.items():
+            arr, attrs = stored_form(arr)
+            if name not in self.file:
+                per_row = max(1, arr[0].nbytes) if rows else 1
+                chunk_rows = max(1, min(rows, (1 << 20) // per_row))  # ~1 MB chunks
+                ds = self.file.create_dataset(
+                    name, shape=(0, *arr.shape[1:]), maxshape=(None, *arr.shape[1:]),
+                    dtype=arr.dtype, chunks=(chunk_rows, *arr.shape[1:]),
+                    compression="gzip", compression_opts=4, shuffle=True,
+                )  # fmt: skip
+                describe_dataset(ds, name)
+                ds.attrs.update(attrs)
+            ds = self.file[name]
+            ds.resize(self.samples + rows, axis=0)
+            ds[self.samples :] = arr
+        self.samples += rows
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        os.unlink(path)
+
+
+def simulate(
+    scenario,
+    progress: Callable[[float], None] | None = None,
+    on_compile: Callable[[], None] | None = None,
+    stream: bool | None = None,
+    stream_dir: str | Path | None = None,
+    stream_buffer_samples: int | None = None,
+) -> Result:
+    """Simulate a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        From :func:`safehull.load_scenario`.
+    progress : callable(fraction), optional
+        Called after each chunk of the compiled loop.
+    on_compile : callable(), optional
+        Called once before compiling, when nothing is cached yet.
+    stream : bool, optional
+        Stream the result arrays to an HDF5 file while running (memory bounded by the
+        engine's buffer, ~64 MB) instead of holding them. Default: when they would take
+        more than STREAM_RESULT_BYTES.
+    stream_dir : folder for the streamed file (a hidden name; default the system's
+        temporary folder). On the run folder's file system, saving links it, no copy.
+    stream_buffer_samples : samples per streamed chunk (default: ~64 MB of them)
+
+    Returns
+    -------
+    Result
+        Deterministic: the same scenario gives identical arrays on the same machine,
+        streamed or not.
+    """
+    if stream is None:
+        stream = result_bytes(scenario) > STREAM_RESULT_BYTES
+    if scenario.plant == "rotorpy":
+        from safehull.sim.rotorpy_peer import run_peer  # RotorPy is an optional extra
+
+        run = run_peer(scenario, progress=progress, on_compile=on_compile)
+        stream = False
+    elif not stream:
+        run = run_engine(scenario, progress=progress, on_compile=on_compile)
+    else:
+        return _simulate_streamed(scenario, progress, on_compile, stream_dir, stream_buffer_samples)
+    arrays = result_arrays(scenario, run.log)
+    metrics = compute_metrics(scenario, run, arrays)
+    params = scenario_params(scenario)
+    return Result(scenario.name, scenario.text, arrays, metrics, params)
+
+
+def _simulate_streamed(scenario, progress, on_compile, stream_dir, buffer_samples) -> Result:
+    import tempfile
+    import weakref
+
+    folder = Path(stream_dir) if stream_dir is not None else Path(tempfile.gettempdir())
+    path = folder / f".safehull-stream-{os.getpid()}-{uuid.uuid4().hex[:8]}.h5"
+    writer = StreamWriter(scenario, path)
+    try:
+        run = run_engine(scenario, progress=progress, on_compile=on_compile, sink=writer,
+                         buffer_samples=buffer_samples)  # fmt: skip
+        if writer.samples == 0:  # no sample at all: the datasets still exist, empty
+            from safehull.sim.recorder import empty_log
+
+            writer(empty_log(0, scenario.n_followers), 0)
+        metrics = compute_metrics(scenario, run, writer.file)
+        params = scenario_params(scenario)
+        result = Result(scenario.name, scenario.text, {}, metrics, params, streamed_file=path)
+        write_header(writer.file, result)
+        annotate_axes(writer.file, params)
+        shapes = {name: tuple(writer.file[name].shape) for name in writer.file
+                  if name not in LABELS}  # fmt: skip
+        writer.close()
+    except BaseException:
+        writer.close()
+        _remove(path)
+        raise
+    result.arrays = LazyArrays(path, shapes)
+    weakref.finalize(result, _remove, path)
+    return result

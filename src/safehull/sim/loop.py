@@ -1,0 +1,188 @@
+"""The compiled lock-step loop (Sec. 4): control periods, per-step metrics, the disturbance and
+the plant, one numba function over a range of steps."""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from safehull.control.team import tick_follower
+from safehull.leaders import leaders_at
+from safehull.neighbours import SKIN, fastest_speed, refresh_candidates
+from safehull.plant.disturbance import (
+    fan_gust,
+    fan_profile,
+    oscillator_advance,
+    oscillator_reset,
+)
+from safehull.sim.comms import deliver, measure
+from safehull.sim.counters import (
+    C_NONFINITE_T,
+    C_SENSING_OVERFLOW,
+    C_SENSING_SPEED,
+    NONFINITE,
+    OK,
+)
+from safehull.sim.plants import (
+    advance_plant,
+    command_attitude,
+    thrust_commands,
+)
+from safehull.sim.recorder import (
+    barrier_metrics,
+    log_sample,
+    pair_metrics,
+    record_tick,
+)
+
+
+@nb.njit(cache=True, inline="always")
+def control_period(t, sample, clock, plant, world, team, state):
+    """Control sample ``sample`` at time t: the leaders now, the broadcast (the measured
+    state, :func:`safehull.sim.comms.measure`), the sensing lists, every follower's law on
+    what it holds of the others (:func:`safehull.sim.comms.deliver`; the bus itself with ideal
+    links), the outcomes counted, and (for a plant with attitude) the attitude map
+    (3)-(4). Returns False on a non-finite command.
+
+    Inlined into the loop. Compiled on its own, its call would pass every array of the
+    team's design, inbox, scratch and state (about 90) on each period: measured, that
+    call made paper-ecbf 1.6x slower (187 against 117 ms) than inlining, which costs
+    ~15 s more compilation per plant type.
+    """
+    ps, ctrl, bus, rec = state
+    comms = world.comms
+    leaders_at(world.leaders, t, bus.leader_p, bus.leader_q, bus.leader_r)
+    measure(comms, sample, ps.x, ps.v, ctrl.vhat, bus.x, bus.v, bus.vhat)
+    if team.grid:  # the sensors: who is within the radius now (a superset: Verlet lists)
+        radius = team.design.sensing_radius
+        needed = refresh_candidates(
+            bus.x, team.design.metric, radius, SKIN * radius, team.grid_anchor,
+            team.grid_state, team.sensed_ptr, team.sensed_index, team.grid_cells,
+            team.grid_keys, team.grid_order, team.grid_sorted,
+        )  # fmt: skip
+        if needed > team.sensed_index.shape[0]:
+            rec.counters[C_SENSING_OVERFLOW] += 1
+        if fastest_speed(bus.v) > team.max_speed:
+            rec.counters[C_SENSING_SPEED] += 1
+    design = team.design
+    for i in range(bus.x.shape[0]):
+        if comms.active:
+            deliver(comms, sample, i, design, team.sensed_ptr, team.sensed_index, bus.x, bus.v,
+                    bus.vhat, rec.counters)  # fmt: skip
+            heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
+        else:
+            heard_x, heard_v, heard_vhat = bus.x, bus.v, bus.vhat
+        tick_follower(
+            i, t, clock.control_dt, design, heard_x, heard_v, heard_vhat, bus.leader_p,
+            bus.leader_q, team.sensed_ptr, team.sensed_index, ctrl.eso, ctrl.vhat, team.heard,
+            team.scratch, ctrl.u, ctrl.u_nominal, ctrl.report,
+        )  # fmt: skip
+    finite = record_tick(t, design, ctrl.report, ctrl.u, rec)
+    command_attitude(plant, ctrl, rec.counters)
+    return finite
+
+
+@nb.njit(cache=True, inline="always")
+def step_metrics(k, t, clock, team, state, log):
+    """Safety margins and collisions of plant step k (every step), and the log sample
+    (into row k // log_every - log_base)."""
+    ps, ctrl, _, rec = state
+    design = team.design
+    logged = k % clock.log_every == 0
+    row = k // clock.log_every - clock.log_base
+    pair_metrics(t, ps.x, design.metric, design.safe_distance, rec, log, logged, row,
+                 team.sensed_ptr, team.sensed_index, team.grid)  # fmt: skip
+    if design.barriers.shape[0] > 0:
+        point, point_velocity = team.scratch.vec[8], team.scratch.vec[9]
+        barrier_metrics(t, design.barriers, ps.x, rec, log, logged, row, point,
+                        point_velocity)  # fmt: skip
+    if logged:
+        log_sample(row, t, ps, ctrl, log)
+
+
+@nb.njit(cache=True, inline="always")
+def advance_disturbance(t, dt, world, ps):
+    """Delta at t is Delta at t + dt of the previous step: the two new half-step points."""
+    oscillator_advance(world.constant, world.amplitude, world.oscillator, ps.delta[1])
+    oscillator_advance(world.constant, world.amplitude, world.oscillator, ps.delta[2])
+    fan = world.fan
+    if fan.enabled:
+        # The fan's field at the step's start position, its gusts at the stage times.
+        gust_mid, gust_end = fan_gust(fan, t + 0.5 * dt), fan_gust(fan, t + dt)
+        for i in range(ps.x.shape[0]):
+            w = fan.strength * fan_profile(fan, ps.x[i])
+            for e in range(3):
+                ps.delta[1, i, e] += w * gust_mid * fan.direction[e]
+                ps.delta[2, i, e] += w * gust_end * fan.direction[e]
+
+
+#: Plant steps between two exact re-anchorings of the disturbance's rotating phasors.
+RESYNC_STEPS = 1024
+
+
+@nb.njit(cache=True, _nrt=False, nogil=True)
+def run_steps(k_start, k_end, clock, plant, world, team, state, log):
+    """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
+
+    Compiled without numba's reference counting (``_nrt=False``): nothing in the loop
+    allocates, and the atomic refcount traffic on the arrays of the parameter tuples
+    would otherwise cost more than the whole control law. Compiled once per plant type.
+    It releases the GIL (``nogil``): runs in threads of one process proceed in parallel.
+
+    Returns
+    -------
+    code : OK, or NONFINITE if a state or command stopped being finite
+    k : the step reached
+    """
+    ps = state.plant
+    c = state.recorder.counters
+    dt = clock.dt
+    # The disturbance's phasors are re-anchored to exact values every RESYNC_STEPS steps,
+    # wherever the chunks start, so the run does not depend on how it was cut into chunks
+    # (a streamed log's chunks equal one call's). A chunk that resumes where the last one
+    # stopped goes on from the phasors as they are; any other start is brought there from
+    # the last anchor (2 half steps a step: O(N RESYNC_STEPS), once).
+    osc = world.oscillator
+    if osc.at_step[0] != k_start:
+        anchor = k_start - k_start % RESYNC_STEPS
+        oscillator_reset(world.frequency, world.phase, osc, anchor * dt)
+        for _ in range(2 * (k_start - anchor)):
+            oscillator_advance(world.constant, world.amplitude, osc, ps.delta[1])
+        osc.at_step[0] = k_start
+    for k in range(k_start, k_end):
+        t = k * dt
+        if k % RESYNC_STEPS == 0:
+            oscillator_reset(world.frequency, world.phase, osc, t)
+        if k % clock.control_every == 0:
+            if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
+                return NONFINITE, k
+        step_metrics(k, t, clock, team, state, log)
+        if k >= clock.steps:
+            break
+        advance_disturbance(t, dt, world, ps)
+        osc.at_step[0] = k + 1
+        advance_plant(plant, k, dt, ps, state.controller, c)
+        for i in range(ps.x.shape[0]):
+            for d in range(3):
+                ps.delta[0, i, d] = ps.delta[2, i, d]
+                if not (np.isfinite(ps.x[i, d]) and np.isfinite(ps.v[i, d])):
+                    c[C_NONFINITE_T] = t + dt
+                    return NONFINITE, k + 1
+    return OK, k_end
+
+
+@nb.njit(cache=True, _nrt=False, nogil=True)
+def peer_step(k, t, clock, plant, world, team, state, log):
+    """For a plant stepped outside (a peer simulator): the controller's part of step k.
+
+    The caller has written the measured x, v and attitude R into ``state.plant``; this
+    runs the control period when due, the metrics and the log, and the thrust commands.
+    The caller then sends ``state.controller.thrust`` and ``.R_d`` to the vehicles.
+    Returns False on a non-finite command.
+    """
+    if k % clock.control_every == 0:
+        if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
+            return False
+    step_metrics(k, t, clock, team, state, log)
+    thrust_commands(plant.vehicle, state.plant, state.controller, state.recorder.counters)
+    return True
