@@ -1,4 +1,4 @@
-"""Large teams (issue 9): cost per step against N, radius-limited against all pairs.
+"""Large teams: cost per step against N, radius-limited against all pairs.
 
 A team of N followers on a square lattice (2.5 m apart; D_s = 2 m)
 inside the square of four leaders cruising along x; graph: the lattice's 4-neighbour
@@ -9,12 +9,12 @@ safety.sensing_max_speed_m_s by the scenario's rule) against every pair, the sam
 Prints per N: wall time of the engine (median of repeats, compilation excluded),
 agent-steps per second (N x plant steps / s), the ratio all-pairs / radius, and the
 exponent of cost per step against N fitted over the radius-limited runs (goal <= 1.1).
-Target (issue 9): N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
+Target: N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
 
     python benchmarks/bench_large.py [--sizes 100 300 1000] [--horizon 1.0] [--repeats 3]
                                      [--disturbed]   # under paper-ecbf's disturbance
 
-Peak memory (issue 9): ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
+Peak memory: ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
 of N followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s;
 the plant step does not change what is held, only the time it takes; ``--radius 0``: the
 swarm-1000 maneuver widened for N instead of the lattice, which keeps its spacing),

@@ -1,10 +1,10 @@
-"""The ground station in real time (issue 8): a flight of the experiment on loopback with
+"""The ground station in real time: a flight of the experiment on loopback with
 three simulated PX4 vehicles (separate processes), from its record.
 
 Prints the per-tick computation (team tick + setpoints) median and p99, the tick jitter
 p99 (|dt - 1/rate|), deadline misses (dt > 1.5 / rate) and how far the flight went from the
 simulator's run of the same scenario, the TIMESYNC link round trip and the age of the
-state each tick used. Targets (issue 8): compute p99 <= 200 us for 3 vehicles, jitter p99
+state each tick used. Targets: compute p99 <= 200 us for 3 vehicles, jitter p99
 <= 1 ms, round trip p99 <= 5 ms.
 
 With ``--side-by-side`` the same flight is flown twice in the same run, by the central
@@ -45,7 +45,7 @@ def isolated_tick_cost(scenario, repeats: int = 2000) -> tuple[float, float]:
     costs = []
     for k in range(repeats):
         t0 = time.perf_counter()
-        station._tick(0.01 * k, 0.01, x, v)
+        station.controller.tick(0.01 * k, 0.01, x, v)
         station.send_commands()
         costs.append(time.perf_counter() - t0)
     station.close()

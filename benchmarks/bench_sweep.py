@@ -1,4 +1,4 @@
-"""Sweeps (issue 9): wall time of many runs of `paper-ecbf` (100 s each) on Dask with one
+"""Sweeps: wall time of many runs of `paper-ecbf` (100 s each) on Dask with one
 worker per core, against the same runs one after the other in this process (the
 baseline, from the same run), extrapolated to the issue's 1000 runs (target <= 120 s on
 this 2-core machine).

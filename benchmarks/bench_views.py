@@ -1,4 +1,4 @@
-"""Views of a run (issue 10): time to make the report and the animation of paper-ecbf
+"""Views of a run: time to make the report and the animation of paper-ecbf
 (target <= 10 s each), the report's size for a 100 s, 20-follower run (target <= 20 MB),
 and, with ``--media DIR``, the README's pictures: a frame strip of the animation and a
 screenshot of the report (headless Chromium) for paper-ecbf and for swarm-100.

@@ -4,7 +4,7 @@ Run:  python benchmarks/qp_property.py  [--instances 1000000] [--workers 2] [--s
 
 Each instance (14 kinds: thin slabs, nearly parallel and opposite rows, duplicated and zero
 rows, degenerate vertices, wedges, the line of three followers; scales 1e-8..1e8) is solved
-by ``solve_safety_qp`` and judged by ``tests/qp_reference.judge``: HiGHS for the minimal
+by ``solve_safety_qp`` and judged by ``tests/control/qp_reference.judge``: HiGHS for the minimal
 violation, daqp for the projection, KKT by non-negative least squares, and exact
 60-digit enumeration where those are inconclusive. Prints the wrong answers per kind (the
 target is zero), how often the fast path's certificate failed, and the statuses.
@@ -19,7 +19,7 @@ from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "control"))
 
 
 def _run(args: tuple[int, int, int]) -> tuple[Counter, Counter, list]:

@@ -36,7 +36,7 @@ def test_paper_maneuver_values():
     np.testing.assert_allclose(q, 0.0, atol=1e-12)  # at rest at both ends
     # cruise at 1 m/s from the ramp mid-points 12.5 s to 82.5 s: 70 m along y.
     np.testing.assert_allclose(p[1, :, 1], 70.0, atol=1e-9)
-    # DESIGN: max ||r_j||_inf = 1.58 <= r_bar.
+    # docs/design.md: max ||r_j||_inf = 1.58 <= r_bar.
     r_max, _, _ = max_leader_acceleration(maneuver, 100.0)
     assert r_max == pytest.approx(1.58, abs=0.005)
 

@@ -28,21 +28,20 @@ from safehull.sim.drive import run_engine
 
 def scenario_params(scenario) -> dict:
     """What a result records of the scenario's design (for figures and comparisons)."""
-    cfg = scenario.config
     return {
-        "safe_distance_m": cfg.safety.safe_distance_m,
-        "downwash_scale": cfg.safety.downwash_scale,
+        "safe_distance_m": scenario.safe_distance,
+        "downwash_scale": scenario.downwash_scale,
         "alpha": scenario.alpha.tolist(),
-        "safety_enabled": cfg.safety.enabled,
-        "input_form": cfg.safety.input_form,
+        "safety_enabled": scenario.safety_enabled,
+        "input_form": scenario.input_form,
         "n_followers": scenario.n_followers,
-        "log_dt_s": float(scenario.log_every * scenario.dt),
+        "log_dt_s": scenario.log_dt,
         "n_leaders": scenario.graph.n_leaders,
-        "gravity": cfg.team.gravity,
+        "gravity": scenario.gravity,
         "ecbf_gains": scenario.ecbf_gains.tolist(),
-        "plant": scenario.config.plant,
-        "walls": [w.model_dump(exclude_none=True) for w in cfg.safety.walls],
-        "obstacles": [o.model_dump() for o in cfg.safety.obstacles],
+        "plant": scenario.plant,
+        "walls": scenario.wall_specs,
+        "obstacles": scenario.obstacle_specs,
     }
 
 
@@ -53,10 +52,7 @@ STREAM_RESULT_BYTES = 2 * 2**30
 
 def result_bytes(scenario) -> int:
     """Bytes the result arrays of a whole run would take in memory."""
-    from safehull.scenario.checks import LOG_BYTES_PER_FOLLOWER
-
-    samples = int(scenario.steps) // int(scenario.log_every) + 1
-    return samples * scenario.n_followers * LOG_BYTES_PER_FOLLOWER
+    return scenario.result_bytes
 
 
 def result_arrays(scenario, log) -> dict[str, np.ndarray]:
@@ -66,7 +62,7 @@ def result_arrays(scenario, log) -> dict[str, np.ndarray]:
     t = log.t
     p, q, _ = evaluate_leaders(scenario.maneuver, t)
     weights = scenario.graph.weights
-    gravity = np.array([0.0, 0.0, -scenario.config.team.gravity])
+    gravity = np.array([0.0, 0.0, -scenario.gravity])
     arrays = {
         "t": t,
         "x": log.x,

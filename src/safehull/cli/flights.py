@@ -35,8 +35,8 @@ def cmd_fly(args) -> int:
     from safehull.scenario.build import load_scenario
 
     require_station()
+    from safehull.station.failsafes import StationError
     from safehull.station.run import fly
-    from safehull.station.station import StationError
 
     scenario = load_scenario(args.scenario, parse_overrides(args.set))
     if args.demo and scenario.vehicle is None:
@@ -125,8 +125,8 @@ def cmd_follower(args) -> int:
     from safehull.scenario.build import load_scenario
 
     require_station()
+    from safehull.station.failsafes import StationError
     from safehull.station.run import run_follower
-    from safehull.station.station import StationError
 
     scenario = load_scenario(args.scenario, parse_overrides(args.set))
     if not 1 <= args.id <= scenario.n_followers:

@@ -147,7 +147,7 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
         sys.stdout.write(strict_json({"out": str(out), "metrics": result.metrics}, indent=2))
         sys.stdout.write("\n")
     elif not args.quiet:
-        print(f"{scenario.name}: {scenario.config.description}")
+        print(f"{scenario.name}: {scenario.description}")
         print_table(summary_rows(result.metrics))
         print(
             f"  written to {out}/ (result.h5, metrics.json"

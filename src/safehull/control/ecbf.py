@@ -53,6 +53,14 @@ def barrier(x_i, x_j, metric, safe_distance):
 
 
 @nb.njit(cache=True, inline="always")
+def margin_of_barrier(h, safe_distance):
+    """||Lambda^-1 x_ij|| - D_s, m, from h_ij of (48): the one form in which every pair
+    margin is reported and stored (the recorder's log and metrics, the station's record,
+    the views); negative is a collision."""
+    return np.sqrt(h + safe_distance * safe_distance) - safe_distance
+
+
+@nb.njit(cache=True, inline="always")
 def barrier_rate(x_i, x_j, v_i, v_j, metric):
     """dh_ij/dt = 2 x_ij^T (Lambda^-1)^2 v_ij of (53)."""
     s = 0.0

@@ -134,7 +134,7 @@ def eso_discretize(omega, dt, phi, gamma):
 
 
 def eso_error_bound(rate_bound: float, omega_min: float) -> float:
-    """zeta_1 of (20): ultimate bound of |Delta - Delta_hat|, m/s^2 (DESIGN erratum 6).
+    """zeta_1 of (20): ultimate bound of |Delta - Delta_hat|, m/s^2 (erratum 6).
 
     The transfer from dDelta/dt to the estimation error is
     (s^2 + 3ws + 3w^2) / (s + w)^3, whose impulse response is positive, so its L1 norm

@@ -2,7 +2,7 @@
 
 Follower i estimates v_id = d/dt x_id from its neighbours' estimates only (Remark 3.1:
 a leader's estimate is its velocity q_j). The paper's sgn term chatters in discrete
-time (DESIGN erratum 9); two chattering-free discretizations are offered.
+time (erratum 9); two chattering-free discretizations are offered.
 """
 
 from __future__ import annotations

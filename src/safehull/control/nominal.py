@@ -1,4 +1,4 @@
-"""Backstepping nominal controller (35)-(41) with DESIGN errata 1-2."""
+"""Backstepping nominal controller (35)-(41) with errata 1-2."""
 
 from __future__ import annotations
 

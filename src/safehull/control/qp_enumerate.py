@@ -11,8 +11,8 @@ from safehull.control.qp_exact import (
     MAX_DIM,
     box_range,
     first_combination,
-    next_combination,
     minimal_violation,
+    next_combination,
 )
 
 

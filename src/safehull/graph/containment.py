@@ -231,7 +231,7 @@ def extreme_eigenvalues(t1) -> tuple[float, float]:
 def fixed_time_bound(
     t1: np.ndarray, k1: float, k2: float, exponent: float, r_bar: float, n: int | None = None
 ) -> float:
-    """Settling-time bound T2 of the fixed-time observer, (31)-(34) corrected (DESIGN erratum 4).
+    """Settling-time bound T2 of the fixed-time observer, (31)-(34) corrected (erratum 4).
 
     ``mu1 = k1 n^((1-a)/2) (lambda_min sqrt(2/lambda_max))^(a+1)``,
     ``mu2 = (k2 - r_bar) lambda_min sqrt(2/lambda_max)``,

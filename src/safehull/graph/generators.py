@@ -7,7 +7,7 @@ import numpy as np
 
 from safehull.graph.containment import GraphError
 
-# --- Generated graphs for large teams (issue 9). ---------------------------------------
+# --- Generated graphs for large teams. ---------------------------------------
 GENERATORS = ("chain", "ring", "k_nearest", "random_geometric", "file")
 
 

@@ -1,4 +1,4 @@
-"""Metrics of a run (names as in DESIGN.md, used in metrics.json, the CLI and sweeps).
+"""Metrics of a run (names as in docs/design.md, used in metrics.json, the CLI and sweeps).
 
 The loop itself counts what needs every step (safety margins, collisions, input
 violations, QP events); this module turns those counters and the logged series into
@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from safehull.metrics.hull import largest_hull_distance, containment_error
+from safehull.metrics.hull import containment_error, largest_hull_distance
 from safehull.sim import counters
 
 
@@ -40,15 +40,12 @@ def time_slices(samples: int, n_followers: int) -> list[tuple[int, int]]:
 def _series_metrics(scenario, series) -> dict:
     """Containment (6), (21), the hull distance, the observers (20), (34) and the filter's
     late activity from the logged series, slice by slice (:func:`time_slices`)."""
-    cfg = scenario.config
     n = scenario.n_followers
     t = np.asarray(series["t"][:], dtype=float)
     samples = len(t)
     out: dict = {}
     tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if samples else np.zeros(0, bool)
-    transient = (
-        cfg.metrics.transient_s if cfg.metrics.transient_s is not None else scenario.fto_bound
-    )
+    transient = scenario.transient if scenario.transient is not None else scenario.fto_bound
     after = np.nonzero(t >= transient)[0]
     pick = after[:: max(1, after.size // 2000)]
     late = t >= scenario.eso_settle_time
@@ -95,8 +92,8 @@ def _series_metrics(scenario, series) -> dict:
     out["containment_error_rms_tail_max_m"] = _finite(float(np.max(rms_tail)))
     out["transient_s"] = float(transient)
     out["hull_distance_max_m"] = hull_max if after.size else None
-    out["fto_settle_time_s"] = settle_time(t, fto_err, cfg.observers.fto_settle_tolerance)
-    out["fto_settle_tolerance"] = cfg.observers.fto_settle_tolerance
+    out["fto_settle_time_s"] = settle_time(t, fto_err, scenario.fto_settle_tolerance)
+    out["fto_settle_tolerance"] = scenario.fto_settle_tolerance
     out["fto_bound_s"] = scenario.fto_bound
     out["eso_settle_time_s"] = scenario.eso_settle_time
     out["eso_error_rms"] = _finite(float(np.sqrt(eso_sq / eso_count))) if eso_count else None
@@ -125,12 +122,11 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     Parameters
     ----------
     scenario : Scenario
-    run : engine.EngineRun
+    run : safehull.sim.state.EngineRun
     series : mapping with at least t, x, x_desired, leader_p, vhat_desired, v_desired,
         delta, delta_hat (qp_modified optional): arrays, or h5py datasets of a streamed
         result (read in time slices, see :func:`_series_metrics`)
     """
-    cfg = scenario.config
     c = run.state.recorder.counters
     t = np.asarray(series["t"][:], dtype=float)
     n = scenario.n_followers
@@ -160,7 +156,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     k_barriers = len(scenario.barriers)
     for kind, slot, offset in (
         ("wall", counters.C_MIN_WALL, 0),
-        ("obstacle", counters.C_MIN_OBSTACLE, len(cfg.safety.walls)),
+        ("obstacle", counters.C_MIN_OBSTACLE, scenario.n_walls),
     ):
         value = _finite(c[slot])
         out[f"min_{kind}_margin_m"] = value
@@ -176,7 +172,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     # The QP meets the box to ~1e-12 (its feasibility tolerance): not a violation.
     violation = float(c[counters.C_MAX_INPUT_VIOLATION])
     out["max_input_violation"] = violation if violation > 1e-9 * (1 + scenario.alpha.max()) else 0.0
-    out["input_form"] = cfg.safety.input_form
+    out["input_form"] = scenario.input_form
 
     out.update(_series_metrics(scenario, series))
 
@@ -196,17 +192,17 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["stale_link_reads"] = int(c[counters.C_STALE_LINK_READS])
     out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
     late_fraction = out["qp_modified_fraction_after_fto_bound"]
-    out["warnings"] = _warnings(cfg, late_fraction, out["stale_link_reads"])
+    out["warnings"] = _warnings(scenario, late_fraction, out["stale_link_reads"])
 
     # Bounds and constants the run relied on.
     out["disturbance_bound"] = scenario.disturbance_model_bound
     out["disturbance_bound_used"] = scenario.disturbance_bound
     out["disturbance_rate_bound"] = scenario.disturbance_rate_bound
     out["leader_accel_max"] = scenario.leader_accel_max
-    out["r_bar"] = cfg.leaders.r_bar
+    out["r_bar"] = scenario.r_bar
 
     # Rigid body: how often the vehicle's limits cut the command.
-    out["plant"] = cfg.plant
+    out["plant"] = scenario.plant
     if scenario.vehicle is not None:
         ticks = max(1.0, c[counters.C_ATTITUDE_TICKS])
         out["thrust_saturated_fraction"] = float(c[counters.C_THRUST_SATURATED] / ticks)
@@ -216,7 +212,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
         out["max_tilt_deg"] = float(np.degrees(np.arccos(np.clip(c[counters.C_MIN_BODY_Z], -1, 1))))
 
     # Cost.
-    simulated = run.steps_done * cfg.time.dt_s
+    simulated = run.steps_done * scenario.dt
     out["steps"] = int(run.steps_done)
     out["simulated_time_s"] = simulated
     out["wall_time_s"] = run.wall_time_s
@@ -239,25 +235,25 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
 SGN_CHATTER_WARNING = 0.2
 
 
-def _warnings(cfg, late_modified_fraction: float | None, stale_reads: int = 0) -> list[str]:
+def _warnings(scenario, late_modified_fraction: float | None, stale_reads: int = 0) -> list[str]:
     """Hints the run summary prints: what in the scenario degrades the result."""
     out = []
     if stale_reads:
         out.append(
             f"{stale_reads} reads of another follower found no message within comms.hold_s "
-            f"= {cfg.comms.hold_s:g} s (plus the delay) and used the oldest kept: the held "
+            f"= {scenario.links.hold:g} s (plus the delay) and used the oldest kept: the held "
             "message was older than that; lengthen comms.hold_s"
         )
     if (
-        cfg.safety.enabled
-        and cfg.observers.fto_mode == "sgn"
+        scenario.safety_enabled
+        and scenario.fto_mode == "sgn"
         and late_modified_fraction is not None
         and late_modified_fraction > SGN_CHATTER_WARNING
     ):
         out.append(
             f"the filter changed the command on {100 * late_modified_fraction:.0f} % of the "
             "periods after the FTO's bound T2: the paper's sgn in (24) chatters in discrete "
-            "time and the QP rectifies it into a standing repulsion (DESIGN erratum 9); "
+            "time and the QP rectifies it into a standing repulsion (erratum 9); "
             "observers.fto_mode = 'implicit' removes the chattering"
         )
     return out

@@ -81,7 +81,7 @@ def sinusoid_sum(
     sinusoids : sequence of (amplitude (3,), frequency (3,), phase_multiplier)
         Component l of follower i gets phase ``phase_multiplier * phi_i`` with
         ``phi_i = (i - 1) * follower_phase_step + follower_phase_offset`` (1-based i),
-        which is DESIGN.md's paper disturbance for multipliers 1 and 2.
+        which is docs/design.md's paper disturbance for multipliers 1 and 2.
     random_rms : (3,) m/s^2 or None
         If given, add a band-limited random process per follower and axis with this RMS:
         ``random_components`` sinusoids of equal amplitude ``rms sqrt(2/K)`` at

@@ -11,6 +11,7 @@ import numpy as np
 from safehull.config.schema import RotorPyConfig, SafetyConfig, TimeConfig
 from safehull.control.barriers import static_barrier_table, static_h_hdot
 from safehull.control.ecbf import pair_barriers
+from safehull.log_layout import RESULT_BYTES_PER_FOLLOWER, log_samples
 from safehull.plant.rigid_body import VehicleParams, vehicle_params
 
 #: Budgets checked before anything costly: plant steps, follower-steps, logged bytes.
@@ -20,10 +21,6 @@ MAX_LOG_BYTES = 8 * 2**30
 
 #: Without a sensing radius the in-loop pair metrics and sensing lists are all pairs.
 MAX_PAIRS = 5 * 10**6
-#: Bytes logged per sample and follower: x, v, u, u_bar, Delta_hat, v_hat_d, R, thrust,
-#: the nearest pair, wall and obstacle margins, and what the result derives (a, x_d, v_d,
-#: Delta).
-LOG_BYTES_PER_FOLLOWER = 8 * (6 * 3 + 9 + 1 + 4 * 3 + 4) + 2
 
 
 def time_grid(
@@ -88,8 +85,8 @@ def time_grid(
                 "are those of a control sample)",
             )
         )
-    samples = steps // log_every + 1
-    log_bytes = samples * n * LOG_BYTES_PER_FOLLOWER
+    samples = log_samples(steps, log_every)
+    log_bytes = samples * n * RESULT_BYTES_PER_FOLLOWER
     if log_bytes > MAX_LOG_BYTES:
         problems.append(
             (
@@ -107,7 +104,7 @@ def unsafe_pair_starts(positions, velocities, metric, safe_distance, pole) -> li
 
     The ECBF keeps h >= 0 only from a start where the free response of its linear system
     stays safe: h(0) >= 0 and, for real poles -p1, -p2 (p the larger), h_dot(0) + p h(0) >= 0
-    (DESIGN erratum 14). h of (48) is a squared distance, so only pairs closer than
+    (erratum 14). h of (48) is a squared distance, so only pairs closer than
     (V + sqrt(V^2 + p^2 D_s^2)) / p, V the largest closing speed, can fail: a k-d tree on
     Lambda^-1 x finds them.
     """
@@ -376,7 +373,7 @@ def check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> N
                     f"|e|^(a-1) dt = {gain * control_dt:.3g} "
                     ">= 1 with the initial observer error |e| "
                     f"<= {bound:.3g} m/s; explicit Euler of "
-                    "(24) would diverge (DESIGN erratum 10). "
+                    "(24) would diverge (erratum 10). "
                     "Use a smaller control_dt_s, a smaller "
                     "fto_k1, or start observers.fto_initial "
                     "closer to the leaders' velocity"

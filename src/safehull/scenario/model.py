@@ -1,12 +1,6 @@
-"""A validated scenario: TOML -> :class:`Scenario`, the design derived once.
-
-Three rooms: :mod:`safehull.config.schema` knows the file format (pydantic models, one line
-``key: reason`` per problem in a :class:`ScenarioError`), :mod:`safehull.config.load` reads files
-(shipped names, ``base =``, ``--set`` overrides, the resolved TOML), and this module checks
-what only the whole scenario can tell (budgets, graph reachability, k2 > r_bar, a safe
-start, dt against the observers, walls and obstacles) and derives everything the loop
-needs (:attr:`Scenario.controller`).
-"""
+"""The Scenario: a frozen, validated scenario with everything derived from it, and the one
+place where the file's values are read after loading (its fields and properties; the
+configuration tree stays behind them). Built by :mod:`safehull.scenario.build`."""
 
 from __future__ import annotations
 
@@ -28,6 +22,7 @@ from safehull.leaders import (
     LeaderManeuver,
 )
 from safehull.links import LinkSettings
+from safehull.log_layout import RESULT_BYTES_PER_FOLLOWER, log_samples
 from safehull.plant.disturbance import Fan, SinusoidSum
 from safehull.plant.rigid_body import VehicleParams
 from safehull.scenario.design import derive_team_design
@@ -147,4 +142,96 @@ class Scenario:
 
     @property
     def control_dt(self) -> float:
+        """Control period, s (time.control_dt_s, a whole number of plant steps)."""
         return self.config.time.dt_s * self.control_every
+
+    # The file's values every consumer reads, named once here: nothing after loading
+    # reads the configuration tree itself.
+    @property
+    def description(self) -> str:
+        return self.config.description
+
+    @property
+    def seed(self) -> int:
+        return int(self.config.seed)
+
+    @property
+    def horizon(self) -> float:
+        """Simulated (or flown) time, s."""
+        return float(self.config.time.horizon_s)
+
+    @property
+    def log_samples(self) -> int:
+        """Samples of the whole run's log (and result)."""
+        return log_samples(self.steps, self.log_every)
+
+    @property
+    def result_bytes(self) -> int:
+        """Bytes the result arrays of the whole run take in memory."""
+        return self.log_samples * self.n_followers * RESULT_BYTES_PER_FOLLOWER
+
+    @property
+    def log_dt(self) -> float:
+        """Log sampling period, s."""
+        return float(self.log_every * self.dt)
+
+    @property
+    def team_mass(self) -> float:
+        """Follower mass of the translational model, kg."""
+        return float(self.config.team.mass_kg)
+
+    @property
+    def r_bar(self) -> float:
+        """The leaders' acceleration bound assumed by the FTO, m/s^2."""
+        return float(self.config.leaders.r_bar)
+
+    @property
+    def safety_enabled(self) -> bool:
+        return bool(self.config.safety.enabled)
+
+    @property
+    def safe_distance(self) -> float:
+        """D_s of (48), m."""
+        return float(self.config.safety.safe_distance_m)
+
+    @property
+    def downwash_scale(self) -> float:
+        return float(self.config.safety.downwash_scale)
+
+    @property
+    def input_form(self) -> str:
+        """What the box bounds: "acceleration" (a = u + g, erratum 5) or "literal" (u)."""
+        return self.config.safety.input_form
+
+    @property
+    def sensing_max_speed(self) -> float:
+        """The speed bound the sensing radius was checked for (inf: none), m/s."""
+        return float(self.config.safety.sensing_max_speed_m_s or np.inf)
+
+    @property
+    def n_walls(self) -> int:
+        """Walls come first among :attr:`barriers`, then the obstacles."""
+        return len(self.config.safety.walls)
+
+    @property
+    def wall_specs(self) -> list[dict]:
+        """The walls as given (for results and views)."""
+        return [w.model_dump(exclude_none=True) for w in self.config.safety.walls]
+
+    @property
+    def obstacle_specs(self) -> list[dict]:
+        return [o.model_dump() for o in self.config.safety.obstacles]
+
+    @property
+    def fto_mode(self) -> str:
+        return self.config.observers.fto_mode
+
+    @property
+    def fto_settle_tolerance(self) -> float:
+        return float(self.config.observers.fto_settle_tolerance)
+
+    @property
+    def transient(self) -> float | None:
+        """Metrics after this time only (None: from the FTO's bound), s."""
+        value = self.config.metrics.transient_s
+        return None if value is None else float(value)

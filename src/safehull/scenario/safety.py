@@ -45,7 +45,7 @@ def build_safety(cfg: ScenarioConfig, team: TeamStart, allow_unsafe_start: bool,
                     "with input_form = 'literal' the bound "
                     "||u||_inf <= alpha needs alpha >= g "
                     f"= {cfg.team.gravity} to hover (u_z "
-                    "carries gravity, DESIGN erratum 5)"
+                    "carries gravity, erratum 5)"
                 ),
             )
         )

@@ -34,13 +34,12 @@ from safehull.sim.state import (
     SimState,
     Team,
     World,
-    log_samples,
 )
 
 
 def initial_state(scenario) -> SimState:
     """State at t = 0. The ESO starts at the measurement: x_hat(0) = x(0), v_hat(0) = v(0),
-    Delta_hat(0) = 0 (DESIGN erratum 15; from v_hat(0) = 0 a moving start breaks zeta_1
+    Delta_hat(0) = 0 (erratum 15; from v_hat(0) = 0 a moving start breaks zeta_1
     after T_1)."""
     n = scenario.n_followers
     m = scenario.graph.n_leaders
@@ -122,7 +121,7 @@ def make_team(scenario) -> Team:
         make_scratch(max_sensed + len(design.barriers)), grid, np.zeros((n, 3), np.int64),
         np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64),
         np.zeros((n, 3)), np.zeros(3, np.int64),
-        float(scenario.config.safety.sensing_max_speed_m_s or np.inf),
+        scenario.sensing_max_speed,
     )  # fmt: skip
 
 
@@ -144,7 +143,7 @@ def make_world(scenario) -> World:
     d = scenario.disturbance
     oscillator = make_oscillator(d, 0.5 * scenario.dt)
     comms = make_comms(scenario.links, scenario.n_followers, scenario.control_dt,
-                       scenario.config.seed)  # fmt: skip
+                       scenario.seed)  # fmt: skip
     return World(d.constant, d.amplitude, d.frequency, d.phase, scenario.fan, oscillator,
                  leader_table(scenario.maneuver), comms)  # fmt: skip
 
@@ -157,7 +156,7 @@ def make_clock(scenario) -> Clock:
 def setup(scenario, log_rows: int | None = None) -> Setup:
     """The loop's parts; the log holds the whole run, or ``log_rows`` samples (a buffer)."""
     clock = make_clock(scenario)
-    rows = log_samples(clock) if log_rows is None else log_rows
+    rows = scenario.log_samples if log_rows is None else log_rows
     return Setup(
         clock, make_plant(scenario), make_world(scenario), make_team(scenario),
         initial_state(scenario), empty_log(rows, scenario.n_followers),

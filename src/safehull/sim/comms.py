@@ -1,4 +1,4 @@
-"""The simulator's communication and measurement model (issue 9, item 6).
+"""The simulator's communication and measurement model.
 
 What a follower hears from another follower is a message that follower broadcast at one
 of its control samples, delivered after a delay, possibly lost, and held until a newer

@@ -56,7 +56,7 @@ def run_engine(
         raise ValueError(
             "a RotorPy scenario runs in lock-step: use safehull.sim.rotorpy_peer.run_peer"
         )
-    total = int(scenario.steps) // int(scenario.log_every) + 1
+    total = scenario.log_samples
     per = max(1, int(buffer_samples or stream_buffer_samples(scenario.n_followers)))
     clock, plant, world, team, state, log = setup(scenario, None if sink is None else
                                                   min(per, total))  # fmt: skip

@@ -13,7 +13,7 @@ import numba as nb
 import numpy as np
 
 from safehull.control.barriers import SEGMENT, static_margin
-from safehull.control.ecbf import ACCELERATION, barrier
+from safehull.control.ecbf import ACCELERATION, barrier, margin_of_barrier
 from safehull.control.qp import FAILED, RELAXED
 from safehull.sim.counters import (
     C_COLLISION_STEPS,
@@ -46,6 +46,7 @@ class Recorder(NamedTuple):
     qp_modified: np.ndarray  # (N,) int64 periods with the command modified
     qp_infeasible: np.ndarray  # (N,) int64 infeasible periods
     nearest: np.ndarray  # (N,) scratch: each follower's smallest h (48) this step
+    min_h: np.ndarray  # (1,) the smallest h (48) of the run so far (inf before the first)
 
 
 class SimLog(NamedTuple):
@@ -82,6 +83,7 @@ def make_recorder(n: int) -> Recorder:
         qp_modified=np.zeros(n, dtype=np.int64),
         qp_infeasible=np.zeros(n, dtype=np.int64),
         nearest=np.zeros(n),
+        min_h=np.full(1, np.inf),
     )
 
 
@@ -185,8 +187,8 @@ def barrier_metrics(t, barriers, x, rec, log, logged, row, point, point_velocity
 def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index, listed):
     """The follower pairs' barrier (48) at time t: the smallest margin with when and
     who (pair i < j as i * N + j), collisions, and in log row ``row`` (when ``logged``)
-    each follower's margin to its nearest follower. Squared distances are compared;
-    square roots only for the log and new minima.
+    each follower's margin to its nearest follower. h is compared; the margin
+    (:func:`~safehull.control.ecbf.margin_of_barrier`) only for the log and new minima.
 
     Every pair, or with ``listed`` the pairs in the CSR sensing lists (ptr, index: lists
     symmetric and ascending, as sensing.grid_candidates makes them), visited in the same
@@ -198,7 +200,7 @@ def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index,
     n = x.shape[0]
     c = rec.counters
     ds = safe_distance
-    best_h = (c[C_MIN_MARGIN] + ds) ** 2 - ds * ds  # inf before the first step
+    best_h = rec.min_h[0]
     collided = False
     s = row
     if logged:
@@ -216,7 +218,8 @@ def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index,
             h = barrier(x[i], x[j], metric, ds)
             if h < best_h:
                 best_h = h
-                c[C_MIN_MARGIN] = np.sqrt(h + ds * ds) - ds
+                rec.min_h[0] = h
+                c[C_MIN_MARGIN] = margin_of_barrier(h, ds)
                 c[C_MIN_MARGIN_T] = t
                 c[C_MIN_MARGIN_PAIR] = i * n + j
             if h < 0.0:
@@ -235,7 +238,7 @@ def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index,
     if logged:
         for i in range(n):
             if rec.nearest[i] < np.inf:
-                log.pair_margin[s, i] = np.sqrt(rec.nearest[i] + ds * ds) - ds
+                log.pair_margin[s, i] = margin_of_barrier(rec.nearest[i], ds)
 
 
 @nb.njit(cache=True, inline="always")

@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from safehull.control.team import TeamDesign
+from safehull.log_layout import LOG_BYTES_PER_FOLLOWER, TIME_BYTES
 from safehull.sim.recorder import (
     Recorder,
     SimLog,
@@ -125,16 +126,11 @@ def kept_samples(log: SimLog, k_reached: int, log_every: int) -> int:
     return min(log.t.shape[0], (k_reached - 1) // log_every + 1 if k_reached > 0 else 0)
 
 
-def log_samples(clock: Clock) -> int:
-    """Samples of a whole run's log (step 0, every log_every steps, the last step's)."""
-    return clock.steps // clock.log_every + 1
-
-
 #: A streamed log's buffer holds about this many bytes (chunks of whole samples).
 STREAM_BUFFER_BYTES = 64 * 2**20
 
 
 def stream_buffer_samples(n_followers: int) -> int:
     """Samples per chunk of a streamed log: about STREAM_BUFFER_BYTES of buffer."""
-    per_sample = n_followers * (6 * 3 + 9 + 1 + 3) * 8 + 1
+    per_sample = n_followers * LOG_BYTES_PER_FOLLOWER + TIME_BYTES
     return max(1, STREAM_BUFFER_BYTES // per_sample)

@@ -13,22 +13,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from safehull.leaders import evaluate_leaders
+from safehull.metrics.margins import nearest_margins
 
 #: The log's status of a follower whose vehicle is lost (its law's output is not sent).
 NOT_FLOWN = -1
-
-
-def nearest_margins(x: np.ndarray, metric: np.ndarray, safe_distance: float):
-    """Each follower's ||Lambda^-1 x_ij|| - D_s to its nearest follower, and which (0-based),
-    at every sample of positions x (T, N, 3); inf / -1 where alone or unknown."""
-    n = x.shape[1]
-    if n < 2 or len(x) == 0:
-        return np.full(x.shape[:2], np.inf), np.full(x.shape[:2], -1, dtype=np.int64)
-    diff = x[:, :, None, :] - x[:, None, :, :]
-    dist = np.sqrt((diff**2 * metric).sum(-1))
-    dist[:, np.arange(n), np.arange(n)] = np.inf
-    dist = np.where(np.isfinite(dist), dist, np.inf)
-    return dist.min(axis=2) - safe_distance, dist.argmin(axis=2).astype(np.int64)
 
 
 @dataclass
@@ -51,34 +39,57 @@ class FlightLog:
     round_trip: list = field(default_factory=list)  # TIMESYNC round trips, ns
 
 
+@dataclass
+class FlightRecord:
+    """A flight as plain data: what the metrics and the Result are made from (a station's,
+    or the merge of the follower processes' logs)."""
+
+    scenario: object  # the Scenario flown
+    rate_hz: float
+    log: FlightLog
+    lost: list  # (N,) bool: the vehicle was given up
+    jumps: list  # (N,) int: position jumps refused
+    abort_reason: str | None = None
+    signal: int | None = None
+    extra_metrics: dict | None = None
+
+    @property
+    def n(self) -> int:
+        return self.scenario.n_followers
+
+    @property
+    def gravity(self) -> np.ndarray:
+        return np.array([0.0, 0.0, -self.scenario.gravity])
+
+
 def _series(log, name: str, shape: tuple) -> np.ndarray:
     values = getattr(log, name)
     return np.array(values, dtype=float).reshape((len(values), *shape))
 
 
-def flight_summary(self, reference=None) -> dict:
+def flight_summary(record: FlightRecord, reference=None) -> dict:
     """A station's flight metrics (the names of a simulation's where they mean the same),
     with how far it went from ``reference`` (a simulated Result) if given."""
-    sc = self.scenario
-    n = self.n
-    t = np.array(self.log.t, dtype=float)
-    x = _series(self.log, "x", (n, 3))
-    u = _series(self.log, "u", (n, 3))
-    status = np.array(self.log.status, dtype=np.int64).reshape(len(t), n)
+    sc = record.scenario
+    n = record.n
+    t = np.array(record.log.t, dtype=float)
+    x = _series(record.log, "x", (n, 3))
+    u = _series(record.log, "u", (n, 3))
+    status = np.array(record.log.status, dtype=np.int64).reshape(len(t), n)
     flown = status != NOT_FLOWN
-    margin, nearest = nearest_margins(x, sc.metric, float(sc.config.safety.safe_distance_m))
+    margin, nearest = nearest_margins(x, sc.metric, float(sc.safe_distance))
     out = {
         "scenario": sc.name,
-        "status": "aborted" if self.abort_reason else "ok",
-        "abort_reason": self.abort_reason,
-        "signal": self.signal,
+        "status": "aborted" if record.abort_reason else "ok",
+        "abort_reason": record.abort_reason,
+        "signal": record.signal,
         "plant": "flight",
         "ticks": len(t),
-        "rate_hz": self.cfg.rate_hz,
+        "rate_hz": record.rate_hz,
     }
-    dts = np.array(self.log.dt) if self.log.dt else np.zeros(1)
-    compute = np.array(self.log.compute) if self.log.compute else np.zeros(1)
-    period = 1.0 / self.cfg.rate_hz
+    dts = np.array(record.log.dt) if record.log.dt else np.zeros(1)
+    compute = np.array(record.log.compute) if record.log.compute else np.zeros(1)
+    period = 1.0 / record.rate_hz
     out["tick_dt_median_s"] = float(np.median(dts))
     out["tick_dt_p99_s"] = float(np.percentile(dts, 99))
     out["tick_dt_max_s"] = float(dts.max())
@@ -86,10 +97,10 @@ def flight_summary(self, reference=None) -> dict:
     out["deadline_misses"] = int((dts > 1.5 * period).sum())
     out["tick_compute_median_s"] = float(np.median(compute))
     out["tick_compute_p99_s"] = float(np.percentile(compute, 99))
-    rtt = np.array(self.log.round_trip, dtype=float) * 1e-9
+    rtt = np.array(record.log.round_trip, dtype=float) * 1e-9
     out["link_round_trip_median_s"] = float(np.median(rtt)) if rtt.size else None
     out["link_round_trip_p99_s"] = float(np.percentile(rtt, 99)) if rtt.size else None
-    age = np.array(self.log.state_age, dtype=float).reshape(-1)
+    age = np.array(record.log.state_age, dtype=float).reshape(-1)
     age = age[np.isfinite(age)]
     out["state_age_median_s"] = float(np.median(age)) if age.size else None
     out["state_age_p99_s"] = float(np.percentile(age, 99)) if age.size else None
@@ -102,20 +113,20 @@ def flight_summary(self, reference=None) -> dict:
     else:
         out["min_safety_margin_m"] = None
     out["collision_steps"] = int((np.where(finite, margin, np.inf) < 0).any(axis=1).sum())
-    gravity = self.gravity if sc.config.safety.input_form == "acceleration" else 0.0
+    gravity = record.gravity if sc.input_form == "acceleration" else 0.0
     excess = np.abs(u + gravity).max(axis=2) - sc.alpha[None, :]
     out["max_input_violation"] = float(max(0.0, np.where(flown, excess, -np.inf).max(initial=0.0)))
     out["qp_infeasible_steps"] = int((status > 0).sum())
     ticks = max(1, int(flown.sum()))
-    modified = np.array(self.log.modified, dtype=bool).reshape(len(t), n)
+    modified = np.array(record.log.modified, dtype=bool).reshape(len(t), n)
     out["qp_modified_fraction"] = float((modified & flown).sum() / ticks)
     if len(t):
         p, _, _ = evaluate_leaders(sc.maneuver, t)
         x_d = np.einsum("nm,tmk->tnk", sc.graph.weights, p)
         error = np.linalg.norm(x - x_d, axis=-1)
         out["containment_error_final_max_m"] = float(error[-1][flown[-1]].max(initial=0.0))
-    out["lost_followers"] = [i + 1 for i, tr in enumerate(self.tracks) if tr.lost]
-    out["position_jumps_refused"] = int(sum(tr.jumps for tr in self.tracks))
+    out["lost_followers"] = [i + 1 for i, lost in enumerate(record.lost) if lost]
+    out["position_jumps_refused"] = int(sum(record.jumps))
     if reference is not None and len(t):
         ref_x = np.stack(
             [
@@ -130,45 +141,45 @@ def flight_summary(self, reference=None) -> dict:
         gap = np.linalg.norm(x - ref_x, axis=-1)[flown]
         out["simulation_difference_max_m"] = float(gap.max(initial=0.0))
         out["simulation_difference_rms_m"] = float(np.sqrt(np.mean(gap**2))) if gap.size else 0.0
-    out.update(getattr(self, "extra_metrics", None) or {"architecture": "central"})
-    out["events"] = [list(e) for e in self.log.events]
+    out.update(record.extra_metrics or {"architecture": "central"})
+    out["events"] = [list(e) for e in record.log.events]
     return out
 
 
-def flight_result(self, reference=None):
+def flight_result(record: FlightRecord, reference=None):
     """The flight as a :class:`~safehull.results.result.Result` (result.h5 like a simulation's,
     so ``safehull compare`` overlays a flight and a simulation)."""
     from safehull.results.result import Result
     from safehull.run import scenario_params
 
-    sc = self.scenario
-    n = self.n
-    t = np.array(self.log.t, dtype=float)
-    x = _series(self.log, "x", (n, 3))
+    sc = record.scenario
+    n = record.n
+    t = np.array(record.log.t, dtype=float)
+    x = _series(record.log, "x", (n, 3))
     p, q, _ = evaluate_leaders(sc.maneuver, t)
-    margin, nearest = nearest_margins(x, sc.metric, float(sc.config.safety.safe_distance_m))
-    status = np.array(self.log.status, dtype=np.int64).reshape(len(t), n)
-    u = _series(self.log, "u", (n, 3))
+    margin, nearest = nearest_margins(x, sc.metric, float(sc.safe_distance))
+    status = np.array(record.log.status, dtype=np.int64).reshape(len(t), n)
+    u = _series(record.log, "u", (n, 3))
     arrays = {
         "t": t,
         "x": x,
-        "v": _series(self.log, "v", (n, 3)),
+        "v": _series(record.log, "v", (n, 3)),
         "u": u,
-        "u_nominal": _series(self.log, "u_nominal", (n, 3)),
-        "a": u + self.gravity,
+        "u_nominal": _series(record.log, "u_nominal", (n, 3)),
+        "a": u + record.gravity,
         "x_desired": np.einsum("nm,tmk->tnk", sc.graph.weights, p),
         "v_desired": np.einsum("nm,tmk->tnk", sc.graph.weights, q),
         "leader_p": p,
         "leader_q": q,
-        "delta_hat": _series(self.log, "delta_hat", (n, 3)),
-        "vhat_desired": _series(self.log, "vhat", (n, 3)),
+        "delta_hat": _series(record.log, "delta_hat", (n, 3)),
+        "vhat_desired": _series(record.log, "vhat", (n, 3)),
         "pair_margin": margin,
         "nearest_follower": nearest + 1,
-        "qp_modified": np.array(self.log.modified, dtype=bool).reshape(len(t), n),
+        "qp_modified": np.array(record.log.modified, dtype=bool).reshape(len(t), n),
         "qp_infeasible": status > 0,
     }
-    params = scenario_params(sc) | {"plant": "flight", "rate_hz": self.cfg.rate_hz}
-    return Result(sc.name, sc.text, arrays, flight_summary(self, reference), params)
+    params = scenario_params(sc) | {"plant": "flight", "rate_hz": record.rate_hz}
+    return Result(sc.name, sc.text, arrays, flight_summary(record, reference), params)
 
 
 # --- per-vehicle flights: one log per follower process, merged -----------------------
@@ -176,11 +187,13 @@ _SERIES = ("t", "dt", "compute", "x", "v", "u", "u_nominal", "delta_hat", "vhat"
            "status", "x_known", "state_age")  # fmt: skip
 
 
-def save_follower_log(station, path: str | Path) -> None:
-    """Follower process ``station.own[0]``'s flight, atomically as one .npz: its own rows of
-    the per-tick log, and its events, outcome and peer-link statistics as JSON."""
-    i = station.own[0]
-    log, n = station.log, station.n
+def save_follower_log(record: FlightRecord, follower: int, t0_wall_s: float, peers,
+                      path: str | Path) -> None:  # fmt: skip
+    """Follower process ``follower`` (0-based)'s flight, atomically as one .npz: its own
+    rows of the per-tick log, and its events, outcome and peer-link statistics
+    (``peers``: its :class:`~safehull.station.peers.PeerLink`, or None) as JSON."""
+    i = follower
+    log, n = record.log, record.n
     arrays = {
         "t": np.array(log.t, dtype=float),
         "dt": np.array(log.dt, dtype=float),
@@ -193,16 +206,15 @@ def save_follower_log(station, path: str | Path) -> None:
     arrays["state_age"] = _series(log, "state_age", (n,))[:, i]
     arrays["modified"] = np.array(log.modified, dtype=bool).reshape(len(log.t), n)[:, i]
     arrays["status"] = np.array(log.status, dtype=np.int64).reshape(len(log.t), n)[:, i]
-    peers = station.peers
     delays = np.array(peers.delays if peers is not None else [], dtype=float)
     meta = {
         "follower": i,
-        "t0_wall_s": station.t0,
-        "abort_reason": station.abort_reason,
-        "signal": station.signal,
-        "lost": station.tracks[i].lost,
-        "jumps": station.tracks[i].jumps,
-        "peers_lost": [j + 1 for j, tr in enumerate(station.tracks) if tr.lost and j != i],
+        "t0_wall_s": t0_wall_s,
+        "abort_reason": record.abort_reason,
+        "signal": record.signal,
+        "lost": bool(record.lost[i]),
+        "jumps": int(record.jumps[i]),
+        "peers_lost": [j + 1 for j, lost in enumerate(record.lost) if lost and j != i],
         "peer_messages": int(delays.size),
         "peer_rejected": int(peers.rejected) if peers is not None else 0,
         "peer_dropped_by_faults": int(peers.out.dropped) if peers is not None else 0,
@@ -234,7 +246,7 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
 
     Returns
     -------
-    An object :func:`flight_summary` and :func:`flight_result` take, as a station. The
+    A :class:`FlightRecord` for :func:`flight_summary` and :func:`flight_result`. The
     grid is the mission's period from 0 to the last tick of any process (mission times
     agree: the processes share the start); positions, velocities and estimates are
     interpolated linearly, commands and statuses held from the follower's latest tick.
@@ -303,16 +315,14 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
     merged.delta_hat, merged.vhat = list(series["delta_hat"]), list(series["vhat"])
     merged.modified, merged.status = list(modified), list(status)
     delays = [p["peer_delay_p99_s"] for p in processes if p["peer_delay_p99_s"] is not None]
-    g = scenario.gravity
-    return SimpleNamespace(
+    return FlightRecord(
         scenario=scenario,
-        n=n,
-        cfg=cfg,
+        rate_hz=float(cfg.rate_hz),
         log=merged,
-        tracks=tracks,
+        lost=[track.lost for track in tracks],
+        jumps=[track.jumps for track in tracks],
         abort_reason="; ".join(aborts) or None,
         signal=signal_,
-        gravity=np.array([0.0, 0.0, -g]),
         extra_metrics={
             "architecture": "per-vehicle",
             "peer_delay_p99_s": max(delays) if delays else None,

@@ -15,9 +15,9 @@ from pathlib import Path
 
 from safehull._textio import strict_json
 from safehull.station.launch import (
-    relay_events,
     free_udp_ports,
     proc_tail,
+    relay_events,
     start_simulated_vehicles,
     stop,
 )
@@ -104,7 +104,7 @@ def fly(
         finally:
             station.close()
             stop(procs)
-        flight = station
+        flight = station.record()
     # The vehicles are down: the simulator's run of the same scenario, for the record.
     reference = None
     with contextlib.suppress(Exception):
@@ -139,7 +139,7 @@ def fly_followers(
     limit = (
         cfg.heartbeat_timeout_s + cfg.prestream_s + 2 * cfg.command_retries * cfg.ack_timeout_s
         + cfg.takeoff_timeout_s + cfg.ready_timeout_s + cfg.start_lead_s
-        + scenario.config.time.horizon_s + cfg.land_timeout_s + 30.0
+        + scenario.horizon + cfg.land_timeout_s + 30.0
     )  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="safehull-followers-") as folder:
         folder = Path(folder)
@@ -239,7 +239,8 @@ def run_follower(scenario, vehicles_path, follower, log_out, peer_faults, on_eve
     finally:
         station.close()
     if log_out is not None:
-        save_follower_log(station, log_out)
+        peer_link = station.peers.link if station.peers is not None else None
+        save_follower_log(station.record(), follower - 1, station.t0, peer_link, log_out)
     return {"status": "aborted" if station.abort_reason else "ok", "signal": station.signal,
             "abort_reason": station.abort_reason}  # fmt: skip
 
@@ -309,7 +310,8 @@ def run_vehicle_sim(
     import numpy as np
 
     from safehull.station.faults import LinkFaults
-    from safehull.station.vehicle_sim import SimulatedVehicle, fly_steps
+    from safehull.station.vehicle_model import fly_steps
+    from safehull.station.vehicle_sim import SimulatedVehicle
 
     i = follower - 1
     start = np.array(scenario.initial_position[i], float)

@@ -27,21 +27,18 @@ from __future__ import annotations
 
 import time
 
-import numba as nb
 import numpy as np
 
 from safehull.control.attitude import collective_thrust, desired_attitude
 from safehull.plant.rigid_body import (
-    attitude_control,
-    ground_contact,
     hover_rotor_speed,
     make_rigid_scratch,
-    step_rigid_rk4,
 )
 from safehull.station import mavlink as ml
 from safehull.station.faults import DelayLine, LinkFaults
+from safehull.station.vehicle_model import fly_steps
 
-__all__ = ["LinkFaults", "SimulatedVehicle", "fly_steps"]
+__all__ = ["LinkFaults", "SimulatedVehicle"]
 
 DISARMED, ARMED_IDLE, OFFBOARD, LANDING, HOLD = range(5)
 _MODE_NAMES = {
@@ -51,39 +48,6 @@ _MODE_NAMES = {
     LANDING: "land",
     HOLD: "hold",
 }
-
-
-@nb.njit(cache=True)
-def fly_steps(
-    n,
-    dt,
-    attitude_every,
-    x,
-    v,
-    R,
-    omega,
-    rotors,
-    rotor_cmd,
-    R_d,
-    thrust,
-    vp,
-    gravity,
-    drag,
-    zeros,
-    scratch,
-    e_R,
-):
-    """n plant steps of dt of the rigid body (1) with a held (R_d, thrust), on the floor
-    z = 0; returns whether it rests on the floor at the end."""
-    resting = False
-    for k in range(n):
-        if k % attitude_every == 0:
-            attitude_control(R, omega, R_d, thrust, vp, e_R, rotor_cmd)
-        step_rigid_rk4(
-            x, v, R, omega, rotors, rotor_cmd, vp, gravity, drag, zeros, zeros, zeros, dt, scratch
-        )
-        resting = ground_contact(x, v, R, omega)
-    return resting
 
 
 class SimulatedVehicle:

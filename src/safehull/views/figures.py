@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
-from safehull.control.ecbf import downwash_metric, ellipsoidal_distances  # noqa: E402
+from safehull.metrics.margins import closest_pairs, pair_distances
 from safehull.results.result import Result
 from safehull.views.scene import draw_barriers, draw_barriers_3d, hull_faces, hull_outline
 from safehull.views.style import (
@@ -180,38 +180,6 @@ def plot_views(result: Result):
 
 
 # --- Safety margin. ------------------------------------------------------------------------
-
-
-def pair_distances(result: Result) -> tuple[np.ndarray, np.ndarray]:
-    """||Lambda^-1 x_ij|| of every follower pair from the logged positions, (T, P), and the
-    pairs (P, 2), 1-based. All pairs: for small teams."""
-    x = np.ascontiguousarray(result["x"], dtype=float)
-    n = x.shape[1]
-    i, j = np.triu_indices(n, k=1)
-    out = np.zeros((x.shape[0], len(i)))
-    metric = downwash_metric(float(result.params.get("downwash_scale", 1.0)))
-    ellipsoidal_distances(x, i.astype(np.int64), j.astype(np.int64), metric, out)
-    return out, np.stack([i + 1, j + 1], axis=1)
-
-
-def closest_pairs(result: Result, count: int = 3) -> list[tuple[int, int, float, float]]:
-    """The ``count`` follower pairs that came closest (from the logged nearest-follower
-    margin): (i, j 1-based, i < j, their smallest margin in m, its time in s)."""
-    t = np.asarray(result["t"])
-    margin = np.asarray(result["pair_margin"])
-    nearest = np.asarray(result["nearest_follower"])
-    s, i = np.nonzero(np.isfinite(margin) & (nearest > 0))
-    if s.size == 0:
-        return []
-    a, b = i + 1, nearest[s, i]
-    low, high = np.minimum(a, b), np.maximum(a, b)
-    value = margin[s, i]
-    order = np.lexsort((s, value, high, low))  # per pair: smallest margin, then earliest
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = (low[order][1:] != low[order][:-1]) | (high[order][1:] != high[order][:-1])
-    best = order[first]
-    ranked = best[np.lexsort((s[best], value[best]))][:count]
-    return [(int(low[k]), int(high[k]), float(value[k]), float(t[s[k]])) for k in ranked]
 
 
 def plot_safety_margin(result: Result, ax=None, label_suffix: str = "", style: str = "-"):

@@ -1,4 +1,4 @@
-"""Sensing candidates from a uniform grid (issue 9, item 1): the same lists as checking
+"""Sensing candidates from a uniform grid: the same lists as checking
 every pair, and with them the engine's results."""
 
 from __future__ import annotations

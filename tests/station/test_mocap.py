@@ -1,4 +1,4 @@
-"""The motion-capture forwarder (issue 8, item 3): pose files checked line by line, and
+"""The motion-capture forwarder: pose files checked line by line, and
 poses arriving at a (simulated) vehicle in the frames PX4's EKF2 fuses."""
 
 from __future__ import annotations
@@ -88,6 +88,7 @@ def test_a_pose_file_is_checked_line_by_line(tmp_path, rng):
     assert replay.latest(-0.1) == {}
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("message", ["vision", "odometry"])
 def test_forwarded_poses_arrive_as_recorded(tmp_path, rng, message):
     """A recorded file replayed to a simulated vehicle: every pose it receives is the
@@ -121,6 +122,7 @@ def test_forwarded_poses_arrive_as_recorded(tmp_path, rng, message):
     np.testing.assert_allclose(got["R"], R[k], atol=1e-5)
 
 
+@pytest.mark.flight
 def test_the_demo_replays_a_simulated_run_to_every_vehicle(capsys):
     """`safehull mocap --demo`: the simulator's run to three simulated vehicles; each keeps
     exactly the poses sent, equal to the run's to the float32 of the wire."""

@@ -1,4 +1,4 @@
-"""Per-vehicle follower processes (issue 8, item 7): the peer messages, the degraded-link
+"""Per-vehicle follower processes: the peer messages, the degraded-link
 model they travel through, and the merge of the processes' logs into one flight."""
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ def test_merging_follower_logs_onto_one_grid():
     starts = [e[0] for e in flight.log.events if e[2] == "mission start"]
     assert starts == [2.0, 2.0]  # both on the earliest process's clock
     assert "follower 3: process killed" in flight.abort_reason
-    assert flight.tracks[2].lost and not flight.tracks[0].lost
+    assert flight.lost[2] and not flight.lost[0]
     summary = flight_summary(flight)
     assert summary["architecture"] == "per-vehicle" and summary["status"] == "aborted"
     assert [p["follower"] for p in summary["processes"]] == [1, 2]

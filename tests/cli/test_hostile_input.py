@@ -1,5 +1,5 @@
 """Hostile scenario files and --set values: exit 2, bounded output, no traceback, and
-nothing written (issue "The filter never lies", item 2 and 5)."""
+nothing written."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A result streamed to disk as it runs (issue 9, item 2) equals the in-memory result bit
+"""A result streamed to disk as it runs equals the in-memory result bit
 for bit, keeps what a stopped run logged, and holds memory to the engine's buffer."""
 
 from __future__ import annotations

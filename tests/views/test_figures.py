@@ -1,4 +1,4 @@
-"""Figures that scale (issue 10, item 1): the hull's geometry, and what a large team's
+"""Figures that scale: the hull's geometry, and what a large team's
 figures show."""
 
 from __future__ import annotations
@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import safehull
-from safehull.views.figures import closest_pairs, plot_safety_margin, plot_views
+from safehull.metrics.margins import closest_pairs
+from safehull.views.figures import plot_safety_margin, plot_views
 from safehull.views.scene import hull_faces, hull_outline
 from safehull.views.style import PAIR_CURVES_FOLLOWERS
 

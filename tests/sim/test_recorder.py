@@ -32,7 +32,7 @@ def test_logged_nearest_margin_is_the_closest_follower(paper_runs, name):
 
 
 def test_figures_draw_the_pair_distances_from_positions(paper_runs):
-    from safehull.views.figures import pair_distances
+    from safehull.metrics.margins import pair_distances
 
     res = paper_runs["paper-ecbf"]
     scenario = safehull.load_scenario("paper-ecbf")

@@ -1,4 +1,4 @@
-"""result.h5 explains itself (issue 10, item 5): dimension scales, names, the sampling
+"""result.h5 explains itself: dimension scales, names, the sampling
 period, shapes in the descriptions, booleans MATLAB reads as logicals."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Sweeps (issue 9, item 5): specs checked by key, runs resumable without loss or
+"""Sweeps: specs checked by key, runs resumable without loss or
 duplicates, Dask equal to serial, a dying worker costing no finished run."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The simulator's link and measurement model (safehull.sim.comms; issue 9, item 6)."""
+"""The simulator's link and measurement model (safehull.sim.comms)."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ def test_case1_nominal_collides(paper_runs):
     m = paper_runs["paper-nominal"].metrics
     assert m["status"] == "ok"
     assert m["collision_steps"] > 0
-    # DESIGN.md, from an independent implementation: min ||Lambda^-1 x_ij|| = 1.44,
+    # docs/design.md, from an independent implementation: min ||Lambda^-1 x_ij|| = 1.44,
     # pair 2-3, t ~ 63 s; and the nominal input exceeds alpha (Fig. 7).
     assert m["min_safety_margin_m"] + 2.0 == pytest.approx(1.44, abs=0.01)
     assert m["min_safety_margin_pair"] == [2, 3]
@@ -25,10 +25,10 @@ def test_case2_ecbf_is_safe_and_respects_the_input_bound(paper_runs):
     m = paper_runs["paper-ecbf"].metrics
     assert m["status"] == "ok"
     assert m["collision_steps"] == 0
-    assert m["min_safety_margin_m"] == pytest.approx(0.40, abs=0.02)  # DESIGN: >= 2.4
+    assert m["min_safety_margin_m"] == pytest.approx(0.40, abs=0.02)  # docs/design.md: >= 2.4
     assert m["max_input_violation"] <= 1e-9
     assert m["qp_infeasible_steps"] == 0
-    # DESIGN erratum 9 (independent implementation): QP active on 63 % of the steps and a
+    # erratum 9 (independent implementation): QP active on 63 % of the steps and a
     # 0.06-0.22 m containment error left after the maneuver with the paper's sgn.
     assert m["qp_modified_fraction"] == pytest.approx(0.63, abs=0.03)
     final = np.array(m["containment_error_final_m"])

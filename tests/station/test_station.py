@@ -1,4 +1,4 @@
-"""The ground station (issue 8): the MAVLink boundary, VEHICLES.toml, and the experiment
+"""The ground station: the MAVLink boundary, VEHICLES.toml, and the experiment
 flown end to end against simulated PX4 vehicles on loopback, with a link cut."""
 
 from __future__ import annotations
@@ -119,6 +119,7 @@ def test_fly_refuses_bad_input_with_exit_2(tmp_path, capsys):
     assert main(["fly", "experiment", "--out", str(tmp_path / "r2")]) == 2
 
 
+@pytest.mark.flight
 def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
     from safehull.station.launch import free_udp_ports
 
@@ -134,6 +135,7 @@ def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
     assert not any(e[2] in ("armed", "offboard") for e in flight["events"])
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("setpoint", ["attitude", "acceleration"])
 def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
     """Three simulated PX4 vehicles on loopback fly the experiment's take-off. Follower 3's
@@ -181,6 +183,7 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
         assert (tmp_path / "cmp" / "compare_safety_margin.png").stat().st_size > 10_000
 
 
+@pytest.mark.flight
 def test_signed_links_refuse_a_vehicle_with_another_key(tmp_path):
     """With MAVLink 2 signing the station hears only vehicles signed with its key."""
     from safehull.station.launch import free_udp_ports, start_simulated_vehicles, stop
@@ -215,6 +218,7 @@ def test_a_leader_script_leaving_the_arena_is_refused(tmp_path, capsys):
     assert "arena: leader L" in err and "leaves the arena" in err
 
 
+@pytest.mark.flight
 def test_take_off_to_an_airborne_start_then_operator_abort_lands_everything(tmp_path):
     """Vehicles on the ground below an airborne start: the station takes them there with
     position setpoints, starts the mission, and on SIGINT lands and disarms everyone
@@ -247,6 +251,7 @@ def test_take_off_to_an_airborne_start_then_operator_abort_lands_everything(tmp_
     assert "all heard vehicles disarmed" in events
 
 
+@pytest.mark.flight
 def test_ten_vehicles_on_loopback(tmp_path):
     """The load test: experiment-10's take-off flown with ten simulated vehicles (ten
     processes beside the station on this machine's cores): no vehicle lost, no pair below
@@ -275,12 +280,13 @@ def test_a_lost_vehicle_becomes_a_cylinder_for_the_others_and_leaves_their_sensi
     scenario = safehull.load_scenario("experiment")
     station = GroundStation(scenario, parse_vehicles(demo_vehicles(free_udp_ports(3)), 3))
     try:
-        before = len(station.design.barriers)
+        controller = station.controller
+        before = len(controller.design.barriers)
         station.tracks[2].x = np.array([1.0, 2.0, 1.2])
         station.tracks[2].lost = True
-        station._lost_vehicles_as_obstacles()
-        row = station.design.barriers[-1]
-        assert len(station.design.barriers) == before + 1 and int(row[0]) == CYLINDER
+        station.lost_vehicles_as_obstacles()
+        row = controller.design.barriers[-1]
+        assert len(controller.design.barriers) == before + 1 and int(row[0]) == CYLINDER
         ds = scenario.config.safety.safe_distance_m
         # on its descent path (below it) the others' barrier is negative, beside it positive
         point, rate = np.zeros(3), np.zeros(3)
@@ -288,8 +294,8 @@ def test_a_lost_vehicle_becomes_a_cylinder_for_the_others_and_leaves_their_sensi
         beside, _ = static_h_hdot(row, np.array([1.0 + ds + 0.6, 2.0, 0.2]), np.zeros(3),
                                   point, rate)  # fmt: skip
         assert below < 0.0 < beside
-        sensed = {i: station.sensed_index[station.sensed_ptr[i]:station.sensed_ptr[i + 1]]
-                  for i in range(3)}  # fmt: skip
+        ptr, index = controller.sensed_ptr, controller.sensed_index
+        sensed = {i: index[ptr[i] : ptr[i + 1]] for i in range(3)}
         assert 2 not in sensed[0] and 2 not in sensed[1] and list(sensed[0]) == [1]
     finally:
         station.close()
@@ -299,6 +305,7 @@ def _mission_starts(flight):
     return [t for t, _, text in flight["events"] if text == "mission start"]
 
 
+@pytest.mark.flight
 def test_per_vehicle_processes_fly_the_experiment_with_a_link_cut(tmp_path):
     """Each follower's law in its own process (safehull follower), hearing the others over
     UDP with 5 +- 2 ms delay and 5 % loss per link. The three agree on one start; vehicle 3's
@@ -339,6 +346,7 @@ def test_per_vehicle_processes_fly_the_experiment_with_a_link_cut(tmp_path):
     assert np.all(x[-1, :2, 2] > 0.5)  # the two others climbed with the leaders
 
 
+@pytest.mark.flight
 def test_a_killed_follower_process_is_an_obstacle_for_the_others(tmp_path):
     """Follower 2's process dies 3 s into the mission: the others stop hearing it, make it
     an obstacle within stale_after_s, and fly on; its vehicle's own failsafe lands it. The
@@ -361,6 +369,7 @@ def test_a_killed_follower_process_is_an_obstacle_for_the_others(tmp_path):
     assert np.isfinite(record["x"][:, 1]).all()
 
 
+@pytest.mark.flight
 def test_a_vehicle_gone_stale_is_commanded_to_hold_when_configured(tmp_path):
     """lost_action = "hold": vehicle 2 stops streaming its state (its link stays up); the
     station commands AUTO.LOITER, hears the vehicle switch to it, and it holds (it lands
@@ -381,6 +390,7 @@ def test_a_vehicle_gone_stale_is_commanded_to_hold_when_configured(tmp_path):
     assert flight["min_safety_margin_m"] > 0.0 and flight["qp_infeasible_steps"] == 0
 
 
+@pytest.mark.flight
 @pytest.mark.slow
 def test_the_whole_experiment_flown_by_the_ground_station(tmp_path):
     """The paper's experiment end to end on loopback, as in its Section 5: take-off, line

@@ -1,5 +1,5 @@
 """Output integrity: the run folder, locks, umask, failed writes, interrupts, strict JSON and
-crafted result files (issue "The filter never lies", item 3)."""
+crafted result files."""
 
 from __future__ import annotations
 

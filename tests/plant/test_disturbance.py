@@ -7,14 +7,14 @@ from safehull.scenario.build import load_scenario
 
 def test_paper_disturbance_bounds():
     d = load_scenario("paper-ecbf").disturbance
-    assert d.bound() == pytest.approx(0.555, abs=5e-4)  # DESIGN: Delta_bar
-    assert d.rate_bound() == pytest.approx(0.570, abs=5e-4)  # DESIGN: Delta-dot-bar
+    assert d.bound() == pytest.approx(0.555, abs=5e-4)  # docs/design.md: Delta_bar
+    assert d.rate_bound() == pytest.approx(0.570, abs=5e-4)  # docs/design.md: Delta-dot-bar
     t = np.linspace(0, 400, 400001)
     values = d.evaluate(t)
     assert np.linalg.norm(values, axis=-1).max() <= d.bound()
     rate = np.gradient(values, t, axis=0)
     assert np.linalg.norm(rate, axis=-1).max() <= d.rate_bound() + 1e-6
-    # The paper disturbance, written out (DESIGN.md), for follower 2.
+    # The paper disturbance, written out (docs/design.md), for follower 2.
     phi = np.array([1.3, 2.1, 0.7]) + np.array([0.0, 1.0, 2.0])
     expect = (
         np.array([0, 0, -0.15])

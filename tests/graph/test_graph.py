@@ -18,14 +18,14 @@ def test_paper_graph_exact_values():
     np.testing.assert_allclose(
         g.weights, np.array([[5, 2, 1], [2, 4, 2], [1, 2, 5]]) / 8, atol=1e-15
     )
-    # x_2d(0) = 4.5 = x_2(0) with the printed p(0) (DESIGN erratum 3).
+    # x_2d(0) = 4.5 = x_2(0) with the printed p(0) (erratum 3).
     p0 = np.array([[14, 0, 10], [4, 0, 10], [-4, 0, 10]], float)
     assert g.weights[1] @ p0[:, 0] == pytest.approx(4.5)
 
 
 def test_fixed_time_bound_corrected_values():
     g = containment_graph(3, 3, PAPER_EDGES)
-    # DESIGN erratum 4: per axis 15.45 s; as printed (sqrt not raised) 10.56 s; stacked 22.63 s.
+    # erratum 4: per axis 15.45 s; as printed (sqrt not raised) 10.56 s; stacked 22.63 s.
     assert fixed_time_bound(g.t1, 1.0, 4.0, 2.0, 3.5) == pytest.approx(15.45, abs=0.01)
     assert fixed_time_bound(g.t1, 1.0, 4.0, 2.0, 3.5, n=9) == pytest.approx(22.63, abs=0.01)
     lmin, lmax = 1.0, 4.0

@@ -1,4 +1,4 @@
-"""Graphs and formations for large teams (issue 9, item 3) and the swarm-100 scenario."""
+"""Graphs and formations for large teams and the swarm-100 scenario."""
 
 from __future__ import annotations
 

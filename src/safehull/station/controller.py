@@ -1,0 +1,131 @@
+"""The station's controller: the simulator's compiled law on measured states.
+
+Every tick the station hands it the latest state of every vehicle and the measured dt; it
+runs :func:`safehull.control.team.team_tick` (the central station: every follower on one
+snapshot) or :func:`safehull.control.team.follower_tick` for its own followers only
+(per-vehicle mode, the others' estimates as last announced over the peer link), and maps
+each command through (3)-(4) to an attitude setpoint and a normalized thrust. A lost
+vehicle becomes a vertical-cylinder obstacle for the others and leaves their sensing lists.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safehull.control.barriers import static_barrier_table
+from safehull.control.follower import make_scratch
+from safehull.control.messages import make_heard
+from safehull.control.team import follower_tick, make_report, team_tick
+from safehull.leaders import leader_table, leaders_at
+from safehull.scenario.observers import MAX_ESO_OMEGA_DT
+from safehull.station import mavlink as ml
+
+
+class RateTooLowError(ValueError):
+    """The station's rate is too slow for the ESO's bandwidth (omega * dt bound)."""
+
+
+class StationController:
+    """The law of the followers in ``own`` (0-based) for ``scenario`` at ``rate_hz``, with
+    the vehicles' hover throttles and tilt limits (from VEHICLES.toml)."""
+
+    def __init__(self, scenario, rate_hz: float, own, per_vehicle: bool, hover_thrust, tilt):
+        sc = scenario
+        # The same bound the scenario checks for its own control period.
+        omega_dt = float(sc.eso_bandwidth.max()) / rate_hz
+        if omega_dt > MAX_ESO_OMEGA_DT:
+            raise RateTooLowError(
+                f"rate_hz = {rate_hz}: the ESO's bandwidth needs omega * dt <= "
+                f"{MAX_ESO_OMEGA_DT} (got {omega_dt:.3g}); raise rate_hz"
+            )
+        self.scenario = sc
+        self.own, self.per_vehicle = list(own), per_vehicle
+        self.n = n = sc.n_followers
+        m = sc.graph.n_leaders
+        self.design = sc.controller
+        self.base_barriers = self.design.barriers
+        self.leaders = leader_table(sc.maneuver)
+        self.leader_prq = [np.zeros((m, 3)) for _ in range(3)]
+        self.eso = np.zeros((n, 3, 3))
+        self.vhat = sc.fto_initial.copy()
+        self.peer_vhat = sc.fto_initial.copy()  # the others' last announced v_hat_jd
+        self.u = np.zeros((n, 3))
+        self.u_nominal = np.zeros((n, 3))
+        self.report = make_report(n)
+        self.heard = make_heard(n, m, n)
+        self.scratch = make_scratch(n - 1 + len(self.base_barriers) + n)
+        self.sense(np.zeros(n, dtype=bool))
+        vp = sc.vehicle
+        g = sc.gravity
+        self.mass = vp.mass if vp is not None else float(sc.team_mass)
+        self.hover_force = self.mass * g
+        self.gravity = np.array([0.0, 0.0, -g])
+        self.thrust_range = (
+            (vp.thrust_min, vp.thrust_max) if vp is not None else (0.0, 2.0 * self.hover_force)
+        )
+        self.R_d = np.eye(3)
+        self.q = np.zeros((n, 4))
+        self.throttle = np.zeros(n)
+        self.tilt = np.asarray(tilt, float)
+        self.hover_thrust = np.asarray(hover_thrust, float)
+
+    def sense(self, lost: np.ndarray) -> None:
+        """Sensing candidates: every vehicle that is not lost."""
+        alive = [j for j in range(self.n) if not lost[j]]
+        ptr, index = [0], []
+        for i in range(self.n):
+            index += [j for j in alive if j != i]
+            ptr.append(len(index))
+        self.sensed_ptr = np.array(ptr, dtype=np.int64)
+        self.sensed_index = np.array(index, dtype=np.int64)
+
+    def treat_as_obstacles(self, lost: np.ndarray, positions: np.ndarray, margin: float):
+        """Every lost vehicle a vertical cylinder through its last position, of radius
+        D_s / 2 + ``margin``, for the others' filter; and out of their sensing lists."""
+        sc = self.scenario
+        ds = float(sc.safe_distance)
+        # A vertical cylinder, not a sphere: the lost vehicle is landing straight down from
+        # its last position, and the obstacle must cover that whole path.
+        extra = [("cylinder", positions[j], 0.5 * ds + margin) for j in range(self.n) if lost[j]]
+        rows = static_barrier_table([], extra, ds, sc.metric)
+        self.design = self.design._replace(
+            barriers=np.ascontiguousarray(np.vstack([self.base_barriers, rows]))
+        )
+        self.sense(lost)
+
+    def tick(self, t: float, dt: float, x: np.ndarray, v: np.ndarray, dry: bool = False):
+        """The law at mission time t on measured x, v (N, 3), ENU; ``dry`` leaves the
+        observers' states as they are (a compiling warm-up)."""
+        p, q, r = self.leader_prq
+        leaders_at(self.leaders, t, p, q, r)
+        eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
+        if self.per_vehicle:
+            bus_vhat = self.peer_vhat.copy()
+            for i in self.own:
+                bus_vhat[i] = vhat[i]
+            for i in self.own:
+                status, modified, slack, rows, fallback = follower_tick(
+                    i, t, dt, self.design, x, v, bus_vhat, p, q, self.sensed_ptr,
+                    self.sensed_index, eso[i], vhat[i], self.heard, self.scratch, self.u[i],
+                    self.u_nominal[i],
+                )  # fmt: skip
+                report = self.report
+                report.status[i], report.modified[i], report.slack[i] = status, modified, slack
+                report.rows[i], report.fallback[i] = rows, fallback
+                report.finite[i] = bool(np.all(np.isfinite(self.u[i])))
+            return
+        team_tick(
+            t, dt, self.design, x, v, vhat.copy(), p, q, self.sensed_ptr, self.sensed_index,
+            eso, vhat, self.heard, self.scratch, self.u, self.u_nominal, self.report,
+        )  # fmt: skip
+
+    def attitude_setpoints(self, R: np.ndarray) -> None:
+        """q and throttle of every vehicle for its command and measured attitude R."""
+        ml.attitude_setpoints(
+            self.u, R, self.mass, self.scenario.yaw, self.tilt, *self.thrust_range,
+            self.hover_force, self.hover_thrust, self.R_d, self.q, self.throttle,
+        )  # fmt: skip
+
+    def start_observers(self, x0: np.ndarray, v0: np.ndarray) -> None:
+        """The ESO at the measured start (erratum 15)."""
+        self.eso[:, :, 0], self.eso[:, :, 1], self.eso[:, :, 2] = x0, v0, 0.0
