@@ -32,7 +32,9 @@ def pytest_configure(config):
     procs = {
         group: subprocess.Popen(
             [sys.executable, str(WARM_CACHE), group],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         )  # fmt: skip
         for group in GROUPS
     }
