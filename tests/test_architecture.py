@@ -209,3 +209,20 @@ def test_no_private_name_crosses_a_module():
 def test_every_source_file_is_small(path):
     lines = len(path.read_text().splitlines())
     assert lines <= MAX_LINES, f"{path.relative_to(PACKAGE)}: {lines} lines"
+
+
+def _config_reads(path: Path) -> list[int]:
+    """Lines where a source reads an object's ``.config`` (a Scenario's file tree)."""
+    tree = ast.parse(path.read_text())
+    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Attribute) and n.attr == "config"]
+
+
+def test_only_the_scenario_reads_the_configuration_tree():
+    """After loading the Scenario is the only source: nobody outside config/ and scenario/
+    reads ``scenario.config`` (numba's own config in _numba_cache.py is another thing)."""
+    allowed = {"config", "scenario", "_numba_cache.py"}
+    for path in SOURCES:
+        if path.relative_to(PACKAGE).parts[0] in allowed:
+            continue
+        assert not _config_reads(path), f"{path.relative_to(PACKAGE)}: {_config_reads(path)}"
+    assert _config_reads(PACKAGE / "scenario" / "model.py")  # the check sees such reads

@@ -1,6 +1,6 @@
 """Hostile instances of the safety QP (62) and an independent judge of an answer.
 
-Shared by ``tests/test_qp.py`` (tens of thousands of instances per run) and
+Shared by ``tests/control/test_qp.py`` (tens of thousands of instances per run) and
 ``benchmarks/qp_property.py`` (10^6 and more). The judge does not trust the solver under
 test: it recomputes the minimal violation with HiGHS (an LP), the projection with daqp,
 and the KKT conditions with a non-negative least-squares fit of the multipliers.

@@ -234,7 +234,7 @@ class SafetyConfig(_Model):
     disturbance_margin: Literal["worst_case", "estimate"] = "worst_case"
     disturbance_bound: NonNegative | None = None
     sensing_radius_m: Positive | None = None
-    #: every follower's speed bound v_bar: with it the radius is checked (sensing.py)
+    #: every follower's speed bound v_bar: with it the radius is checked (neighbours.py)
     sensing_max_speed_m_s: Positive | None = None
     # Every barrier is a row of every follower's QP: bounded so that the exact path of an
     # infeasible QP (enumeration, polynomial in the rows near the box) stays cheap.

@@ -253,7 +253,7 @@ def _warnings(scenario, late_modified_fraction: float | None, stale_reads: int =
         out.append(
             f"the filter changed the command on {100 * late_modified_fraction:.0f} % of the "
             "periods after the FTO's bound T2: the paper's sgn in (24) chatters in discrete "
-            "time and the QP rectifies it into a standing repulsion (erratum 9); "
+            "time and the QP rectifies it into a standing repulsion (docs/design.md, erratum 9); "
             "observers.fto_mode = 'implicit' removes the chattering"
         )
     return out

@@ -136,7 +136,7 @@ def unsafe_pair_starts(positions, velocities, metric, safe_distance, pole) -> li
         else:
             reason = (
                 f"followers {a} and {b} start closing too fast for the ECBF (Lemma 2.5, "
-                f"erratum 14): h(0) = {h[k]:.3g} m^2, h_dot(0) + {pole:g} h(0) = "
+                f"docs/design.md erratum 14): h(0) = {h[k]:.3g} m^2, h_dot(0) + {pole:g} h(0) = "
                 f"{hdot[k] + pole * h[k]:.3g} m^2/s < 0; start slower or farther apart"
             )
         out.append(("team.initial_velocity" if h[k] >= 0.0 else "team.initial_position", reason))
@@ -373,7 +373,7 @@ def check_fto_step(cfg, graph, maneuver, fto_initial, control_dt, problems) -> N
                     f"|e|^(a-1) dt = {gain * control_dt:.3g} "
                     ">= 1 with the initial observer error |e| "
                     f"<= {bound:.3g} m/s; explicit Euler of "
-                    "(24) would diverge (erratum 10). "
+                    "(24) would diverge (docs/design.md, erratum 10). "
                     "Use a smaller control_dt_s, a smaller "
                     "fto_k1, or start observers.fto_initial "
                     "closer to the leaders' velocity"

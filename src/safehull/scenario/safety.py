@@ -45,7 +45,7 @@ def build_safety(cfg: ScenarioConfig, team: TeamStart, allow_unsafe_start: bool,
                     "with input_form = 'literal' the bound "
                     "||u||_inf <= alpha needs alpha >= g "
                     f"= {cfg.team.gravity} to hover (u_z "
-                    "carries gravity, erratum 5)"
+                    "carries gravity, docs/design.md erratum 5)"
                 ),
             )
         )
@@ -55,7 +55,7 @@ def build_safety(cfg: ScenarioConfig, team: TeamStart, allow_unsafe_start: bool,
 def check_sensing(
     cfg: ScenarioConfig, team: TeamStart, metric, disturbance_bound, control_dt, problems
 ):
-    """A sensing radius with a speed bound must be large enough for it (sensing.py)."""
+    """A sensing radius with a speed bound must be large enough for it (neighbours.py)."""
     sc = cfg.safety
     if sc.sensing_max_speed_m_s is None:
         return

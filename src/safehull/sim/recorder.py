@@ -194,7 +194,7 @@ def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index,
     symmetric and ascending, as sensing.grid_candidates makes them), visited in the same
     order (i, then j > i ascending), so a radius covering every pair gives the same record.
     A pair not listed was farther than the sensing radius at the last control period (with
-    the radius rule of sensing.py it cannot reach D_s before the next); its nearest-follower
+    the radius rule of neighbours.py it cannot reach D_s before the next); its nearest-follower
     entry in the log is then inf / -1.
     """
     n = x.shape[0]
