@@ -55,10 +55,11 @@ def result_bytes(scenario) -> int:
     return scenario.result_bytes
 
 
-def result_arrays(scenario, log) -> dict[str, np.ndarray]:
-    """The datasets of result.h5 for a block of logged samples (the whole log, or one
-    chunk of a streamed one): the log's series and what follows from them and the scenario
-    (a_i, x_id and v_id of (22), the leaders, the true Delta)."""
+def team_arrays(scenario, log, delta: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The datasets a simulation and a flight share, for logged samples: the log's series
+    (``log`` has t, x, v, u, u_nominal, delta_hat, vhat, pair_margin, nearest_follower
+    (0-based), modified, infeasible) and what follows from them and the scenario (a_i,
+    x_id and v_id of (22), the leaders); the true Delta when given (a simulation knows it)."""
     t = log.t
     p, q, _ = evaluate_leaders(scenario.maneuver, t)
     weights = scenario.graph.weights
@@ -74,14 +75,26 @@ def result_arrays(scenario, log) -> dict[str, np.ndarray]:
         "v_desired": np.einsum("nm,tmk->tnk", weights, q),
         "leader_p": p,
         "leader_q": q,
-        "delta": total_disturbance(scenario.disturbance, scenario.fan, t, log.x),
+    }
+    if delta is not None:
+        arrays["delta"] = delta
+    arrays.update({
         "delta_hat": log.delta_hat,
         "vhat_desired": log.vhat,
         "pair_margin": log.pair_margin,
         "nearest_follower": log.nearest_follower + 1,
         "qp_modified": log.modified,
         "qp_infeasible": log.infeasible,
-    }
+    })  # fmt: skip
+    return arrays
+
+
+def result_arrays(scenario, log) -> dict[str, np.ndarray]:
+    """The datasets of result.h5 for a block of logged samples (the whole log, or one
+    chunk of a streamed one): :func:`team_arrays` with the true Delta, and the vehicles'
+    attitude and thrust, the wall and obstacle margins where the scenario has them."""
+    delta = total_disturbance(scenario.disturbance, scenario.fan, log.t, log.x)
+    arrays = team_arrays(scenario, log, delta)
     if scenario.vehicle is not None:
         arrays["attitude"] = log.R
         arrays["thrust"] = log.thrust

@@ -261,7 +261,7 @@ def cmd_vehicle_sim(args) -> int:
 
 
 def add_flight_commands(sub) -> None:
-    """The sub-commands ``fly``, ``follower``, ``mocap``, ``vehicle-sim``."""
+    """The sub-commands ``fly`` and ``follower``."""
     fly = sub.add_parser("fly", help="fly a scenario with PX4 vehicles over MAVLink")
     fly.add_argument("scenario")
     fly.add_argument("--vehicles", help="VEHICLES.toml: followers to MAVLink endpoints")
@@ -335,6 +335,9 @@ def add_flight_commands(sub) -> None:
     fo.add_argument("--json", action="store_true")
     fo.set_defaults(func=cmd_follower)
 
+
+def add_vehicle_commands(sub) -> None:
+    """The sub-commands ``mocap`` and ``vehicle-sim``."""
     mo = sub.add_parser("mocap", help="send each vehicle its motion-capture pose (EKF2)")
     mo.add_argument("source", nargs="?",
                     help="a pose CSV (t,follower,x,y,z,qw,qx,qy,qz) or a run folder")  # fmt: skip

@@ -25,7 +25,7 @@ from safehull.cli.common import (
     Terminated,
     UsageError,
 )
-from safehull.cli.flights import add_flight_commands
+from safehull.cli.flights import add_flight_commands, add_vehicle_commands
 from safehull.cli.results import add_result_commands
 from safehull.cli.scenarios import add_scenario_commands
 from safehull.cli.sweep import add_sweep_command
@@ -44,8 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"safehull {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    for add in (add_scenario_commands, add_result_commands, add_sweep_command,
-                add_flight_commands):  # fmt: skip
+    # in the order --help has always listed them
+    for add in (add_scenario_commands, add_result_commands, add_flight_commands,
+                add_sweep_command, add_vehicle_commands):  # fmt: skip
         add(sub)
     return parser
 

@@ -167,14 +167,16 @@ def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed
     h.counts[SENSED] = c
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def follower_tick(
     i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
     eso_i, vhat_i, heard, scratch, u_i, u_nominal_i,
 ):  # fmt: skip
-    """Follower i's law alone on its own copy of the bus: what a follower running on its
-    own computer runs each tick (:func:`team_tick` is this for every follower on one
-    snapshot). Rows j != i of the bus are what follower i last heard from follower j.
+    """Follower i's law on its bus for one tick: its messages from the bus (its inbox),
+    then :func:`~safehull.control.follower.follower_law`. The one per-follower tick:
+    :func:`team_tick` runs it for every follower on one snapshot, the simulator on a bus
+    of what follower i holds (safehull.sim.comms), a follower running on its own computer
+    on what it last heard from each other follower (rows j != i).
 
     Returns follower_law's (status, modified, slack, rows, fallback).
     """
@@ -183,6 +185,21 @@ def follower_tick(
         t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, scratch,
         u_i, u_nominal_i,
     )  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def record_outcome(report, i, outcome, u_i):
+    """Follower i's outcome of :func:`follower_tick` into the TeamReport; returns whether
+    its command u_i is finite."""
+    status, modified, slack, rows, fallback = outcome
+    finite = np.isfinite(u_i[0]) and np.isfinite(u_i[1]) and np.isfinite(u_i[2])
+    report.status[i] = status
+    report.modified[i] = modified
+    report.slack[i] = slack
+    report.rows[i] = rows
+    report.fallback[i] = fallback
+    report.finite[i] = finite
+    return finite
 
 
 @nb.njit(cache=True, inline="always")
@@ -214,31 +231,9 @@ def team_tick(
     """
     bad = 0
     for i in range(bus_x.shape[0]):
-        if not tick_follower(i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q,
-                             sensed_ptr, sensed_index, eso, vhat, heard, scratch, u, u_nominal,
-                             report):  # fmt: skip
+        outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q,
+                                sensed_ptr, sensed_index, eso[i], vhat[i], heard, scratch,
+                                u[i], u_nominal[i])  # fmt: skip
+        if not record_outcome(report, i, outcome, u[i]):
             bad += 1
     return bad
-
-
-@nb.njit(cache=True, inline="always")
-def tick_follower(
-    i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, eso,
-    vhat, heard, scratch, u, u_nominal, report,
-):  # fmt: skip
-    """Follower i's part of a team tick (arguments as :func:`team_tick`'s): its messages
-    from the bus, its law, its outcome in ``report``. Returns whether its command is
-    finite. The simulator calls it with a bus of what follower i holds (safehull.sim.comms)."""
-    hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
-    status, modified, slack, rows, fallback = follower_law(
-        t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso[i], vhat[i], scratch,
-        u[i], u_nominal[i],
-    )  # fmt: skip
-    finite = np.isfinite(u[i, 0]) and np.isfinite(u[i, 1]) and np.isfinite(u[i, 2])
-    report.status[i] = status
-    report.modified[i] = modified
-    report.slack[i] = slack
-    report.rows[i] = rows
-    report.fallback[i] = fallback
-    report.finite[i] = finite
-    return finite

@@ -2,7 +2,7 @@
 
 Per plant step: every ``control_every`` steps the team tick (:mod:`safehull.control.team`)
 runs every follower's law once on the broadcast bus (zero-order hold in between); the
-recorder counts and logs (:mod:`.recorder`); the plant advances (:mod:`.plants`). The loop
+recorder counts and logs (:mod:`.recorder`); the plant advances (:mod:`.plant_types`). The loop
 (:mod:`.loop`) is one numba function over a range of steps, so Python only calls it once per
 chunk (:mod:`.drive`: progress, Ctrl-C, streaming) and nothing runs in Python per step.
 

@@ -15,7 +15,7 @@ from safehull.plant.disturbance import (
 )
 from safehull.plant.rigid_body import hover_rotor_speed, make_rigid_scratch
 from safehull.sim.comms import make_comms
-from safehull.sim.plants import (
+from safehull.sim.plant_types import (
     PeerVehicles,
     PointMassEuler,
     PointMassRK4,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.team import tick_follower
+from safehull.control.team import follower_tick, record_outcome
 from safehull.leaders import leaders_at
 from safehull.neighbours import SKIN, fastest_speed, refresh_candidates
 from safehull.plant.disturbance import (
@@ -23,7 +23,7 @@ from safehull.sim.counters import (
     NONFINITE,
     OK,
 )
-from safehull.sim.plants import (
+from safehull.sim.plant_types import (
     advance_plant,
     command_attitude,
     thrust_commands,
@@ -72,11 +72,12 @@ def control_period(t, sample, clock, plant, world, team, state):
             heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
         else:
             heard_x, heard_v, heard_vhat = bus.x, bus.v, bus.vhat
-        tick_follower(
+        outcome = follower_tick(
             i, t, clock.control_dt, design, heard_x, heard_v, heard_vhat, bus.leader_p,
-            bus.leader_q, team.sensed_ptr, team.sensed_index, ctrl.eso, ctrl.vhat, team.heard,
-            team.scratch, ctrl.u, ctrl.u_nominal, ctrl.report,
+            bus.leader_q, team.sensed_ptr, team.sensed_index, ctrl.eso[i], ctrl.vhat[i],
+            team.heard, team.scratch, ctrl.u[i], ctrl.u_nominal[i],
         )  # fmt: skip
+        record_outcome(ctrl.report, i, outcome, ctrl.u[i])
     finite = record_tick(t, design, ctrl.report, ctrl.u, rec)
     command_attitude(plant, ctrl, rec.counters)
     return finite

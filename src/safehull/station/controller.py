@@ -15,7 +15,7 @@ import numpy as np
 from safehull.control.barriers import static_barrier_table
 from safehull.control.follower import make_scratch
 from safehull.control.messages import make_heard
-from safehull.control.team import follower_tick, make_report, team_tick
+from safehull.control.team import follower_tick, make_report, record_outcome, team_tick
 from safehull.leaders import leader_table, leaders_at
 from safehull.scenario.observers import MAX_ESO_OMEGA_DT
 from safehull.station import mavlink as ml
@@ -104,15 +104,12 @@ class StationController:
             for i in self.own:
                 bus_vhat[i] = vhat[i]
             for i in self.own:
-                status, modified, slack, rows, fallback = follower_tick(
+                outcome = follower_tick(
                     i, t, dt, self.design, x, v, bus_vhat, p, q, self.sensed_ptr,
                     self.sensed_index, eso[i], vhat[i], self.heard, self.scratch, self.u[i],
                     self.u_nominal[i],
                 )  # fmt: skip
-                report = self.report
-                report.status[i], report.modified[i], report.slack[i] = status, modified, slack
-                report.rows[i], report.fallback[i] = rows, fallback
-                report.finite[i] = bool(np.all(np.isfinite(self.u[i])))
+                record_outcome(self.report, i, outcome, self.u[i])
             return
         team_tick(
             t, dt, self.design, x, v, vhat.copy(), p, q, self.sensed_ptr, self.sensed_index,

@@ -148,38 +148,25 @@ def flight_summary(record: FlightRecord, reference=None) -> dict:
 
 def flight_result(record: FlightRecord, reference=None):
     """The flight as a :class:`~safehull.results.result.Result` (result.h5 like a simulation's,
-    so ``safehull compare`` overlays a flight and a simulation)."""
+    the same datasets by :func:`safehull.run.team_arrays`, so ``safehull compare`` overlays a
+    flight and a simulation)."""
     from safehull.results.result import Result
-    from safehull.run import scenario_params
+    from safehull.run import scenario_params, team_arrays
 
-    sc = record.scenario
-    n = record.n
-    t = np.array(record.log.t, dtype=float)
-    x = _series(record.log, "x", (n, 3))
-    p, q, _ = evaluate_leaders(sc.maneuver, t)
+    sc, n, log = record.scenario, record.n, record.log
+    t = np.array(log.t, dtype=float)
+    x = _series(log, "x", (n, 3))
     margin, nearest = nearest_margins(x, sc.metric, float(sc.safe_distance))
-    status = np.array(record.log.status, dtype=np.int64).reshape(len(t), n)
-    u = _series(record.log, "u", (n, 3))
-    arrays = {
-        "t": t,
-        "x": x,
-        "v": _series(record.log, "v", (n, 3)),
-        "u": u,
-        "u_nominal": _series(record.log, "u_nominal", (n, 3)),
-        "a": u + record.gravity,
-        "x_desired": np.einsum("nm,tmk->tnk", sc.graph.weights, p),
-        "v_desired": np.einsum("nm,tmk->tnk", sc.graph.weights, q),
-        "leader_p": p,
-        "leader_q": q,
-        "delta_hat": _series(record.log, "delta_hat", (n, 3)),
-        "vhat_desired": _series(record.log, "vhat", (n, 3)),
-        "pair_margin": margin,
-        "nearest_follower": nearest + 1,
-        "qp_modified": np.array(record.log.modified, dtype=bool).reshape(len(t), n),
-        "qp_infeasible": status > 0,
-    }
+    status = np.array(log.status, dtype=np.int64).reshape(len(t), n)
+    series = SimpleNamespace(
+        t=t, x=x, v=_series(log, "v", (n, 3)), u=_series(log, "u", (n, 3)),
+        u_nominal=_series(log, "u_nominal", (n, 3)), delta_hat=_series(log, "delta_hat", (n, 3)),
+        vhat=_series(log, "vhat", (n, 3)), pair_margin=margin, nearest_follower=nearest,
+        modified=np.array(log.modified, dtype=bool).reshape(len(t), n), infeasible=status > 0,
+    )  # fmt: skip
     params = scenario_params(sc) | {"plant": "flight", "rate_hz": record.rate_hz}
-    return Result(sc.name, sc.text, arrays, flight_summary(record, reference), params)
+    return Result(sc.name, sc.text, team_arrays(sc, series), flight_summary(record, reference),
+                  params)  # fmt: skip
 
 
 # --- per-vehicle flights: one log per follower process, merged -----------------------

@@ -32,11 +32,10 @@ import numpy as np
 from safehull.control.attitude import collective_thrust, desired_attitude
 from safehull.plant.rigid_body import (
     hover_rotor_speed,
-    make_rigid_scratch,
 )
 from safehull.station import mavlink as ml
 from safehull.station.faults import DelayLine, LinkFaults
-from safehull.station.vehicle_model import fly_steps
+from safehull.station.vehicle_model import Body, fly_steps, make_body_work
 
 __all__ = ["LinkFaults", "SimulatedVehicle"]
 
@@ -111,9 +110,8 @@ class SimulatedVehicle:
         self.rotor_cmd = self.rotors.copy()
         self.R_d = self.R.copy()
         self.thrust = vehicle.thrust_min if grounded else self.hover_force
-        self.scratch = make_rigid_scratch()
-        self.e_R = np.zeros(3)
-        self.zeros = np.zeros(3)
+        self.body = Body(self.x, self.v, self.R, self.omega, self.rotors, self.rotor_cmd)
+        self.work = make_body_work()
         self.state = DISARMED if grounded else HOLD
         self.hold_at = self.x.copy()
         self.target = None  # ("attitude", R_d, thrust) | ("acceleration", a) | ("position", p)
@@ -327,25 +325,9 @@ class SimulatedVehicle:
             if steps > 0:
                 steps = min(steps, 200)  # behind by more than 0.2 s: let time slip
                 if self.state != DISARMED:
-                    resting = fly_steps(
-                        steps,
-                        dt,
-                        self.attitude_every,
-                        self.x,
-                        self.v,
-                        self.R,
-                        self.omega,
-                        self.rotors,
-                        self.rotor_cmd,
-                        self.R_d,
-                        self.thrust,
-                        self.vp,
-                        self.gravity,
-                        self.drag,
-                        self.zeros,
-                        self.scratch,
-                        self.e_R,
-                    )
+                    resting = fly_steps(steps, dt, self.attitude_every, self.body, self.R_d,
+                                        self.thrust, self.vp, self.gravity, self.drag,
+                                        self.work)  # fmt: skip
                     if self.state == LANDING and resting:
                         self.state = DISARMED
                         self._event(t, "landed: disarmed")
