@@ -2,9 +2,12 @@
 the first compilation, which numba caches on disk for every worker).
 
 The tests run on every core (pytest-xdist, ``-n auto --dist loadgroup``). The loopback
-flights (marker ``flight``) run one after the other on one worker: they keep time against
-the wall clock, and two at once would share the cores with each other's simulated
-vehicles; the other worker meanwhile runs the rest."""
+flights (marker ``flight``) run one after the other on one worker, first: they keep time
+against the wall clock (two at once would share the cores with each other's simulated
+vehicles) and they are the longest unit, so the other worker runs the rest meanwhile.
+Tests that compile the same loop (the RotorPy plant's) are grouped too: two workers
+compiling it at the same moment would each pay for it (numba's cache is shared, but only
+once written)."""
 
 from __future__ import annotations
 
@@ -13,11 +16,35 @@ import pytest
 
 import safehull
 
+#: xdist groups, longest first: the order in which they are handed out.
+GROUPS = ("flights", "rotorpy")
+
+
+def _group(item) -> str | None:
+    if item.get_closest_marker("flight") is not None:
+        return "flights"
+    if item.path.name == "test_rotorpy.py":
+        return "rotorpy"
+    return None
+
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.get_closest_marker("flight") is not None:
-            item.add_marker(pytest.mark.xdist_group("flights"))
+        group = _group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=_order)
+
+
+#: Flights judged by their timing under load run last in their group, once the other
+#: worker is past the first compilations (the heaviest load the suite puts on the cores).
+TIMED_FLIGHTS = ("test_ten_vehicles_on_loopback",)
+
+
+def _order(item) -> tuple[int, int]:
+    group = _group(item)
+    rank = GROUPS.index(group) if group else len(GROUPS)
+    return rank, int(item.originalname in TIMED_FLIGHTS)
 
 
 @pytest.fixture(scope="session")

@@ -334,25 +334,7 @@ def run_vehicle_sim(
         kill_state_at_s=kill_state_at_s,
     )
     v = vehicle  # load the compiled model before saying ready
-    fly_steps(
-        0,
-        0.001,
-        1,
-        v.x,
-        v.v,
-        v.R,
-        v.omega,
-        v.rotors,
-        v.rotor_cmd,
-        v.R_d,
-        v.thrust,
-        v.vp,
-        v.gravity,
-        v.drag,
-        np.zeros(3),
-        v.scratch,
-        v.e_R,
-    )
+    fly_steps(0, 0.001, 1, v.body, v.R_d, v.thrust, v.vp, v.gravity, v.drag, v.work)
     from safehull.control.attitude import collective_thrust, desired_attitude
 
     u = np.array([0.0, 0.0, scenario.gravity])
