@@ -250,7 +250,7 @@ def run_sweep(
     pending = [(k, f, v) for k, (f, v) in unique.items() if k not in already]
     total = len(unique)
     counts = {"runs": total, "already_done": len(already), "ran": 0, "ok": 0,
-              "invalid": 0, "error": 0, "other": 0}  # fmt: skip
+              "unsafe": 0, "invalid": 0, "error": 0, "other": 0}  # fmt: skip
     marker = str(out / ".crashed-once")
     began = time.perf_counter()
 
@@ -258,7 +258,7 @@ def run_sweep(
         _write_row(row, folder)
         counts["ran"] += 1
         status = row["status"]
-        counts[status if status in ("ok", "invalid", "error") else "other"] += 1
+        counts[status if status in ("ok", "unsafe", "invalid", "error") else "other"] += 1
         if progress is not None:
             rate = (time.perf_counter() - began) / counts["ran"]
             progress(len(already) + counts["ran"], total, rate * (len(pending) - counts["ran"]))

@@ -37,13 +37,17 @@ def test_unsafe_start_runs_only_when_allowed_and_is_reported(tmp_path, capsys):
     assert main(["run", "paper-ecbf", "--out", str(tmp_path / "a"), *over]) == 2
     assert not (tmp_path / "a").exists()
     capsys.readouterr()
+    # allowed to start, it collides: the run is unsafe (exit 4) unless that is accepted too
     assert main(["run", "paper-ecbf", "--out", str(tmp_path / "b"), "--allow-unsafe-start",
-                 *over]) == 0  # fmt: skip
-    assert "outside the guarantee" in capsys.readouterr().err
+                 *over]) == 4  # fmt: skip
+    err = capsys.readouterr().err
+    assert "outside the guarantee" in err and "error: pair margin lost: pair 2-3" in err
     metrics = safehull.load_result(tmp_path / "b").metrics
-    assert metrics["guarantee"] == "outside: unsafe start"
+    assert metrics["guarantee"] == "outside: unsafe start" and metrics["status"] == "unsafe"
     assert metrics["min_safety_margin_m"] < 0.0  # it does collide, as the issue measured
     assert metrics["qp_infeasible_steps"] == 0
+    assert main(["run", "paper-ecbf", "--out", str(tmp_path / "c"), "--allow-unsafe-start",
+                 "--allow-unsafe", *over]) == 0  # fmt: skip
 
 
 def test_eso_starts_at_the_measured_velocity():

@@ -8,7 +8,7 @@ import safehull
 
 def test_case1_nominal_collides(paper_runs):
     m = paper_runs["paper-nominal"].metrics
-    assert m["status"] == "ok"
+    assert m["status"] == "unsafe"  # it lost the pair margin: never "ok"
     assert m["collision_steps"] > 0
     # docs/design.md, from an independent implementation: min ||Lambda^-1 x_ij|| = 1.44,
     # pair 2-3, t ~ 63 s; and the nominal input exceeds alpha (Fig. 7).

@@ -16,6 +16,7 @@ from safehull.cli.common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_TERMINATED,
+    EXIT_UNSAFE,
     UsageError,
     add_peer_faults,
     fmt,
@@ -25,10 +26,22 @@ from safehull.cli.common import (
     print_table,
     require_station,
 )
+from safehull.metrics.safety import describe_loss
 from safehull.output import (
     prepare_output,
     safe_run_name,
 )
+
+
+def flight_exit(summary: dict) -> int:
+    """The exit status of a flight: a lost margin is an error unless the scenario accepts
+    it (status "unsafe"), an abort is 3."""
+    for loss in summary.get("safety_lost") or []:
+        sys.stderr.write(f"{'warning' if summary.get('unsafe_allowed') else 'error'}: "
+                         f"{describe_loss(loss)}\n")  # fmt: skip
+    if summary["status"] == "unsafe":
+        return EXIT_OK if summary.get("unsafe_allowed") else EXIT_UNSAFE
+    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
 
 
 def cmd_fly(args) -> int:
@@ -118,7 +131,7 @@ def cmd_fly(args) -> int:
               "vehicles.toml)")  # fmt: skip
     if summary.get("signal") is not None:
         return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
-    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+    return flight_exit(summary)
 
 
 def cmd_follower(args) -> int:
@@ -143,7 +156,7 @@ def cmd_follower(args) -> int:
         sys.stdout.write(strict_json(summary, indent=2) + "\n")
     if summary.get("signal") is not None:
         return EXIT_TERMINATED if summary["signal"] == signal.SIGTERM else EXIT_INTERRUPTED
-    return EXIT_OK if summary["status"] == "ok" else EXIT_DIVERGED
+    return flight_exit(summary)
 
 
 def cmd_mocap(args) -> int:

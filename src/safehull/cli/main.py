@@ -2,7 +2,9 @@
 follower | mocap | vehicle-sim``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
-output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 130
+output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 4 the run
+lost a safety margin (status "unsafe"; waived by --allow-unsafe or the scenario's
+``safety.allow_unsafe``), 130
 interrupted (Ctrl-C; the samples so far are written, status "interrupted"), 143
 terminated (SIGTERM), 1 an internal error or a failed write (set SAFEHULL_DEBUG=1 for the
 traceback).

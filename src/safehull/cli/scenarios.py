@@ -15,11 +15,13 @@ from safehull.cli.common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_TERMINATED,
+    EXIT_UNSAFE,
     Progress,
     fmt,
     parse_overrides,
     print_table,
 )
+from safehull.metrics.safety import describe_loss
 from safehull.output import (
     prepare_output,
     safe_run_name,
@@ -39,6 +41,7 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
             m["status"]
             + (f" at t = {m['diverged_at_s']:.3f} s" if m.get("diverged_at_s") is not None else ""),
         ),
+        *(("safety lost", describe_loss(loss)) for loss in m.get("safety_lost") or []),
         ("min safety margin", fmt(m["min_safety_margin_m"], "m") + where),
         (
             "collision steps",
@@ -166,6 +169,18 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
             "(status = interrupted)\n"
         )
         return EXIT_TERMINATED if args.received_signals else EXIT_INTERRUPTED
+    waived = bool(args.allow_unsafe or result.metrics.get("unsafe_allowed"))
+    if not (args.quiet and waived):  # which guarantee was lost and when, first
+        for loss in result.metrics.get("safety_lost") or []:
+            sys.stderr.write(f"{'warning' if waived else 'error'}: {describe_loss(loss)}\n")
+    if status == "unsafe":
+        if waived:
+            return EXIT_OK
+        sys.stderr.write(
+            f"error: the run lost a safety margin (status = unsafe); results are in {out}/ "
+            "(--allow-unsafe or the scenario's safety.allow_unsafe accepts such a run)\n"
+        )
+        return EXIT_UNSAFE
     if status != "ok":
         sys.stderr.write(
             f"error: the run diverged (non-finite state) at t = "
@@ -260,6 +275,11 @@ def add_scenario_commands(sub) -> None:
         "--allow-unsafe-start",
         action="store_true",
         help="run a start outside Lemma 2.5's invariant set (reported: outside the guarantee)",
+    )
+    run.add_argument(
+        "--allow-unsafe",
+        action="store_true",
+        help="exit 0 although the run lost a safety margin (its status stays 'unsafe')",
     )
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")

@@ -34,7 +34,8 @@ def cmd_sweep(args) -> int:
         print(
             f"sweep {stem}: {counts['rows']} of {counts['runs']} runs recorded "
             f"({counts['already_done']} already done, {counts['ran']} run now: "
-            f"{counts['ok']} ok, {counts['invalid']} invalid, {counts['error']} failed)"
+            f"{counts['ok']} ok, {counts['unsafe']} unsafe (lost a margin), "
+            f"{counts['invalid']} invalid, {counts['error']} failed)"
         )
         print(f"  written to {out}/ (metrics.parquet, runs/, sweep_margin.png, "
               "sweep_violation.png, sweep.json)")  # fmt: skip

@@ -240,6 +240,9 @@ class SafetyConfig(_Model):
     # infeasible QP (enumeration, polynomial in the rows near the box) stays cheap.
     walls: Annotated[list[WallConfig], Len(0, 128)] = Field(default_factory=list)
     obstacles: Annotated[list[ObstacleConfig], Len(0, 128)] = Field(default_factory=list)
+    #: a run that loses a margin is still reported ``unsafe``, but exits 0 (a baseline
+    #: expected to collide, such as the paper's Case 1 without the filter)
+    allow_unsafe: bool = False
 
 
 class VehicleConfig(_Model):

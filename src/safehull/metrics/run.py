@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from safehull.metrics.hull import containment_error, largest_hull_distance
+from safehull.metrics.safety import apply_safety_status
 from safehull.sim import counters
 
 
@@ -218,6 +219,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["wall_time_s"] = run.wall_time_s
     out["compile_time_s"] = run.compile_time_s
     out["realtime_factor"] = simulated / run.wall_time_s if run.wall_time_s > 0 else None
+    apply_safety_status(out, scenario.allow_unsafe)
     nulls = sorted(_non_finite_keys(out))
     if nulls:
         # Strict JSON: such numbers are written as null, and the run says why.

@@ -195,6 +195,11 @@ class Scenario:
         return float(self.config.safety.safe_distance_m)
 
     @property
+    def allow_unsafe(self) -> bool:
+        """A lost margin is reported (status unsafe) but does not fail the run."""
+        return bool(self.config.safety.allow_unsafe)
+
+    @property
     def downwash_scale(self) -> float:
         return float(self.config.safety.downwash_scale)
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from safehull.leaders import evaluate_leaders
 from safehull.metrics.margins import nearest_margins
+from safehull.metrics.safety import apply_safety_status
 
 #: The log's status of a follower whose vehicle is lost (its law's output is not sent).
 NOT_FLOWN = -1
@@ -143,6 +144,7 @@ def flight_summary(record: FlightRecord, reference=None) -> dict:
         out["simulation_difference_rms_m"] = float(np.sqrt(np.mean(gap**2))) if gap.size else 0.0
     out.update(record.extra_metrics or {"architecture": "central"})
     out["events"] = [list(e) for e in record.log.events]
+    apply_safety_status(out, record.scenario.allow_unsafe)
     return out
 
 
