@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,6 +27,16 @@ from safehull.log_layout import RESULT_BYTES_PER_FOLLOWER, log_samples
 from safehull.plant.disturbance import Fan, SinusoidSum
 from safehull.plant.rigid_body import VehicleParams
 from safehull.scenario.design import derive_team_design
+
+
+class RotorPySettings(NamedTuple):
+    """What the RotorPy plant is built from (``[rotorpy]``)."""
+
+    parameter_set: str  # a parameter set shipped with RotorPy, e.g. "hummingbird"
+    overrides: dict  # parameters replaced in it
+    aero: bool  # RotorPy's aerodynamic drag model on
+    wind_kind: str | None  # a RotorPy wind model, or None
+    wind_args: dict  # its arguments
 
 
 @dataclass(frozen=True)
@@ -136,9 +147,14 @@ class Scenario:
         return bool(vc.ground) if self.config.plant == "rigid_body" and vc is not None else False
 
     @property
-    def rotorpy(self) -> RotorPyConfig:
-        """RotorPy's settings (defaults when the file has none)."""
-        return self.config.rotorpy or RotorPyConfig()
+    def rotorpy(self) -> RotorPySettings:
+        """RotorPy's settings (defaults when the file has none), as plain data."""
+        rc = self.config.rotorpy or RotorPyConfig()
+        wind = rc.wind
+        return RotorPySettings(
+            rc.parameter_set, dict(rc.overrides), bool(rc.aero),
+            None if wind is None else wind.kind, {} if wind is None else dict(wind.args),
+        )  # fmt: skip
 
     @property
     def control_dt(self) -> float:

@@ -40,7 +40,7 @@ def run_peer(
     n = scenario.n_followers
     le = scenario.log_every
     clock, plant, world, team, state, log = setup(scenario)
-    wind = rotorpy_wind(rc.wind.kind, rc.wind.args, n) if rc.wind is not None else None
+    wind = rotorpy_wind(rc.wind_kind, rc.wind_args, n) if rc.wind_kind is not None else None
     quad = rotorpy_parameter_set(rc.parameter_set, rc.overrides)
     fleet = RotorPyFleet(quad, scenario.initial_position, aero=rc.aero, wind=wind)
     for s, v0 in zip(fleet.states, scenario.initial_velocity, strict=True):
