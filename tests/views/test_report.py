@@ -17,6 +17,7 @@ import pytest
 
 import safehull
 from safehull.cli.main import main
+from safehull.metrics.safety import describe_loss
 from safehull.views.report import MAX_FRAMES, report_html, run_figure, write_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -160,3 +161,15 @@ def test_the_report_in_headless_chromium(runs, tmp_path):
     assert after[2] == pytest.approx(float(frame["name"]), abs=0.01) and after[2] > before[2]
     image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     assert image.std() > 20 and len(np.unique(image.reshape(-1, 3), axis=0)) > 200
+
+
+def test_the_page_says_first_which_margins_a_run_lost(paper_runs):
+    """Case 1 lost the pair margin (status unsafe): the page says so, pair and time, above
+    the plots; Case 2 kept every margin."""
+    nominal, ecbf = paper_runs["paper-nominal"], paper_runs["paper-ecbf"]
+    page = report_html([nominal, ecbf], ["nominal", "ecbf"])
+    lost = re.findall(r'<p class="lost" data-safety="lost">([^<]*)</p>', page)
+    (loss,) = nominal.metrics["safety_lost"]
+    assert lost == [f"nominal: {describe_loss(loss)}"] and "pair 2-3" in lost[0]
+    assert '<p class="kept" data-safety="kept">ecbf: every safety margin kept (status ok)' in page
+    assert page.index('data-safety="lost"') < page.index('class="run"')

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from safehull.atomic import write_text_atomic
+from safehull.metrics.safety import describe_loss
 from safehull.results.result import Result
 
 #: Frames of the 3-D view at most (evenly spaced in time).
@@ -301,10 +302,12 @@ body {{ font-family: sans-serif; margin: 1em; color: #222; }}
 table {{ border-collapse: collapse; font-size: 12px; }}
 td, th {{ border: 1px solid #ccc; padding: 2px 6px; text-align: left; vertical-align: top; }}
 pre {{ background: #f6f6f6; padding: 0.5em; font-size: 11px; max-height: 30em; overflow: auto; }}
+.lost {{ color: #b00020; font-weight: bold; }} .kept {{ color: #1b5e20; }}
 </style>
 <script type="text/javascript">{plotly_js}</script>
 </head><body>
 <h1>{title}</h1>
+{safety}
 <div class="runs">{runs}</div>
 <h2>Metrics</h2>
 {table}
@@ -314,6 +317,23 @@ pre {{ background: #f6f6f6; padding: 0.5em; font-size: 11px; max-height: 30em; o
 {frames} frames, {points} points per curve); the metrics use every sample.</p>
 </body></html>
 """
+
+
+def _safety_lines(results: Sequence[Result], labels: Sequence[str]) -> str:
+    """First, per run: which margins it lost and when (status unsafe), or that it kept
+    them all."""
+    out = []
+    for result, label in zip(results, labels, strict=True):
+        losses = result.metrics.get("safety_lost") or []
+        name = html.escape(label)
+        status = html.escape(str(result.metrics.get("status", "?")))
+        if not losses:
+            out.append(f'<p class="kept" data-safety="kept">{name}: every safety margin kept '
+                       f"(status {status})</p>")  # fmt: skip
+        for loss in losses:
+            out.append(f'<p class="lost" data-safety="lost">{name}: '
+                       f"{html.escape(describe_loss(loss))}</p>")  # fmt: skip
+    return "".join(out)
 
 
 def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) -> str:
@@ -337,6 +357,7 @@ def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) 
     return PAGE.format(
         title=html.escape(title), plotly_js=get_plotlyjs(), runs="".join(runs),
         table=_metrics_table(results, labels), scenarios="".join(scenarios),
+        safety=_safety_lines(results, labels),
         version=html.escape(__version__), frames=MAX_FRAMES, points=MAX_SERIES_POINTS,
     )  # fmt: skip
 
