@@ -40,8 +40,13 @@ def test_each_kind_below_zero_is_a_loss_earliest_first():
     assert losses[1]["collision_steps"] == 12
     apply_safety_status(m, allowed=True)
     assert m["status"] == "unsafe" and m["unsafe_allowed"] is True
-    assert "follower 4 and obstacle 2" in describe_loss(losses[0])
-    assert "pair 2-3, first inside D_s at t = 7.50 s" in describe_loss(losses[1])
+    assert describe_loss(losses[0]) == (
+        "obstacle margin lost: first at t = 3.00 s; deepest follower 4 and obstacle 2 (min -0.05 m)"
+    )
+    assert "first at t = 7.50 s; deepest pair 2-3" in describe_loss(losses[1])
+    # a first breach recorded (a simulation's) is when the loss began
+    m["first_obstacle_breach_time_s"] = 1.5
+    assert safety_losses(m)[0]["at_s"] == 1.5
 
 
 def test_a_margin_of_exactly_zero_is_kept_and_a_diverged_run_stays_diverged():
@@ -78,6 +83,14 @@ def test_the_losses_match_the_margins_of_a_run_without_the_filter():
     assert negative, "the check needs a run that loses a margin"
     assert {loss["kind"] for loss in m["safety_lost"]} == negative
     assert m["status"] == "unsafe"
+    for loss in m["safety_lost"]:
+        if loss["kind"] != "pair":  # began at the first breach, no later than the deepest
+            kind = loss["kind"]
+            assert loss["at_s"] == m[f"first_{kind}_breach_time_s"]
+            assert loss["at_s"] <= m[f"min_{kind}_margin_time_s"]
+    kept = safehull.simulate(safehull.load_scenario("obstacle-field",
+                                                    {"time.horizon_s": 30.0})).metrics  # fmt: skip
+    assert kept["status"] == "ok" and kept["first_obstacle_breach_time_s"] is None
 
 
 @pytest.mark.parametrize(
@@ -89,7 +102,8 @@ def test_the_exit_status_of_an_unsafe_run(tmp_path, capsys, extra, code):
     out = tmp_path / "run"
     assert main(["run", "paper-nominal", "--out", str(out), "--no-figures", *extra]) == code
     err = capsys.readouterr().err
-    assert ("error: pair margin lost: pair 2-3" in err) == (code == 4)
-    assert ("warning: pair margin lost: pair 2-3" in err) == (code == 0)
+    assert ("error: pair margin lost: first at t =" in err) == (code == 4)
+    assert ("warning: pair margin lost: first at t =" in err) == (code == 0)
+    assert "deepest pair 2-3" in err
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["status"] == "unsafe"  # the files are kept and say so, waived or not

@@ -41,7 +41,7 @@ def test_unsafe_start_runs_only_when_allowed_and_is_reported(tmp_path, capsys):
     assert main(["run", "paper-ecbf", "--out", str(tmp_path / "b"), "--allow-unsafe-start",
                  *over]) == 4  # fmt: skip
     err = capsys.readouterr().err
-    assert "outside the guarantee" in err and "error: pair margin lost: pair 2-3" in err
+    assert "outside the guarantee" in err and "error: pair margin lost: first at t" in err
     metrics = safehull.load_result(tmp_path / "b").metrics
     assert metrics["guarantee"] == "outside: unsafe start" and metrics["status"] == "unsafe"
     assert metrics["min_safety_margin_m"] < 0.0  # it does collide, as the issue measured

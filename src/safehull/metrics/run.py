@@ -166,6 +166,9 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
             out[f"min_{kind}_margin_follower"] = who // k_barriers + 1
             out[f"min_{kind}_margin_{kind}"] = who % k_barriers - offset + 1
             out[f"min_{kind}_margin_time_s"] = float(c[slot + 1])
+        first = c[counters.C_FIRST_WALL_BREACH_T if kind == "wall"
+                  else counters.C_FIRST_OBSTACLE_BREACH_T]  # fmt: skip
+        out[f"first_{kind}_breach_time_s"] = float(first) if first >= 0.0 else None
     out["collision_steps"] = int(c[counters.C_COLLISION_STEPS])
     out["first_collision_time_s"] = (
         float(c[counters.C_FIRST_COLLISION_T]) if c[counters.C_FIRST_COLLISION_T] >= 0 else None

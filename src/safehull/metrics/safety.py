@@ -1,10 +1,9 @@
 """Which safety guarantee a run lost, and when: a run in which any pair, wall or obstacle
 margin went below zero is ``unsafe``, never ``ok`` (docs/design.md, erratum 18).
 
-The losses are read from a run's metrics (the recorder checks every plant step): for the
-follower pairs the first step any pair was inside D_s, the closest pair and its margin;
-for walls and obstacles the deepest violation, who and when (the recorder keeps the
-smallest clearance, not the first below zero). They are listed in the order they began.
+The losses are read from a run's metrics (the recorder checks every plant step): the
+first step any pair (wall, obstacle) margin was below zero, and the deepest violation with
+who. They are listed in the order they began.
 """
 
 from __future__ import annotations
@@ -17,10 +16,10 @@ def safety_losses(metrics: dict) -> list[dict]:
     """The margins a run lost: one entry per kind (pair, wall, obstacle) whose smallest
     margin is below zero, earliest first.
 
-    Each entry: ``kind``, ``min_margin_m`` (the deepest violation), ``at_s`` (when it began
-    for pairs, when it was deepest for walls and obstacles), ``who`` (the followers of the
-    pair, or the follower and the wall / obstacle, 1-based), and for pairs
-    ``collision_steps``.
+    Each entry: ``kind``, ``min_margin_m`` (the deepest violation), ``at_s`` (when it began;
+    for a record without that, such as a flight's, when it was deepest), ``who`` (the
+    followers of the closest pair, or the follower and the wall / obstacle of the deepest
+    violation, 1-based), and for pairs ``collision_steps``.
     """
     out = []
     pair = metrics.get("min_safety_margin_m")
@@ -38,27 +37,25 @@ def safety_losses(metrics: dict) -> list[dict]:
         if value is not None and value < 0.0:
             follower = metrics.get(f"min_{kind}_margin_follower")
             which = metrics.get(f"min_{kind}_margin_{kind}")
+            first = metrics.get(f"first_{kind}_breach_time_s")
             out.append({
                 "kind": kind,
                 "min_margin_m": value,
-                "at_s": metrics.get(f"min_{kind}_margin_time_s"),
+                "at_s": first if first is not None else metrics.get(f"min_{kind}_margin_time_s"),
                 "who": [w for w in (follower, which) if w is not None],
             })  # fmt: skip
     return sorted(out, key=lambda e: float("inf") if e["at_s"] is None else e["at_s"])
 
 
 def describe_loss(loss: dict) -> str:
-    """One line for the summary: what was lost, by whom, when, how deep."""
-    who = loss["who"]
-    if loss["kind"] == "pair":
+    """One line for the summary: what was lost, when it began, who went deepest, how deep."""
+    who, kind = loss["who"], loss["kind"]
+    if kind == "pair":
         whom = f"pair {who[0]}-{who[1]}" if len(who) == 2 else "a pair"
-        when = "first inside D_s"
     else:
-        whom = (f"follower {who[0]} and {loss['kind']} {who[1]}" if len(who) == 2
-                else f"a {loss['kind']}")  # fmt: skip
-        when = "deepest"
-    at = f" at t = {loss['at_s']:.2f} s" if loss["at_s"] is not None else ""
-    return f"{loss['kind']} margin lost: {whom}, {when}{at} (min {loss['min_margin_m']:.3g} m)"
+        whom = f"follower {who[0]} and {kind} {who[1]}" if len(who) == 2 else f"a {kind}"
+    at = f"first at t = {loss['at_s']:.2f} s; " if loss["at_s"] is not None else ""
+    return f"{kind} margin lost: {at}deepest {whom} (min {loss['min_margin_m']:.3g} m)"
 
 
 def apply_safety_status(metrics: dict, allowed: bool) -> None:

@@ -30,7 +30,9 @@ C_SENSING_OVERFLOW = 24  # control periods whose sensing lists did not fit (rows
 C_SENSING_SPEED = 25  # control periods with a follower faster than the radius assumes
 C_STALE_LINK_READS = 26  # follower-to-follower reads with nothing newer in the history window
 C_MESSAGE_AGE_MAX = 27  # the oldest message a follower used, s (delay, loss, jitter)
-N_COUNTERS = 28
+C_FIRST_WALL_BREACH_T = 28  # first time a follower was inside a wall's margin, s (-1: never)
+C_FIRST_OBSTACLE_BREACH_T = 29  # the same for obstacles
+N_COUNTERS = 30
 
 #: How a run ended.
 OK = 0

@@ -18,6 +18,8 @@ from safehull.control.qp import FAILED, RELAXED
 from safehull.sim.counters import (
     C_COLLISION_STEPS,
     C_FIRST_COLLISION_T,
+    C_FIRST_OBSTACLE_BREACH_T,
+    C_FIRST_WALL_BREACH_T,
     C_FOLLOWER_TICKS,
     C_MAX_INPUT_VIOLATION,
     C_MAX_ROWS,
@@ -78,6 +80,7 @@ def make_recorder(n: int) -> Recorder:
     counters[C_MIN_BODY_Z] = 1.0
     counters[C_MIN_WALL] = counters[C_MIN_OBSTACLE] = np.inf
     counters[C_MIN_WALL_WHO] = counters[C_MIN_OBSTACLE_WHO] = -1.0
+    counters[C_FIRST_WALL_BREACH_T] = counters[C_FIRST_OBSTACLE_BREACH_T] = -1.0
     return Recorder(
         counters=counters,
         qp_modified=np.zeros(n, dtype=np.int64),
@@ -174,6 +177,9 @@ def barrier_metrics(t, barriers, x, rec, log, logged, row, point, point_velocity
                 c[slot] = margin
                 c[slot + 1] = t
                 c[slot + 2] = i * barriers.shape[0] + b
+            first = C_FIRST_WALL_BREACH_T if wall else C_FIRST_OBSTACLE_BREACH_T
+            if margin < 0.0 and c[first] < 0.0:
+                c[first] = t
             if wall:
                 nearest_wall = min(nearest_wall, margin)
             else:
