@@ -16,11 +16,14 @@ import pytest
 
 import safehull
 
-#: xdist groups, longest first: the order in which they are handed out.
-GROUPS = ("flights", "rotorpy")
+#: xdist groups in the order they are handed out: the longest first, and last the flight
+#: judged by its timing under load, when the other worker is past the compilations.
+GROUPS = ("flights", "rotorpy", None, "timed")
 
 
 def _group(item) -> str | None:
+    if item.originalname in TIMED_FLIGHTS:
+        return "timed"
     if item.get_closest_marker("flight") is not None:
         return "flights"
     if item.path.name == "test_rotorpy.py":
@@ -33,18 +36,11 @@ def pytest_collection_modifyitems(config, items):
         group = _group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=_order)
+    items.sort(key=lambda item: GROUPS.index(_group(item)))
 
 
-#: Flights judged by their timing under load run last in their group, once the other
-#: worker is past the first compilations (the heaviest load the suite puts on the cores).
+#: Flights judged by their timing under load (p99 jitter with ten vehicle processes).
 TIMED_FLIGHTS = ("test_ten_vehicles_on_loopback",)
-
-
-def _order(item) -> tuple[int, int]:
-    group = _group(item)
-    rank = GROUPS.index(group) if group else len(GROUPS)
-    return rank, int(item.originalname in TIMED_FLIGHTS)
 
 
 @pytest.fixture(scope="session")
