@@ -51,3 +51,12 @@ def test_unknown_positions_are_never_the_nearest_and_alone_is_inf(rng):
     np.testing.assert_allclose(margin[:, [0, 1, 3]], expected, atol=1e-12)
     alone, who = nearest_margins(x[:, :1], np.ones(3), 1.0)
     assert np.isinf(alone).all() and (who == -1).all()
+
+
+def test_a_tie_goes_to_the_lower_index_as_in_the_recorder():
+    """Follower 1 (index 0) is as far from 2 as from 3: its nearest is 2 (index 1), the one
+    the recorder keeps (it replaces its nearest only on a strictly smaller h)."""
+    x = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
+    margin, nearest = nearest_margins(x, np.ones(3), 0.5)
+    assert nearest[0].tolist() == [1, 0, 0]
+    np.testing.assert_allclose(margin[0], [0.5, 0.5, 0.5])

@@ -155,10 +155,11 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
         out["min_safety_margin_time_s"] = float(c[counters.C_MIN_MARGIN_T])
     # Walls and obstacles (control.barriers): the smallest clearance, when and who.
     k_barriers = len(scenario.barriers)
-    for kind, slot, offset in (
-        ("wall", counters.C_MIN_WALL, 0),
-        ("obstacle", counters.C_MIN_OBSTACLE, scenario.n_walls),
-    ):
+    for kind, slot, first, offset in (
+        ("wall", counters.C_MIN_WALL, counters.C_FIRST_WALL_BREACH_T, 0),
+        ("obstacle", counters.C_MIN_OBSTACLE, counters.C_FIRST_OBSTACLE_BREACH_T,
+         scenario.n_walls),
+    ):  # fmt: skip
         value = _finite(c[slot])
         out[f"min_{kind}_margin_m"] = value
         if value is not None and c[slot + 2] >= 0:
@@ -166,9 +167,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
             out[f"min_{kind}_margin_follower"] = who // k_barriers + 1
             out[f"min_{kind}_margin_{kind}"] = who % k_barriers - offset + 1
             out[f"min_{kind}_margin_time_s"] = float(c[slot + 1])
-        first = c[counters.C_FIRST_WALL_BREACH_T if kind == "wall"
-                  else counters.C_FIRST_OBSTACLE_BREACH_T]  # fmt: skip
-        out[f"first_{kind}_breach_time_s"] = float(first) if first >= 0.0 else None
+        out[f"first_{kind}_breach_time_s"] = float(c[first]) if c[first] >= 0.0 else None
     out["collision_steps"] = int(c[counters.C_COLLISION_STEPS])
     out["first_collision_time_s"] = (
         float(c[counters.C_FIRST_COLLISION_T]) if c[counters.C_FIRST_COLLISION_T] >= 0 else None

@@ -255,13 +255,13 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
     status = np.full((T, n), NOT_FLOWN, dtype=np.int64)
     t0 = min((m["t0_wall_s"] for m, _ in logs.values()), default=0.0)
     processes, aborts, signal_ = [], [], None
-    tracks = [SimpleNamespace(lost=True, jumps=0) for _ in range(n)]
+    lost, jumps = [True] * n, [0] * n  # a follower with no log is lost
     for i in range(n):
         if i not in logs:
             failures.setdefault(i, "left no log")
             continue
         meta, a = logs[i]
-        tracks[i] = SimpleNamespace(lost=bool(meta["lost"]), jumps=int(meta["jumps"]))
+        lost[i], jumps[i] = bool(meta["lost"]), int(meta["jumps"])
         shift = meta["t0_wall_s"] - t0
         for when, who, text in meta["events"]:
             merged.events.append((round(when + shift, 3), who if who is not None else i + 1, text))
@@ -308,8 +308,8 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
         scenario=scenario,
         rate_hz=float(cfg.rate_hz),
         log=merged,
-        lost=[track.lost for track in tracks],
-        jumps=[track.jumps for track in tracks],
+        lost=lost,
+        jumps=jumps,
         abort_reason="; ".join(aborts) or None,
         signal=signal_,
         extra_metrics={
