@@ -13,13 +13,14 @@ from safehull.plant.disturbance import (
     make_oscillator,
     total_disturbance,
 )
-from safehull.plant.rigid_body import hover_rotor_speed, make_rigid_scratch
+from safehull.plant.rigid_body import hover_rotor_speed
 from safehull.sim.comms import make_comms
 from safehull.sim.plant_types import (
-    PeerVehicles,
-    PointMassEuler,
-    PointMassRK4,
-    RigidBody,
+    PEER_VEHICLES,
+    POINT_MASS_EULER,
+    POINT_MASS_RK4,
+    RIGID_BODY,
+    make_plant_of,
 )
 from safehull.sim.recorder import (
     empty_log,
@@ -128,15 +129,14 @@ def make_team(scenario) -> Team:
 def make_plant(scenario):
     """The plant's type and constants, chosen once."""
     gravity = np.array([0.0, 0.0, -scenario.gravity])
-    drag = np.ascontiguousarray(scenario.drag)
     if scenario.plant == "rotorpy":
-        return PeerVehicles(scenario.vehicle, scenario.yaw)
+        return make_plant_of(PEER_VEHICLES, gravity, scenario.drag, scenario.vehicle,
+                             yaw=scenario.yaw)  # fmt: skip
     if scenario.vehicle is not None:
-        return RigidBody(gravity, drag, scenario.vehicle, scenario.attitude_every, scenario.yaw,
-                         scenario.ground, make_rigid_scratch())  # fmt: skip
-    if scenario.integrator == "rk4":
-        return PointMassRK4(gravity, drag)
-    return PointMassEuler(gravity, drag)
+        return make_plant_of(RIGID_BODY, gravity, scenario.drag, scenario.vehicle,
+                             scenario.attitude_every, scenario.yaw, scenario.ground)  # fmt: skip
+    kind = POINT_MASS_RK4 if scenario.integrator == "rk4" else POINT_MASS_EULER
+    return make_plant_of(kind, gravity, scenario.drag)
 
 
 def make_world(scenario) -> World:

@@ -24,9 +24,9 @@ from safehull.sim.counters import (
     OK,
 )
 from safehull.sim.plant_types import (
+    PEER_VEHICLES,
     advance_plant,
     command_attitude,
-    thrust_commands,
 )
 from safehull.sim.recorder import (
     barrier_metrics,
@@ -127,8 +127,14 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
 
     Compiled without numba's reference counting (``_nrt=False``): nothing in the loop
     allocates, and the atomic refcount traffic on the arrays of the parameter tuples
-    would otherwise cost more than the whole control law. Compiled once per plant type.
-    It releases the GIL (``nogil``): runs in threads of one process proceed in parallel.
+    would otherwise cost more than the whole control law. Compiled once, for every plant
+    (:class:`safehull.sim.plant_types.Plant`). It releases the GIL (``nogil``): runs in
+    threads of one process proceed in parallel.
+
+    For vehicles stepped by a peer (``PEER_VEHICLES``), the caller writes the measured
+    x, v and R into ``state.plant`` before each step and the step ends with the thrust
+    commands (``state.controller.thrust`` and ``.R_d`` go to the peer): see
+    :func:`peer_step`.
 
     Returns
     -------
@@ -138,13 +144,14 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     ps = state.plant
     c = state.recorder.counters
     dt = clock.dt
+    peer = plant.kind == PEER_VEHICLES  # the peer applies its own disturbance
     # The disturbance's phasors are re-anchored to exact values every RESYNC_STEPS steps,
     # wherever the chunks start, so the run does not depend on how it was cut into chunks
     # (a streamed log's chunks equal one call's). A chunk that resumes where the last one
     # stopped goes on from the phasors as they are; any other start is brought there from
     # the last anchor (2 half steps a step: O(N RESYNC_STEPS), once).
     osc = world.oscillator
-    if osc.at_step[0] != k_start:
+    if not peer and osc.at_step[0] != k_start:
         anchor = k_start - k_start % RESYNC_STEPS
         oscillator_reset(world.frequency, world.phase, osc, anchor * dt)
         for _ in range(2 * (k_start - anchor)):
@@ -152,12 +159,15 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
         osc.at_step[0] = k_start
     for k in range(k_start, k_end):
         t = k * dt
-        if k % RESYNC_STEPS == 0:
+        if not peer and k % RESYNC_STEPS == 0:
             oscillator_reset(world.frequency, world.phase, osc, t)
         if k % clock.control_every == 0:
             if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
                 return NONFINITE, k
         step_metrics(k, t, clock, team, state, log)
+        if peer:
+            advance_plant(plant, k, dt, ps, state.controller, c)
+            continue
         if k >= clock.steps:
             break
         advance_disturbance(t, dt, world, ps)
@@ -172,18 +182,14 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     return OK, k_end
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
-def peer_step(k, t, clock, plant, world, team, state, log):
+def peer_step(k, clock, plant, world, team, state, log) -> bool:
     """For a plant stepped outside (a peer simulator): the controller's part of step k.
 
     The caller has written the measured x, v and attitude R into ``state.plant``; this
-    runs the control period when due, the metrics and the log, and the thrust commands.
-    The caller then sends ``state.controller.thrust`` and ``.R_d`` to the vehicles.
-    Returns False on a non-finite command.
+    runs the control period when due, the metrics and the log, and the thrust commands
+    (one step of the compiled :func:`run_steps`, t = k dt). The caller then sends
+    ``state.controller.thrust`` and ``.R_d`` to the vehicles. Returns False on a
+    non-finite command.
     """
-    if k % clock.control_every == 0:
-        if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
-            return False
-    step_metrics(k, t, clock, team, state, log)
-    thrust_commands(plant.vehicle, state.plant, state.controller, state.recorder.counters)
-    return True
+    code, _ = run_steps(k, k + 1, clock, plant, world, team, state, log)
+    return code == OK

@@ -1,9 +1,11 @@
-"""The plants the simulation loop is compiled for, one NamedTuple type each.
+"""The plants the simulation loop drives, as one NamedTuple type with a ``kind``.
 
-The loop never branches on the plant: :func:`advance_plant` and :func:`command_attitude`
-pick the implementation by the plant's type, in Python (a table) and in compiled code
-(numba overloads reading the same table at compile time), so each plant type gets its own
-compiled loop. A new plant is a new type with its entries in the two tables.
+Every plant is a :class:`Plant`; :func:`advance_plant` and :func:`command_attitude` branch
+on its ``kind`` (a constant per run: the branch is predicted every step). One type, not
+one type per plant, because numba compiles the whole inlined loop (the control law, the
+QP, the recorder) once per argument type: four plant types cost four compilations of
+the loop, ~80 s each on a 2-core machine, for branches that cost nothing at run time.
+A new plant is a new kind with its branch in the two functions.
 """
 
 from __future__ import annotations
@@ -12,10 +14,15 @@ from typing import NamedTuple
 
 import numba as nb
 import numpy as np
-from numba.extending import overload
 
 from safehull.control.attitude import TILT_SATURATED, collective_thrust, desired_attitude
-from safehull.plant.rigid_body import attitude_control, ground_contact, step_rigid_rk4
+from safehull.plant.rigid_body import (
+    VehicleParams,
+    attitude_control,
+    ground_contact,
+    make_rigid_scratch,
+    step_rigid_rk4,
+)
 from safehull.plant.translational import step_euler, step_rk4
 from safehull.sim.counters import (
     C_ATTITUDE_TICKS,
@@ -24,38 +31,55 @@ from safehull.sim.counters import (
     C_TILT_SATURATED,
 )
 
+#: The translational model (2), classical RK4 with Delta at the stage times.
+POINT_MASS_RK4 = 0
+#: The translational model (2), explicit Euler (for comparison with the paper).
+POINT_MASS_EULER = 1
+#: The rigid body (1) with rotors and its attitude loop tracking R_d of (3)-(4).
+RIGID_BODY = 2
+#: Vehicles stepped by a peer simulator (RotorPy): only their commands (thrust, R_d) are ours.
+PEER_VEHICLES = 3
 
-class PointMassRK4(NamedTuple):
-    """The translational model (2), classical RK4 with Delta at the stage times."""
-
-    gravity: np.ndarray  # (3,) g_bar
-    drag: np.ndarray  # (N, 3) rho
-
-
-class PointMassEuler(NamedTuple):
-    """The translational model (2), explicit Euler (for comparison with the paper)."""
-
-    gravity: np.ndarray
-    drag: np.ndarray
-
-
-class RigidBody(NamedTuple):
-    """The rigid body (1) with rotors and its attitude loop tracking R_d of (3)-(4)."""
-
-    gravity: np.ndarray
-    drag: np.ndarray
-    vehicle: tuple  # VehicleParams
-    attitude_every: int  # plant steps per attitude-loop update
-    yaw: float  # commanded yaw, rad
-    ground: bool  # contact at z = 0
-    scratch: tuple  # RigidScratch
+PLANT_KINDS = {
+    "point-mass-rk4": POINT_MASS_RK4,
+    "point-mass-euler": POINT_MASS_EULER,
+    "rigid-body": RIGID_BODY,
+    "peer": PEER_VEHICLES,
+}
 
 
-class PeerVehicles(NamedTuple):
-    """Vehicles stepped by a peer simulator: only their commands (thrust, R_d) are ours."""
+class Plant(NamedTuple):
+    """A plant's kind and constants (the fields a kind does not use hold placeholders)."""
 
-    vehicle: tuple
-    yaw: float
+    kind: int  # POINT_MASS_RK4, POINT_MASS_EULER, RIGID_BODY or PEER_VEHICLES
+    gravity: np.ndarray  # (3,) g_bar, m/s^2
+    drag: np.ndarray  # (N, 3) rho, 1/s
+    vehicle: tuple  # VehicleParams (rigid body, peer)
+    attitude_every: int  # plant steps per attitude-loop update (rigid body)
+    yaw: float  # commanded yaw, rad (rigid body, peer)
+    ground: bool  # contact at z = 0 (rigid body)
+    scratch: tuple  # RigidScratch (rigid body)
+
+
+def no_vehicle() -> VehicleParams:
+    """A VehicleParams of the right field types for a plant without one (never read)."""
+    return VehicleParams(
+        0.0, np.zeros(3), np.zeros((4, 2)), np.zeros(4), 0.0, 0.0, 0.0, 0.0, 0.0,
+        np.zeros((4, 4)), np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0,
+    )  # fmt: skip
+
+
+def make_plant_of(kind: int, gravity, drag, vehicle=None, attitude_every: int = 1,
+                  yaw: float = 0.0, ground: bool = False) -> Plant:  # fmt: skip
+    """A :class:`Plant` with its fields cast to the one type the loop is compiled for."""
+    if kind not in PLANT_KINDS.values():
+        raise ValueError(f"unknown plant kind {kind!r}")
+    return Plant(
+        int(kind), np.ascontiguousarray(gravity, dtype=float),
+        np.ascontiguousarray(drag, dtype=float),
+        no_vehicle() if vehicle is None else vehicle, int(attitude_every), float(yaw),
+        bool(ground), make_rigid_scratch(),
+    )  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always")
@@ -69,32 +93,6 @@ def thrust_commands(vehicle, plant_state, ctrl, counters):
         counters[C_ATTITUDE_TICKS] += 1
         if saturated:
             counters[C_THRUST_SATURATED] += 1
-
-
-# --- advance_plant: one plant step of dt with the held commands, in place. ps.delta holds
-# Delta at t, t + dt/2, t + dt.
-
-
-@nb.njit(cache=True, inline="always")
-def _advance_point_mass_rk4(plant, k, dt, ps, ctrl, counters):
-    for i in range(ps.x.shape[0]):
-        step_rk4(
-            ps.x[i],
-            ps.v[i],
-            ctrl.u[i],
-            plant.gravity,
-            plant.drag[i],
-            ps.delta[0, i],
-            ps.delta[1, i],
-            ps.delta[2, i],
-            dt,
-        )
-
-
-@nb.njit(cache=True, inline="always")
-def _advance_point_mass_euler(plant, k, dt, ps, ctrl, counters):
-    for i in range(ps.x.shape[0]):
-        step_euler(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i], ps.delta[0, i], dt)
 
 
 @nb.njit(cache=True, inline="always")
@@ -135,55 +133,32 @@ def _advance_rigid_body(plant, k, dt, ps, ctrl, counters):
         counters[C_MIN_BODY_Z] = min(counters[C_MIN_BODY_Z], ps.R[i, 2, 2])
 
 
-# --- command_attitude: the thrust direction and desired attitude (3)-(4) of every
-# follower's command, for a plant with attitude.
-
-
 @nb.njit(cache=True, inline="always")
-def _attitude_map(plant, ctrl, counters):
-    vp = plant.vehicle
-    for i in range(ctrl.u.shape[0]):
-        flags = desired_attitude(ctrl.u[i], vp.mass, plant.yaw, vp.tilt_max, ctrl.R_d[i])
-        if flags & TILT_SATURATED:
-            counters[C_TILT_SATURATED] += 1
-
-
-@nb.njit(cache=True, inline="always")
-def _no_attitude(plant, ctrl, counters):
-    pass
-
-
-ADVANCE = {
-    PointMassRK4: _advance_point_mass_rk4,
-    PointMassEuler: _advance_point_mass_euler,
-    RigidBody: _advance_rigid_body,
-}
-ATTITUDE = {
-    PointMassRK4: _no_attitude,
-    PointMassEuler: _no_attitude,
-    RigidBody: _attitude_map,
-    PeerVehicles: _attitude_map,
-}
-
-
 def advance_plant(plant, k, dt, ps, ctrl, counters):
-    """Advance every vehicle by one plant step of dt with the held commands, in place."""
-    return ADVANCE[type(plant)](plant, k, dt, ps, ctrl, counters)
+    """Advance every vehicle by one plant step of dt with the held commands, in place
+    (ps.delta holds Delta at t, t + dt/2, t + dt). A peer's vehicles are advanced by the
+    peer: this computes their thrust commands."""
+    if plant.kind == POINT_MASS_RK4:
+        for i in range(ps.x.shape[0]):
+            step_rk4(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i], ps.delta[0, i],
+                     ps.delta[1, i], ps.delta[2, i], dt)  # fmt: skip
+    elif plant.kind == POINT_MASS_EULER:
+        for i in range(ps.x.shape[0]):
+            step_euler(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
+                       ps.delta[0, i], dt)  # fmt: skip
+    elif plant.kind == RIGID_BODY:
+        _advance_rigid_body(plant, k, dt, ps, ctrl, counters)
+    else:
+        thrust_commands(plant.vehicle, ps, ctrl, counters)
 
 
+@nb.njit(cache=True, inline="always")
 def command_attitude(plant, ctrl, counters):
     """R_d (3)-(4) of every follower's command for a plant with attitude; nothing for a
     point mass."""
-    return ATTITUDE[type(plant)](plant, ctrl, counters)
-
-
-@overload(advance_plant)
-def _advance_plant_overload(plant, k, dt, ps, ctrl, counters):
-    impl = ADVANCE.get(getattr(plant, "instance_class", None))
-    return None if impl is None else impl.py_func
-
-
-@overload(command_attitude)
-def _command_attitude_overload(plant, ctrl, counters):
-    impl = ATTITUDE.get(getattr(plant, "instance_class", None))
-    return None if impl is None else impl.py_func
+    if plant.kind == RIGID_BODY or plant.kind == PEER_VEHICLES:
+        vp = plant.vehicle
+        for i in range(ctrl.u.shape[0]):
+            flags = desired_attitude(ctrl.u[i], vp.mass, plant.yaw, vp.tilt_max, ctrl.R_d[i])
+            if flags & TILT_SATURATED:
+                counters[C_TILT_SATURATED] += 1

@@ -46,11 +46,11 @@ def run_peer(
     for s, v0 in zip(fleet.states, scenario.initial_velocity, strict=True):
         s["v"] = v0.copy()
 
-    if on_compile is not None and not has_cached_engine("peer_step"):
+    if on_compile is not None and not has_cached_engine():
         on_compile()
     t0 = time.perf_counter()
     dry_clock = clock._replace(log_every=1 << 62)
-    peer_step(0, 0.0, dry_clock, plant, world, team, copy_state(state), empty_log(1, n))
+    peer_step(0, dry_clock, plant, world, team, copy_state(state), empty_log(1, n))
     compile_time = time.perf_counter() - t0
 
     code, k_done = OK, clock.steps
@@ -89,7 +89,7 @@ def _peer_loop(scenario, fleet, loop_args, progress):
                 c[C_NONFINITE_T] = t
                 raise _PeerStop(NONFINITE, k_done)
             c[C_MIN_BODY_Z] = min(c[C_MIN_BODY_Z], float(ps.R[:, 2, 2].min()))
-            if not peer_step(k, t, *loop_args):
+            if not peer_step(k, *loop_args):
                 raise _PeerStop(NONFINITE, k_done)
             k_done = k
             if k == steps:
