@@ -42,6 +42,7 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
             + (f" at t = {m['diverged_at_s']:.3f} s" if m.get("diverged_at_s") is not None else ""),
         ),
         *(("safety lost", describe_loss(loss)) for loss in m.get("safety_lost") or []),
+        ("safety method", m.get("safety_method", "ecbf")),
         ("min safety margin", fmt(m["min_safety_margin_m"], "m") + where),
         (
             "collision steps",

@@ -221,7 +221,8 @@ class ObstacleConfig(_Model):
 
 
 class SafetyConfig(_Model):
-    """ECBF-QP safety filter (48)-(62), with walls and obstacles (control.barriers)."""
+    """The safety filter (62): ECBF (48)-(61) or braking (B1)-(B6) rows, with walls and
+    obstacles (control.barriers)."""
 
     enabled: bool = True
     safe_distance_m: Positive = 2.0
@@ -240,6 +241,13 @@ class SafetyConfig(_Model):
     # infeasible QP (enumeration, polynomial in the rows near the box) stays cheap.
     walls: Annotated[list[WallConfig], Len(0, 128)] = Field(default_factory=list)
     obstacles: Annotated[list[ObstacleConfig], Len(0, 128)] = Field(default_factory=list)
+    #: the barrier the rows are built on: the paper's ECBF (48)-(61), or the braking-
+    #: distance barrier that accounts for the input box (control.braking, (B1)-(B6))
+    method: Literal["ecbf", "braking"] = "ecbf"
+    #: braking: the fraction f of the box the barrier counts on for braking (B3)
+    braking_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
+    #: braking: kappa of dh_B/dt >= -kappa h_B (B2), 1/s
+    braking_gain: Positive = 2.0
     #: a run that loses a margin is still reported ``unsafe``, but exits 0 (a baseline
     #: expected to collide, such as the paper's Case 1 without the filter)
     allow_unsafe: bool = False

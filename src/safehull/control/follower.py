@@ -21,12 +21,14 @@ import numba as nb
 import numpy as np
 
 from safehull.control.barriers import static_row
+from safehull.control.braking import BRAKING, braking_row, braking_static_row, pair_deceleration
 from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from safehull.control.eso import eso_discretize, eso_update
 from safehull.control.fto import fto_rate, synchronization_error
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 from safehull.control.nominal import nominal_command
 from safehull.control.qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
+from safehull.control.qp_priority import relax_pairs_first
 
 __all__ = [
     "FollowerDesign",
@@ -56,6 +58,8 @@ class FollowerDesign(NamedTuple):
     eso_error_bound: zeta_1; eso_settle_time: T_1.
     sensing_radius: sensed followers farther than this (in ||Lambda^-1 x_ij||) get no row.
     barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
+    method: ECBF (the paper's rows (48)-(61)) or BRAKING (control.braking, (B1)-(B6));
+    braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
     """
 
     gravity: np.ndarray
@@ -85,6 +89,9 @@ class FollowerDesign(NamedTuple):
     eso_settle_time: float
     sensing_radius: float
     barriers: np.ndarray
+    method: int
+    braking_fraction: float
+    braking_gain: float
 
 
 class FollowerScratch(NamedTuple):
@@ -116,10 +123,21 @@ def make_scratch(max_rows: int) -> FollowerScratch:
     )
 
 
+@nb.njit(cache=True, inline="always")
+def _append_static_row(design, shift, scratch, m):
+    """Row m from scratch.rows[m] (on a = u + g_bar) into the QP's normals and rhs, on the
+    variable y of the input form (the literal form's variable is u)."""
+    lift = 0.0
+    for k in range(3):
+        scratch.normals[m, k] = scratch.rows[m, k]
+        lift += scratch.rows[m, k] * design.gravity[k]
+    scratch.rhs[m] = scratch.rows[m, 3] - (0.0 if shift else lift)
+
+
 @nb.njit(cache=True)
 def static_rows(design, x, v, term, own_hat, shift, scratch, m):
-    """The rows for the walls and obstacles, appended after row m; returns the new row
-    count. Not inlined: a run without barriers would pay for its code (~20 %)."""
+    """The ECBF rows for the walls and obstacles, appended after row m; returns the new
+    row count. Not inlined: a run without barriers would pay for its code (~20 %)."""
     d = design
     point, point_velocity = scratch.vec[8], scratch.vec[9]
     for b in range(d.barriers.shape[0]):
@@ -127,12 +145,45 @@ def static_rows(design, x, v, term, own_hat, shift, scratch, m):
             d.barriers[b], x, v, d.drag, d.gain_h, d.gain_hdot, term, own_hat, scratch.zeros,
             point, point_velocity, scratch.rows[m],
         )  # fmt: skip
-        # The row is on a = u + g_bar; the literal form's variable is u.
-        lift = 0.0
+        _append_static_row(d, shift, scratch, m)
+        m += 1
+    return m
+
+
+@nb.njit(cache=True)
+def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
+    """The braking rows (B5)-(B6) for the walls and obstacles, as :func:`static_rows`."""
+    d = design
+    point, point_velocity = scratch.vec[8], scratch.vec[9]
+    for b in range(d.barriers.shape[0]):
+        braking_static_row(d.barriers[b], x, v, d, term, own_hat, scratch.zeros, point,
+                           point_velocity, scratch.rows[m])  # fmt: skip
+        _append_static_row(d, shift, scratch, m)
+        m += 1
+    return m
+
+
+@nb.njit(cache=True)
+def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
+    """The braking rows (B4) for the sensed followers within the sensing radius, from row
+    m on; returns the new row count. Not inlined: the ECBF's loop stays as it was."""
+    d = design
+    h = heard
+    radius2 = d.sensing_radius * d.sensing_radius
+    beta_i = pair_deceleration(d.alpha, d.gravity, literal, d.metric, d.braking_fraction,
+                               d.disturbance_bound)  # fmt: skip
+    for j in range(h.counts[SENSED]):
+        if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
+            continue
+        beta_j = pair_deceleration(h.sensed_alpha[j], d.gravity, literal, d.metric,
+                                   d.braking_fraction, d.disturbance_bound)  # fmt: skip
+        braking_row(
+            x, v, h.sensed_x[j], h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
+            d.safe_distance, beta_i, beta_j, d.braking_gain, term, own_hat, scratch.rows[m],
+        )  # fmt: skip
         for k in range(3):
             scratch.normals[m, k] = scratch.rows[m, k]
-            lift += scratch.rows[m, k] * d.gravity[k]
-        scratch.rhs[m] = scratch.rows[m, 3] - (0.0 if shift else lift)
+        scratch.rhs[m] = scratch.rows[m, 3]
         m += 1
     return m
 
@@ -160,7 +211,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nomina
     modified : bool
         Whether the filter changed the nominal command.
     slack : float
-        Largest safety-row violation accepted when RELAXED (m/s^2), else 0.
+        Largest safety-row violation accepted when RELAXED (m/s^2; only the pair rows' when
+        the walls and obstacles could be kept, docs/safety-methods.md), else 0.
     rows : int
         Number of safety rows.
     fallback : bool
@@ -197,21 +249,29 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nomina
         term = d.eso_error_bound if use_estimate else d.disturbance_bound
         own_hat = delta_hat if use_estimate else scratch.zeros
         radius2 = d.sensing_radius * d.sensing_radius
-        for j in range(h.counts[SENSED]):
-            # ||Lambda^-1 x_ij||^2: the barrier (48) with D_s = 0.
-            if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
-                continue
-            share = d.alpha / (d.alpha + h.sensed_alpha[j])
-            ecbf_row(
-                x, v, h.sensed_x[j], h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
-                d.safe_distance, d.gain_h, d.gain_hdot, share, term, own_hat, scratch.rows[m],
-            )  # fmt: skip
-            for k in range(3):
-                scratch.normals[m, k] = scratch.rows[m, k]
-            scratch.rhs[m] = scratch.rows[m, 3]
-            m += 1
+        if d.method == BRAKING:
+            m = braking_pair_rows(d, x, v, h, term, own_hat, not shift, scratch, m)
+        else:
+            for j in range(h.counts[SENSED]):
+                # ||Lambda^-1 x_ij||^2: the barrier (48) with D_s = 0.
+                if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
+                    continue
+                share = d.alpha / (d.alpha + h.sensed_alpha[j])
+                ecbf_row(
+                    x, v, h.sensed_x[j], h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
+                    d.safe_distance, d.gain_h, d.gain_hdot, share, term, own_hat,
+                    scratch.rows[m],
+                )  # fmt: skip
+                for k in range(3):
+                    scratch.normals[m, k] = scratch.rows[m, k]
+                scratch.rhs[m] = scratch.rows[m, 3]
+                m += 1
+        first_static = m
         if d.barriers.shape[0] > 0:
-            m = static_rows(d, x, v, term, own_hat, shift, scratch, m)
+            if d.method == BRAKING:
+                m = braking_static_rows(d, x, v, term, own_hat, shift, scratch, m)
+            else:
+                m = static_rows(d, x, v, term, own_hat, shift, scratch, m)
         for k in range(3):
             offset = d.gravity[k] if shift else 0.0
             y0[k] = u_nominal_out[k] + offset
@@ -220,6 +280,12 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nomina
         status, slack, fallback = solve_safety_qp(
             scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp
         )
+        if status == RELAXED and 0 < first_static < m:
+            # Pair rows are given up before walls and obstacles (docs/safety-methods.md).
+            kept, pair_slack = relax_pairs_first(scratch.normals, scratch.rhs, m, first_static,
+                                                 lo, hi, y0, y, scratch.qp)  # fmt: skip
+            if kept:
+                slack = pair_slack
         for k in range(3):
             offset = d.gravity[k] if shift else 0.0
             u_out[k] = y[k] - offset

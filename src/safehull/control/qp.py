@@ -59,7 +59,7 @@ FAILED = 2
 #: box, stationarity and complementarity of the KKT conditions.
 CERT_TOL = 1e-9
 #: Relative tolerance of the fast path's own termination.
-_FEAS_TOL = 1e-12
+FEAS_TOL = 1e-12
 #: Relative tolerance of the exact enumeration's feasibility test: near round-off, since a
 #: thin wedge (rows 1e-9 from parallel) turns a violation of 1e-13 S into an error of S / 10.
 _ENUM_TOL = 1e-14
@@ -268,7 +268,8 @@ def solve_projection(ws, m, n, max_iter, tol):
 
 
 @nb.njit(cache=True, inline="always")
-def _load_box(ws, start, n, lo, hi):
+def load_box(ws, start, n, lo, hi):
+    """The box lo <= y <= hi as rows start .. start + 2n - 1 of the workspace."""
     for k in range(n):
         for c in range(MAX_DIM):
             ws.rows[start + 2 * k, c] = 0.0
@@ -280,7 +281,7 @@ def _load_box(ws, start, n, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
-def _certified(ws, m, out, tol):
+def certified(ws, m, out, tol):
     """Whether ``out`` (inside the box) with the fast path's multipliers is a KKT point.
 
     Primal feasibility of the m safety rows, non-negative multipliers, tight rows where a
@@ -351,18 +352,18 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
         clip_to_box(y0, lo, hi, out)
         return FAILED, 0.0, False
     scale = max(scale, 1e-300)
-    _load_box(ws, m, n, lo, hi)
+    load_box(ws, m, n, lo, hi)
     for k in range(n):
         ws.y0[k] = y0[k]
     max_iter = 8 * (m + 2 * n + 1) + 32
-    status = solve_projection(ws, m + 2 * n, n, max_iter, _FEAS_TOL * scale)
+    status = solve_projection(ws, m + 2 * n, n, max_iter, FEAS_TOL * scale)
     if status == OPTIMAL:
         clip_to_box(ws.y, lo, hi, out)
-        if _certified(ws, m, out, CERT_TOL * scale):
+        if certified(ws, m, out, CERT_TOL * scale):
             return OPTIMAL, 0.0, False
     s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
     clip_to_box(ws.points[1], lo, hi, out)
-    if s_star > _FEAS_TOL * scale:
+    if s_star > FEAS_TOL * scale:
         # Infeasible: a fallback only if the fast path had claimed an optimum.
         return RELAXED, s_star, status != RELAXED
     # Feasible after all: the fast path's answer was refuted (or it gave up).

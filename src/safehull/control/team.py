@@ -121,7 +121,8 @@ def follower_design(team, i):
         team.fto_exponent, team.fto_mode, team.fto_boundary, team.k3, team.k4,
         team.safety_enabled, team.safe_distance, team.metric, team.gain_h, team.gain_hdot,
         team.input_form, team.margin_mode, team.disturbance_bound, team.eso_error_bound,
-        team.eso_settle_time, team.sensing_radius, team.barriers,
+        team.eso_settle_time, team.sensing_radius, team.barriers, team.method,
+        team.braking_fraction, team.braking_gain,
     )  # fmt: skip
 
 

@@ -136,7 +136,8 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
         counters.NONFINITE: "diverged",
         counters.INTERRUPTED: "interrupted",
     }
-    out: dict = {"scenario": scenario.name, "status": status[run.code]}
+    out: dict = {"scenario": scenario.name, "status": status[run.code],
+                 "safety_method": scenario.safety_method}  # fmt: skip
     if run.code == counters.NONFINITE:
         out["diverged_at_s"] = float(c[counters.C_NONFINITE_T])
     elif run.code == counters.INTERRUPTED:

@@ -80,9 +80,10 @@ def build_scenario(
     maneuver, r_max = build_leaders(cfg, problems)
     fto_initial = check_observers(cfg, team.omega, control_dt, graph, maneuver, problems)
     check_nominal(cfg, problems)
-    metric, gains, barriers, unsafe_start = build_safety(cfg, team, allow_unsafe_start, problems)
     disturbance, fan, delta_bar, delta_rate_bar = build_disturbance(cfg, problems)
     used_bound = delta_bar if cfg.safety.disturbance_bound is None else cfg.safety.disturbance_bound
+    metric, gains, barriers, unsafe_start = build_safety(cfg, team, float(used_bound),
+                                                         allow_unsafe_start, problems)  # fmt: skip
     vehicle, attitude_every = vehicle_model(cfg, control_dt, problems)
     fto_bound = checked_fto_bound(cfg, graph, problems)
     check_sensing(cfg, team, metric, used_bound, control_dt, problems)

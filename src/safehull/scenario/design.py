@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from safehull.control.braking import SAFETY_METHODS
 from safehull.control.ecbf import (
     INPUT_FORMS,
     MARGIN_MODES,
@@ -50,4 +51,7 @@ def derive_team_design(scenario) -> TeamDesign:
         eso_settle_time=float(scenario.eso_settle_time),
         sensing_radius=float(sc.sensing_radius_m) if sc.sensing_radius_m else np.inf,
         barriers=np.ascontiguousarray(scenario.barriers),
+        method=SAFETY_METHODS[sc.method],
+        braking_fraction=float(sc.braking_fraction),
+        braking_gain=float(sc.braking_gain),
     )

@@ -211,6 +211,11 @@ class Scenario:
         return float(self.config.safety.safe_distance_m)
 
     @property
+    def safety_method(self) -> str:
+        """The barrier of the filter's rows: "ecbf" (the paper's) or "braking"."""
+        return self.config.safety.method
+
+    @property
     def allow_unsafe(self) -> bool:
         """A lost margin is reported (status unsafe) but does not fail the run."""
         return bool(self.config.safety.allow_unsafe)

@@ -14,6 +14,7 @@ from safehull.control.ecbf import (
 )
 from safehull.links import LinkSettings, history_window
 from safehull.neighbours import radius_needed
+from safehull.scenario.braking import braking_problems, unsafe_braking_starts
 from safehull.scenario.checks import (
     static_barriers,
     unsafe_barrier_starts,
@@ -22,21 +23,33 @@ from safehull.scenario.checks import (
 from safehull.scenario.team import TeamStart
 
 
-def build_safety(cfg: ScenarioConfig, team: TeamStart, allow_unsafe_start: bool, problems):
+def build_safety(cfg: ScenarioConfig, team: TeamStart, disturbance_bound: float,
+                 allow_unsafe_start: bool, problems):  # fmt: skip
     """The filter's metric, gains K (51) and static barriers, and what starts outside the
-    invariant set (refused unless allowed)."""
+    invariant set of the method's barrier (refused unless allowed)."""
     sc = cfg.safety
     metric = downwash_metric(sc.downwash_scale)
     gains = pole_placement_gains(sc.poles)
     barriers = static_barriers(sc, metric, problems)
     unsafe_start: list[tuple[str, str]] = []
-    if sc.enabled and team.positions_ok:
+    literal = sc.input_form == "literal"
+    if sc.enabled and sc.method == "braking" and team.positions_ok:
+        usable = braking_problems(team.alpha, cfg.team.gravity, literal, metric, barriers,
+                                  sc.braking_fraction, disturbance_bound, len(sc.walls))  # fmt: skip
+        problems.extend(usable)
+        if not usable:
+            unsafe_start = unsafe_braking_starts(
+                team.positions, team.velocities, team.alpha, cfg.team.gravity, literal,
+                metric, sc.safe_distance_m, barriers, sc.braking_fraction, disturbance_bound,
+                len(sc.walls),
+            )  # fmt: skip
+    elif sc.enabled and team.positions_ok:
         pole = float(-min(sc.poles))
         x, v = team.positions, team.velocities
         unsafe_start = unsafe_pair_starts(x, v, metric, sc.safe_distance_m, pole)
         unsafe_start += unsafe_barrier_starts(barriers, x, v, pole, len(sc.walls))
-        if not allow_unsafe_start:
-            problems.extend(unsafe_start)
+    if not allow_unsafe_start:
+        problems.extend(unsafe_start)
     if sc.enabled and sc.input_form == "literal" and np.any(team.alpha < cfg.team.gravity):
         problems.append(
             (

@@ -1,0 +1,39 @@
+"""safety.method in closed loop: the braking barrier keeps every margin where the ECBF's
+QP goes infeasible, the box is held, and the paper's ECBF stays the default."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import safehull
+from safehull.control.braking import BRAKING, ECBF
+
+
+def _run(name, **overrides):
+    return safehull.simulate(safehull.load_scenario(name, overrides))
+
+
+def test_braking_holds_every_margin_in_the_corridor_with_far_fewer_infeasible_qps():
+    """corridor-walls: the ECBF's rows contradict the box hundreds of times in the funnel
+    (relaxed, erratum 8); the braking rows, which know the box, almost never, and no
+    margin of a pair, wall or obstacle goes below zero."""
+    ecbf = _run("corridor-walls").metrics
+    braking = _run("corridor-walls", **{"safety.method": "braking"}).metrics
+    assert ecbf["safety_method"] == "ecbf" and braking["safety_method"] == "braking"
+    assert ecbf["qp_infeasible_steps"] > 100
+    assert braking["qp_infeasible_steps"] * 10 < ecbf["qp_infeasible_steps"]
+    assert braking["status"] == "ok" and braking["collision_steps"] == 0
+    for key in ("min_safety_margin_m", "min_wall_margin_m", "min_obstacle_margin_m"):
+        assert braking[key] >= 0.0, key
+    assert braking["max_input_violation"] <= 1e-9
+
+
+def test_the_method_reaches_the_compiled_design_and_ecbf_is_the_default():
+    assert safehull.load_scenario("paper-ecbf").controller.method == ECBF
+    sc = safehull.load_scenario("paper-ecbf", {"safety.method": "braking"})
+    assert sc.controller.method == BRAKING
+    # The same start and maneuver, other rows: other commands (the method is not ignored).
+    a = _run("paper-ecbf", **{"time.horizon_s": 40.0}).arrays["u"]
+    b = safehull.simulate(safehull.load_scenario(
+        "paper-ecbf", {"time.horizon_s": 40.0, "safety.method": "braking"})).arrays["u"]  # fmt: skip
+    assert not np.array_equal(a, b)
