@@ -40,7 +40,12 @@ def configure() -> None:
         sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
+def has_cached_function(module: str, function: str) -> bool:
+    """Whether ``function`` of the module whose file is ``module``.py is compiled on disk."""
+    root = cache_dir()
+    return root.is_dir() and any(root.rglob(f"{module}.{function}-*.nbi"))
+
+
 def has_cached_engine(function: str = "run_steps") -> bool:
     """Whether a function of the loop (sim/loop.py; run_steps by default) is compiled on disk."""
-    root = cache_dir()
-    return root.is_dir() and any(root.rglob(f"loop.{function}-*.nbi"))
+    return has_cached_function("loop", function)

@@ -46,7 +46,7 @@ def test_pair_rows_add_up_to_the_barrier_condition():
         y_i, y_j = rng.uniform(-5, 5, 3), rng.uniform(-5, 5, 3)
         a_i, a_j = y_i + rho_i * v_i, y_j + rho_j * v_j
 
-        def h(t, x_i=x_i, v_i=v_i, x_j=x_j, v_j=v_j, a_i=a_i, a_j=a_j):
+        def h(t, x_i=x_i, v_i=v_i, x_j=x_j, v_j=v_j, a_i=a_i, a_j=a_j, beta=beta):
             return braking_barrier(x_i + v_i * t + 0.5 * a_i * t * t, v_i + a_i * t,
                                    x_j + v_j * t + 0.5 * a_j * t * t, v_j + a_j * t,
                                    METRIC, d_s, beta)  # fmt: skip
@@ -129,9 +129,10 @@ def test_static_rows_are_the_barrier_condition():
                 continue
 
         def h(t, b=b, x=x, v=v, a=a):
-            return static_braking_barrier(b, x + v * t + 0.5 * a * t * t, v + a * t, d.alpha,
-                                          d.gravity, False, d.braking_fraction,
-                                          d.disturbance_bound, np.zeros(3), np.zeros(3))  # fmt: skip
+            return static_braking_barrier(
+                b, x + v * t + 0.5 * a * t * t, v + a * t, d.alpha, d.gravity, False,
+                d.braking_fraction, d.disturbance_bound, np.zeros(3), np.zeros(3),
+            )  # fmt: skip
 
         h0 = h(0.0)
         if not (np.isfinite(h0) and np.isfinite(h(1e-5)) and np.isfinite(h(-1e-5))):

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import safehull
+from safehull.control.deadlock import ESCAPE_WIDTH, make_escape
 from safehull.control.eso import eso_discretization
 from safehull.control.follower import FollowerDesign, follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
@@ -72,7 +73,7 @@ def _law(scenario, i, t, dt, x, v, heard, eso_i, vhat_i, design=None):
     u, u_bar = np.zeros(3), np.zeros(3)
     eso_i, vhat_i = eso_i.copy(), vhat_i.copy()
     outcome = follower_law(t, dt, design, x[i].copy(), v[i].copy(), heard, eso_i, vhat_i,
-                           scratch, u, u_bar)  # fmt: skip
+                           np.zeros(ESCAPE_WIDTH), scratch, u, u_bar)  # fmt: skip
     return u, u_bar, eso_i, vhat_i, outcome
 
 
@@ -97,7 +98,7 @@ def _team_tick(scenario, t, dt, x, v, vhat, leader_p, leader_q, eso):
     eso, vhat_state = eso.copy(), vhat.copy()
     report = make_report(n)
     bad = team_tick(t, dt, team, x, v, vhat.copy(), leader_p, leader_q, ptr, index, eso,
-                    vhat_state, heard, scratch, u, u_bar, report)  # fmt: skip
+                    vhat_state, make_escape(n), heard, scratch, u, u_bar, report)  # fmt: skip
     return u, u_bar, eso, vhat_state, report, bad
 
 
@@ -237,7 +238,7 @@ def test_a_follower_on_its_own_computer_runs_the_team_ticks_law(name):
             ui, ubi, esoi, vhati = np.zeros(3), np.zeros(3), eso[i].copy(), vhat[i].copy()
             status, modified, slack, rows, fallback = follower_tick(
                 i, 2.0, scenario.control_dt, team, x, v, vhat.copy(), p, q, ptr, index, esoi,
-                vhati, heard, scratch, ui, ubi,
+                vhati, np.zeros(ESCAPE_WIDTH), heard, scratch, ui, ubi,
             )  # fmt: skip
             np.testing.assert_array_equal(ui, u[i])
             np.testing.assert_array_equal(ubi, u_bar[i])

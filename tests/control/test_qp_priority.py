@@ -30,8 +30,9 @@ def _instance(rng):
     n_pairs, n_static = rng.integers(1, 7), rng.integers(1, 4)
     G = rng.normal(size=(n_pairs + n_static, 3)) * rng.uniform(0.2, 5.0, (n_pairs + n_static, 1))
     h = np.empty(n_pairs + n_static)
-    h[:n_pairs] = rng.uniform(-3 * alpha, 0.5 * alpha, n_pairs) * np.linalg.norm(G[:n_pairs], axis=1)
-    h[n_pairs:] = rng.uniform(-0.5 * alpha, alpha, n_static) * np.linalg.norm(G[n_pairs:], axis=1)
+    norms = np.linalg.norm(G, axis=1)
+    h[:n_pairs] = rng.uniform(-3 * alpha, 0.5 * alpha, n_pairs) * norms[:n_pairs]
+    h[n_pairs:] = rng.uniform(-0.5 * alpha, alpha, n_static) * norms[n_pairs:]
     y0 = rng.uniform(-1.5 * alpha, 1.5 * alpha, 3)
     return G, h, int(n_pairs), lo, hi, y0
 

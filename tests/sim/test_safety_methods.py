@@ -34,6 +34,5 @@ def test_the_method_reaches_the_compiled_design_and_ecbf_is_the_default():
     assert sc.controller.method == BRAKING
     # The same start and maneuver, other rows: other commands (the method is not ignored).
     a = _run("paper-ecbf", **{"time.horizon_s": 40.0}).arrays["u"]
-    b = safehull.simulate(safehull.load_scenario(
-        "paper-ecbf", {"time.horizon_s": 40.0, "safety.method": "braking"})).arrays["u"]  # fmt: skip
+    b = _run("paper-ecbf", **{"time.horizon_s": 40.0, "safety.method": "braking"}).arrays["u"]
     assert not np.array_equal(a, b)

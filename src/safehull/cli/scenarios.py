@@ -29,6 +29,16 @@ from safehull.output import (
 )
 
 
+def _deadlock_rows(m: dict) -> list[tuple[str, str]]:
+    """The deadlock line (control.deadlock), when any follower stalled."""
+    if not m.get("deadlocks_detected"):
+        return []
+    left = m.get("stalled_at_end") or []
+    end = f"; stalled at the end: {', '.join(map(str, left))}" if left else "; none left"
+    return [("deadlocks", f"{m['deadlocks_detected']} detected, "
+                          f"{m['stalled_time_s']:.1f} follower-s stalled{end}")]  # fmt: skip
+
+
 def summary_rows(metrics: dict) -> list[tuple[str, str]]:
     """The lines of the summary table of a run."""
     m = metrics
@@ -43,6 +53,7 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
         ),
         *(("safety lost", describe_loss(loss)) for loss in m.get("safety_lost") or []),
         ("safety method", m.get("safety_method", "ecbf")),
+        *_deadlock_rows(m),
         ("min safety margin", fmt(m["min_safety_margin_m"], "m") + where),
         (
             "collision steps",

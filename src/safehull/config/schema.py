@@ -220,6 +220,24 @@ class ObstacleConfig(_Model):
     radius_m: Positive
 
 
+class DeadlockConfig(_Model):
+    """Deadlock detection and its resolution (control.deadlock)."""
+
+    #: turn the nominal command when stalled (detection and its metrics run regardless)
+    resolve: bool = False
+    #: stalled: slower than this, m/s ...
+    speed_m_s: Positive = 0.1
+    #: ... while the nominal command asks for more than this, m/s^2, and the filter takes
+    #: at least half of it away
+    push_m_s2: Positive = 0.2
+    #: stalled this long: a deadlock, s
+    after_s: Positive = 1.0
+    #: the turn of the nominal command while escaping (counter-clockwise about z), degrees
+    turn_deg: Annotated[float, Field(gt=0, lt=180)] = 60.0
+    #: how long an escape lasts, s
+    hold_s: Positive = 2.0
+
+
 class SafetyConfig(_Model):
     """The safety filter (62): ECBF (48)-(61) or braking (B1)-(B6) rows, with walls and
     obstacles (control.barriers)."""
@@ -248,6 +266,7 @@ class SafetyConfig(_Model):
     braking_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
     #: braking: kappa of dh_B/dt >= -kappa h_B (B2), 1/s
     braking_gain: Positive = 2.0
+    deadlock: DeadlockConfig = Field(default_factory=DeadlockConfig)
     #: a run that loses a margin is still reported ``unsafe``, but exits 0 (a baseline
     #: expected to collide, such as the paper's Case 1 without the filter)
     allow_unsafe: bool = False

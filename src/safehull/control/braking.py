@@ -63,7 +63,8 @@ def pair_deceleration(alpha, gravity, literal, metric, fraction, disturbance_bou
     weight = 0.0
     for k in range(3):
         if metric[k] > 0.0:
-            authority = min(authority, axis_authority(alpha, gravity, literal, k) * np.sqrt(metric[k]))
+            reach = axis_authority(alpha, gravity, literal, k) * np.sqrt(metric[k])
+            authority = min(authority, reach)
             weight = max(weight, np.sqrt(metric[k]))
     return fraction * authority - disturbance_bound * weight
 

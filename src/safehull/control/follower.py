@@ -22,6 +22,7 @@ import numpy as np
 
 from safehull.control.barriers import static_row
 from safehull.control.braking import BRAKING, braking_row, braking_static_row, pair_deceleration
+from safehull.control.deadlock import turn_nominal, watch_stall
 from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from safehull.control.eso import eso_discretize, eso_update
 from safehull.control.fto import fto_rate, synchronization_error
@@ -60,6 +61,8 @@ class FollowerDesign(NamedTuple):
     barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
     method: ECBF (the paper's rows (48)-(61)) or BRAKING (control.braking, (B1)-(B6));
     braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
+    deadlock_*: control.deadlock's resolve flag, speed (m/s), push (m/s^2), after (s),
+    turn (rad) and hold (s).
     """
 
     gravity: np.ndarray
@@ -92,6 +95,12 @@ class FollowerDesign(NamedTuple):
     method: int
     braking_fraction: float
     braking_gain: float
+    deadlock_resolve: bool
+    deadlock_speed: float
+    deadlock_push: float
+    deadlock_after: float
+    deadlock_turn: float
+    deadlock_hold: float
 
 
 class FollowerScratch(NamedTuple):
@@ -189,7 +198,7 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
 
 
 @nb.njit(cache=True, inline="always")
-def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nominal_out):
+def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, u_nominal_out):
     """Follower i's command for this tick; advances its own observers over the tick.
 
     Parameters
@@ -201,6 +210,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nomina
     heard : Heard, this tick's messages
     eso : (3, 3) own ESO state per axis [x_hat, v_hat, Delta_hat], updated in place
     vhat : (3,) own FTO estimate v_hat_id (m/s), updated in place
+    escape : (ESCAPE_WIDTH,) own deadlock state (control.deadlock), updated in place
     scratch : FollowerScratch
     u_out, u_nominal_out : (3,) receive u_i* (applied, m/s^2) and u_bar_i
 
@@ -277,6 +287,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nomina
             y0[k] = u_nominal_out[k] + offset
             lo[k] = -d.alpha
             hi[k] = d.alpha
+        turn_nominal(d, escape, y0, not shift)
         status, slack, fallback = solve_safety_qp(
             scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp
         )
@@ -286,6 +297,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, scratch, u_out, u_nomina
                                                  lo, hi, y0, y, scratch.qp)  # fmt: skip
             if kept:
                 slack = pair_slack
+        watch_stall(d, escape, v, y0, y, not shift, dt)
         for k in range(3):
             offset = d.gravity[k] if shift else 0.0
             u_out[k] = y[k] - offset

@@ -44,10 +44,11 @@ def _load_rows(G, h, m, first_static, pair_shift, ws):
         ws.rhs[c] = h[c] * inv + (pair_shift if c < first_static else 0.0)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _feasible(G, h, m, first_static, shift, lo, hi, point, ws, max_iter, tol, cert):
     """Whether the pair rows + shift, the static rows and the box have a certified
-    projection of ws.y0; it is left in ``point``."""
+    projection of ws.y0; it is left in ``point``. Not inlined: the projection's code
+    is compiled once here, not once per call."""
     _load_rows(G, h, m, first_static, shift, ws)
     load_box(ws, m, 3, lo, hi)
     if solve_projection(ws, m + 6, 3, max_iter, tol) != OPTIMAL:

@@ -122,7 +122,8 @@ def follower_design(team, i):
         team.safety_enabled, team.safe_distance, team.metric, team.gain_h, team.gain_hdot,
         team.input_form, team.margin_mode, team.disturbance_bound, team.eso_error_bound,
         team.eso_settle_time, team.sensing_radius, team.barriers, team.method,
-        team.braking_fraction, team.braking_gain,
+        team.braking_fraction, team.braking_gain, team.deadlock_resolve, team.deadlock_speed,
+        team.deadlock_push, team.deadlock_after, team.deadlock_turn, team.deadlock_hold,
     )  # fmt: skip
 
 
@@ -171,7 +172,7 @@ def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed
 @nb.njit(cache=True, inline="always")
 def follower_tick(
     i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
-    eso_i, vhat_i, heard, scratch, u_i, u_nominal_i,
+    eso_i, vhat_i, escape_i, heard, scratch, u_i, u_nominal_i,
 ):  # fmt: skip
     """Follower i's law on its bus for one tick: its messages from the bus (its inbox),
     then :func:`~safehull.control.follower.follower_law`. The one per-follower tick:
@@ -183,8 +184,8 @@ def follower_tick(
     """
     hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
     return follower_law(
-        t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, scratch,
-        u_i, u_nominal_i,
+        t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, escape_i,
+        scratch, u_i, u_nominal_i,
     )  # fmt: skip
 
 
@@ -206,7 +207,7 @@ def record_outcome(report, i, outcome, u_i):
 @nb.njit(cache=True, inline="always")
 def team_tick(
     t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, eso,
-    vhat, heard, scratch, u, u_nominal, report,
+    vhat, escape, heard, scratch, u, u_nominal, report,
 ):  # fmt: skip
     """Every follower's law for one tick on one snapshot of the bus.
 
@@ -222,6 +223,7 @@ def team_tick(
     leader_p, leader_q : (M, 3) the leaders now
     sensed_ptr, sensed_index : CSR sensing candidates (:func:`all_others` for all pairs)
     eso : (N, 3, 3), vhat : (N, 3) the followers' observer states, advanced in place
+    escape : (N, ESCAPE_WIDTH) their deadlock states (control.deadlock), advanced in place
     heard : Heard, scratch : FollowerScratch (reused for each follower)
     u, u_nominal : (N, 3) receive the commands
     report : TeamReport, receives each follower's outcome
@@ -233,8 +235,8 @@ def team_tick(
     bad = 0
     for i in range(bus_x.shape[0]):
         outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q,
-                                sensed_ptr, sensed_index, eso[i], vhat[i], heard, scratch,
-                                u[i], u_nominal[i])  # fmt: skip
+                                sensed_ptr, sensed_index, eso[i], vhat[i], escape[i], heard,
+                                scratch, u[i], u_nominal[i])  # fmt: skip
         if not record_outcome(report, i, outcome, u[i]):
             bad += 1
     return bad

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from safehull.metrics.deadlock import deadlock_metrics
 from safehull.metrics.hull import containment_error, largest_hull_distance
 from safehull.metrics.safety import apply_safety_status
 from safehull.sim import counters
@@ -222,6 +223,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["wall_time_s"] = run.wall_time_s
     out["compile_time_s"] = run.compile_time_s
     out["realtime_factor"] = simulated / run.wall_time_s if run.wall_time_s > 0 else None
+    out.update(deadlock_metrics(run.state.controller.escape))
     apply_safety_status(out, scenario.allow_unsafe)
     nulls = sorted(_non_finite_keys(out))
     if nulls:

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from safehull.control.barriers import WALL
 from safehull.control.braking import (
     pair_braking_barriers,
     pair_deceleration,
     static_braking_barrier,
     wall_deceleration,
 )
-from safehull.control.barriers import WALL
 
 
 def braking_problems(alpha, gravity, literal, metric, barriers, fraction, disturbance_bound,
@@ -35,9 +35,10 @@ def braking_problems(alpha, gravity, literal, metric, barriers, fraction, distur
             )))  # fmt: skip
             break
         for b, row in enumerate(barriers):
-            beta = (wall_deceleration(row[1:4], a, g, literal, fraction, disturbance_bound)
-                    if int(row[0]) == WALL else
-                    pair_deceleration(a, g, literal, row[8:11], fraction, disturbance_bound))  # fmt: skip
+            if int(row[0]) == WALL:
+                beta = wall_deceleration(row[1:4], a, g, literal, fraction, disturbance_bound)
+            else:
+                beta = pair_deceleration(a, g, literal, row[8:11], fraction, disturbance_bound)
             if beta <= 0.0:
                 what = f"wall {b + 1}" if b < n_walls else f"obstacle {b - n_walls + 1}"
                 out.append(("safety.braking_fraction", (

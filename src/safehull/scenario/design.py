@@ -54,4 +54,10 @@ def derive_team_design(scenario) -> TeamDesign:
         method=SAFETY_METHODS[sc.method],
         braking_fraction=float(sc.braking_fraction),
         braking_gain=float(sc.braking_gain),
+        deadlock_resolve=bool(sc.deadlock.resolve),
+        deadlock_speed=float(sc.deadlock.speed_m_s),
+        deadlock_push=float(sc.deadlock.push_m_s2),
+        deadlock_after=float(sc.deadlock.after_s),
+        deadlock_turn=float(np.radians(sc.deadlock.turn_deg)),
+        deadlock_hold=float(sc.deadlock.hold_s),
     )

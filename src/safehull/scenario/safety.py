@@ -34,8 +34,10 @@ def build_safety(cfg: ScenarioConfig, team: TeamStart, disturbance_bound: float,
     unsafe_start: list[tuple[str, str]] = []
     literal = sc.input_form == "literal"
     if sc.enabled and sc.method == "braking" and team.positions_ok:
-        usable = braking_problems(team.alpha, cfg.team.gravity, literal, metric, barriers,
-                                  sc.braking_fraction, disturbance_bound, len(sc.walls))  # fmt: skip
+        usable = braking_problems(
+            team.alpha, cfg.team.gravity, literal, metric, barriers, sc.braking_fraction,
+            disturbance_bound, len(sc.walls),
+        )  # fmt: skip
         problems.extend(usable)
         if not usable:
             unsafe_start = unsafe_braking_starts(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from safehull.control.deadlock import make_escape
 from safehull.control.follower import make_scratch
 from safehull.control.messages import make_heard
 from safehull.control.team import all_others, make_report
@@ -83,6 +84,7 @@ def initial_state(scenario) -> SimState:
         R_d=R.copy(),
         thrust=thrust,
         report=make_report(n),
+        escape=make_escape(n),
     )
     bus = Bus(*(np.zeros((n, 3)) for _ in range(3)), *(np.zeros((m, 3)) for _ in range(3)))
     return SimState(plant, controller, bus, make_recorder(n))

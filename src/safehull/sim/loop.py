@@ -47,7 +47,7 @@ def control_period(t, sample, clock, plant, world, team, state):
     Inlined into the loop. Compiled on its own, its call would pass every array of the
     team's design, inbox, scratch and state (about 90) on each period: measured, that
     call made paper-ecbf 1.6x slower (187 against 117 ms) than inlining, which costs
-    ~15 s more compilation per plant type.
+    ~15 s more compilation.
     """
     ps, ctrl, bus, rec = state
     comms = world.comms
@@ -75,7 +75,7 @@ def control_period(t, sample, clock, plant, world, team, state):
         outcome = follower_tick(
             i, t, clock.control_dt, design, heard_x, heard_v, heard_vhat, bus.leader_p,
             bus.leader_q, team.sensed_ptr, team.sensed_index, ctrl.eso[i], ctrl.vhat[i],
-            team.heard, team.scratch, ctrl.u[i], ctrl.u_nominal[i],
+            ctrl.escape[i], team.heard, team.scratch, ctrl.u[i], ctrl.u_nominal[i],
         )  # fmt: skip
         record_outcome(ctrl.report, i, outcome, ctrl.u[i])
     finite = record_tick(t, design, ctrl.report, ctrl.u, rec)

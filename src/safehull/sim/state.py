@@ -38,6 +38,7 @@ class ControllerState(NamedTuple):
     R_d: np.ndarray  # (N, 3, 3) desired attitude from (3)-(4)
     thrust: np.ndarray  # (N,) collective thrust command, N
     report: tuple  # control.team.TeamReport of the last tick
+    escape: np.ndarray  # (N, ESCAPE_WIDTH) deadlock states (control.deadlock)
 
 
 class Bus(NamedTuple):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from safehull.control.barriers import static_barrier_table
+from safehull.control.deadlock import make_escape
 from safehull.control.follower import make_scratch
 from safehull.control.messages import make_heard
 from safehull.control.team import follower_tick, make_report, record_outcome, team_tick
@@ -48,6 +49,7 @@ class StationController:
         self.leader_prq = [np.zeros((m, 3)) for _ in range(3)]
         self.eso = np.zeros((n, 3, 3))
         self.vhat = sc.fto_initial.copy()
+        self.escape = make_escape(n)
         self.peer_vhat = sc.fto_initial.copy()  # the others' last announced v_hat_jd
         self.u = np.zeros((n, 3))
         self.u_nominal = np.zeros((n, 3))
@@ -99,6 +101,7 @@ class StationController:
         p, q, r = self.leader_prq
         leaders_at(self.leaders, t, p, q, r)
         eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
+        escape = self.escape.copy() if dry else self.escape
         if self.per_vehicle:
             bus_vhat = self.peer_vhat.copy()
             for i in self.own:
@@ -106,14 +109,14 @@ class StationController:
             for i in self.own:
                 outcome = follower_tick(
                     i, t, dt, self.design, x, v, bus_vhat, p, q, self.sensed_ptr,
-                    self.sensed_index, eso[i], vhat[i], self.heard, self.scratch, self.u[i],
-                    self.u_nominal[i],
+                    self.sensed_index, eso[i], vhat[i], escape[i], self.heard, self.scratch,
+                    self.u[i], self.u_nominal[i],
                 )  # fmt: skip
                 record_outcome(self.report, i, outcome, self.u[i])
             return
         team_tick(
             t, dt, self.design, x, v, vhat.copy(), p, q, self.sensed_ptr, self.sensed_index,
-            eso, vhat, self.heard, self.scratch, self.u, self.u_nominal, self.report,
+            eso, vhat, escape, self.heard, self.scratch, self.u, self.u_nominal, self.report,
         )  # fmt: skip
 
     def attitude_setpoints(self, R: np.ndarray) -> None:

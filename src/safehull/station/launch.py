@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+from safehull._numba_cache import has_cached_function
+
 
 def free_udp_ports(count: int) -> list[int]:
     """Loopback UDP ports free right now (the OS picks them)."""
@@ -35,7 +37,7 @@ def start_simulated_vehicles(
     """One ``safehull vehicle-sim`` process per follower, listening on ``ports`` (with
     ``extra`` arguments, and ``each[i]`` for vehicle i); returns once each has said it is
     ready (its compiled model loaded)."""
-    procs = []
+    commands = []
     for i, port in enumerate(ports):
         cmd = [
             sys.executable,
@@ -55,20 +57,33 @@ def start_simulated_vehicles(
         cmd += list(extra) + (list(each[i]) if each else [])
         if kill_link and (i + 1) in kill_link:
             cmd += ["--kill-link-at", str(kill_link[i + 1])]
-        procs.append(
-            subprocess.Popen(
-                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ)
-            )
-        )
+        commands.append(cmd)
+    procs: list[subprocess.Popen] = []
     deadline = time.monotonic() + 120.0
-    for i, proc in enumerate(procs):
-        line = proc.stdout.readline() if time.monotonic() < deadline else ""
-        if "ready" not in line:
-            for p in procs:
-                p.kill()
-            err = proc.stderr.read()[-500:] if proc.poll() is not None else ""
-            raise RuntimeError(f"simulated vehicle {i + 1} did not start: {line.strip()} {err}")
+    # With nothing compiled yet, the first vehicle compiles its model alone and the others
+    # load it from the cache: N processes compiling the same code at once on a small
+    # machine would take N times as long (and each its share of the deadline).
+    first = 1 if not has_cached_function("vehicle_model", "fly_steps") else len(commands)
+    for batch in (commands[:first], commands[first:]):
+        started = len(procs)
+        for cmd in batch:
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          text=True, env=dict(os.environ)))  # fmt: skip
+        for i in range(started, len(procs)):
+            _wait_ready(procs, i, deadline)
     return procs
+
+
+def _wait_ready(procs: list[subprocess.Popen], i: int, deadline: float) -> None:
+    """Vehicle i's "ready" line (it blocks on the pipe: readiness is the event), or all
+    vehicles killed and an error."""
+    proc = procs[i]
+    line = proc.stdout.readline() if time.monotonic() < deadline else ""
+    if "ready" not in line:
+        for p in procs:
+            p.kill()
+        err = proc.stderr.read()[-500:] if proc.poll() is not None else ""
+        raise RuntimeError(f"simulated vehicle {i + 1} did not start: {line.strip()} {err}")
 
 
 def stop(procs: list[subprocess.Popen]) -> None:
