@@ -49,7 +49,9 @@ PLANT_KINDS = {
 
 
 class Plant(NamedTuple):
-    """A plant's kind and constants (the fields a kind does not use hold placeholders)."""
+    """A plant's kind and constants. Every kind carries every field, so that all share one
+    compiled type; a field its kind does not read holds a value of the right type
+    (:func:`no_vehicle`, zeros) that no branch for that kind reads."""
 
     kind: int  # POINT_MASS_RK4, POINT_MASS_EULER, RIGID_BODY or PEER_VEHICLES
     gravity: np.ndarray  # (3,) g_bar, m/s^2
