@@ -31,12 +31,24 @@ def _group(item) -> str | None:
     return None
 
 
+#: Flights that also simulate (a reference run, the mocap demo's): last among the flights,
+#: so that the simulator's loop is compiled (and cached) by the other worker meanwhile, not
+#: by both at once (measured: ~2 min of CPU twice on a 2-core box).
+SIMULATING_FLIGHTS = (
+    "test_the_demo_replays_a_simulated_run_to_every_vehicle",
+    "test_experiment_flown_end_to_end_with_a_link_cut",
+    "test_per_vehicle_processes_fly_the_experiment_with_a_link_cut",
+    "test_the_whole_experiment_flown_by_the_ground_station",
+)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         group = _group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: GROUPS.index(_group(item)))
+    items.sort(key=lambda item: (GROUPS.index(_group(item)),
+                                 item.originalname in SIMULATING_FLIGHTS))  # fmt: skip
 
 
 #: Flights judged by their timing under load (p99 jitter with ten vehicle processes).

@@ -18,7 +18,7 @@ import pytest
 import safehull
 from safehull.control.deadlock import ESCAPE_WIDTH, make_escape
 from safehull.control.eso import eso_discretization
-from safehull.control.follower import FollowerDesign, follower_law, make_scratch
+from safehull.control.follower import FollowerDesign, compiled_follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
 from safehull.control.team import PER_FOLLOWER, all_others, make_report, team_tick
 from safehull.sim.counters import C_FOLLOWER_TICKS
@@ -72,8 +72,8 @@ def _law(scenario, i, t, dt, x, v, heard, eso_i, vhat_i, design=None):
     scratch = make_scratch(scenario.n_followers - 1 + len(scenario.barriers))
     u, u_bar = np.zeros(3), np.zeros(3)
     eso_i, vhat_i = eso_i.copy(), vhat_i.copy()
-    outcome = follower_law(t, dt, design, x[i].copy(), v[i].copy(), heard, eso_i, vhat_i,
-                           np.zeros(ESCAPE_WIDTH), scratch, u, u_bar)  # fmt: skip
+    outcome = compiled_follower_law(t, dt, design, x[i].copy(), v[i].copy(), heard, eso_i,
+                                    vhat_i, np.zeros(ESCAPE_WIDTH), scratch, u, u_bar)  # fmt: skip
     return u, u_bar, eso_i, vhat_i, outcome
 
 

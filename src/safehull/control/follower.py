@@ -29,12 +29,14 @@ from safehull.control.fto import fto_rate, synchronization_error
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 from safehull.control.nominal import nominal_command
 from safehull.control.qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
+from safehull.control.qp_conflict import BOX_FACES
 from safehull.control.qp_priority import relax_pairs_first
 
 __all__ = [
     "FollowerDesign",
     "FollowerScratch",
     "follower_law",
+    "compiled_follower_law",
     "make_scratch",
     "OPTIMAL",
     "RELAXED",
@@ -114,6 +116,9 @@ class FollowerScratch(NamedTuple):
     eso_phi: np.ndarray  # (3, 3, 3): the ESO for a tick whose dt is not the cached one
     eso_gamma: np.ndarray  # (3, 3, 2)
     qp: tuple  # QPWorkspace
+    source: np.ndarray  # (max_rows,) int64: each row's origin, sensed slot j >= 0 or -1 - b
+    #                     for wall / obstacle b (who an infeasible period names)
+    conflict: np.ndarray  # (max_rows + BOX_FACES,) bool: control.qp_conflict's subset
 
 
 def make_scratch(max_rows: int) -> FollowerScratch:
@@ -129,6 +134,8 @@ def make_scratch(max_rows: int) -> FollowerScratch:
         eso_phi=np.zeros((3, 3, 3)),
         eso_gamma=np.zeros((3, 3, 2)),
         qp=make_workspace(rows),
+        source=np.zeros(rows, dtype=np.int64),
+        conflict=np.zeros(rows + BOX_FACES, dtype=np.bool_),
     )
 
 
@@ -155,6 +162,7 @@ def static_rows(design, x, v, term, own_hat, shift, scratch, m):
             point, point_velocity, scratch.rows[m],
         )  # fmt: skip
         _append_static_row(d, shift, scratch, m)
+        scratch.source[m] = -1 - b
         m += 1
     return m
 
@@ -168,6 +176,7 @@ def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
         braking_static_row(d.barriers[b], x, v, d, term, own_hat, scratch.zeros, point,
                            point_velocity, scratch.rows[m])  # fmt: skip
         _append_static_row(d, shift, scratch, m)
+        scratch.source[m] = -1 - b
         m += 1
     return m
 
@@ -193,6 +202,7 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
         for k in range(3):
             scratch.normals[m, k] = scratch.rows[m, k]
         scratch.rhs[m] = scratch.rows[m, 3]
+        scratch.source[m] = j
         m += 1
     return m
 
@@ -275,6 +285,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, 
                 for k in range(3):
                     scratch.normals[m, k] = scratch.rows[m, k]
                 scratch.rhs[m] = scratch.rows[m, 3]
+                scratch.source[m] = j
                 m += 1
         first_static = m
         if d.barriers.shape[0] > 0:
@@ -316,3 +327,18 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, 
         eso_discretize(d.eso_omega, dt, scratch.eso_phi, scratch.eso_gamma)
         eso_update(eso, scratch.eso_phi, scratch.eso_gamma, x, w)
     return status, modified, slack, m, fallback
+
+
+@nb.njit(cache=True)
+def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out,
+                          u_nominal_out):  # fmt: skip
+    """:func:`follower_law` as one compiled function of its own: what every caller outside
+    the simulator's loop runs (a station's tick, a follower on its own computer, a test).
+
+    Inlined, the law is compiled once more into every caller (about 45 s each, measured);
+    called, its machine code is made once and shared by them all. The simulator's loop
+    inlines :func:`follower_law` itself: there a call would pass ~50 arrays per follower
+    per period (measured 1.6x slower for the loop's own period function).
+    """
+    return follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out,
+                        u_nominal_out)  # fmt: skip

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from safehull.control.follower import FollowerDesign, follower_law
+from safehull.control.follower import FollowerDesign, compiled_follower_law
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 
 #: The FollowerDesign fields that differ per follower: the team holds them as arrays
@@ -169,21 +169,22 @@ def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed
     h.counts[SENSED] = c
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def follower_tick(
     i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
     eso_i, vhat_i, escape_i, heard, scratch, u_i, u_nominal_i,
 ):  # fmt: skip
-    """Follower i's law on its bus for one tick: its messages from the bus (its inbox),
-    then :func:`~safehull.control.follower.follower_law`. The one per-follower tick:
-    :func:`team_tick` runs it for every follower on one snapshot, the simulator on a bus
-    of what follower i holds (safehull.sim.comms), a follower running on its own computer
-    on what it last heard from each other follower (rows j != i).
+    """Follower i's law on its bus for one tick: its messages from the bus (its inbox,
+    :func:`hear`), then the law (:func:`~safehull.control.follower.compiled_follower_law`).
+    The per-follower tick outside the simulator: :func:`team_tick` runs it for every
+    follower on one snapshot, a follower on its own computer on what it last heard from
+    each other follower (rows j != i). The simulator's loop makes the same two steps
+    inlined (safehull.sim.loop.control_period), on a bus of what follower i holds.
 
     Returns follower_law's (status, modified, slack, rows, fallback).
     """
     hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
-    return follower_law(
+    return compiled_follower_law(
         t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, escape_i,
         scratch, u_i, u_nominal_i,
     )  # fmt: skip

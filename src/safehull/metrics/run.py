@@ -13,6 +13,7 @@ import numpy as np
 
 from safehull.metrics.deadlock import deadlock_metrics
 from safehull.metrics.hull import containment_error, largest_hull_distance
+from safehull.metrics.infeasibility import infeasibility_metrics
 from safehull.metrics.safety import apply_safety_status
 from safehull.sim import counters
 
@@ -196,6 +197,7 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["message_age_max_s"] = float(c[counters.C_MESSAGE_AGE_MAX])
     out["stale_link_reads"] = int(c[counters.C_STALE_LINK_READS])
     out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
+    out.update(infeasibility_metrics(run.state.recorder, scenario.n_walls, scenario.control_dt))
     late_fraction = out["qp_modified_fraction_after_fto_bound"]
     out["warnings"] = _warnings(scenario, late_fraction, out["stale_link_reads"])
 

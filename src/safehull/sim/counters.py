@@ -32,7 +32,23 @@ C_STALE_LINK_READS = 26  # follower-to-follower reads with nothing newer in the 
 C_MESSAGE_AGE_MAX = 27  # the oldest message a follower used, s (delay, loss, jitter)
 C_FIRST_WALL_BREACH_T = 28  # first time a follower was inside a wall's margin, s (-1: never)
 C_FIRST_OBSTACLE_BREACH_T = 29  # the same for obstacles
-N_COUNTERS = 30
+C_INFEASIBLE_PERIODS = 30  # infeasible periods begun (sim.infeasibility: one event each)
+C_EVENTS_DROPPED = 31  # of those, not recorded in detail: the event table was full
+N_COUNTERS = 32
+
+#: Columns of the event table of infeasible periods (sim.infeasibility).
+EV_START = 0  # time of the period's first infeasible tick, s
+EV_END = 1  # time of its last infeasible tick, s
+EV_FOLLOWER = 2  # the follower (0-based)
+EV_TICKS = 3  # its infeasible ticks
+EV_MAX_SLACK = 4  # the largest slack given up (control.follower's slack), m/s^2
+EV_STATIC_KEPT = 5  # 1: the walls, obstacles and box had a common point at the first tick
+EV_BOX = 6  # the box faces in the conflict, bit f for face f (+x, -x, +y, -y, +z, -z)
+EV_SIZE = 7  # rows in the conflict (0 to MAX_CONFLICT); -1: the fast path saw none
+EV_ROWS = 8  # EV_ROWS + r: conflicting row r: follower j >= 0, or -1 - b for barrier b
+#: Room for control.qp_conflict.MAX_CONFLICT rows (Helly's number in R^3; a test checks).
+CONFLICT_SLOTS = 4
+EVENT_WIDTH = EV_ROWS + CONFLICT_SLOTS
 
 #: How a run ended.
 OK = 0

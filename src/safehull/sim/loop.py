@@ -6,7 +6,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.team import follower_tick, record_outcome
+from safehull.control.follower import follower_law
+from safehull.control.team import follower_design, hear, record_outcome
 from safehull.leaders import leaders_at
 from safehull.neighbours import SKIN, fastest_speed, refresh_candidates
 from safehull.plant.disturbance import (
@@ -23,6 +24,7 @@ from safehull.sim.counters import (
     NONFINITE,
     OK,
 )
+from safehull.sim.infeasibility import note_outcome
 from safehull.sim.plant_types import (
     PEER_VEHICLES,
     advance_plant,
@@ -72,12 +74,18 @@ def control_period(t, sample, clock, plant, world, team, state):
             heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
         else:
             heard_x, heard_v, heard_vhat = bus.x, bus.v, bus.vhat
-        outcome = follower_tick(
-            i, t, clock.control_dt, design, heard_x, heard_v, heard_vhat, bus.leader_p,
-            bus.leader_q, team.sensed_ptr, team.sensed_index, ctrl.eso[i], ctrl.vhat[i],
-            ctrl.escape[i], team.heard, team.scratch, ctrl.u[i], ctrl.u_nominal[i],
+        # control.team.follower_tick's two steps, inlined: its messages, then the law.
+        hear(i, design, heard_x, heard_v, heard_vhat, bus.leader_p, bus.leader_q,
+             team.sensed_ptr, team.sensed_index, team.heard)  # fmt: skip
+        outcome = follower_law(
+            t, clock.control_dt, follower_design(design, i), heard_x[i], heard_v[i], team.heard,
+            ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], team.scratch, ctrl.u[i],
+            ctrl.u_nominal[i],
         )  # fmt: skip
         record_outcome(ctrl.report, i, outcome, ctrl.u[i])
+        if design.safety_enabled:  # while follower i's rows are in the scratch
+            note_outcome(t, i, outcome[0], outcome[2], outcome[3], team.scratch,
+                         team.sensed_ptr, team.sensed_index, rec)  # fmt: skip
     finite = record_tick(t, design, ctrl.report, ctrl.u, rec)
     command_attitude(plant, ctrl, rec.counters)
     return finite

@@ -39,6 +39,7 @@ from safehull.sim.counters import (
     C_QP_MODIFIED,
     N_COUNTERS,
 )
+from safehull.sim.infeasibility import make_event_table
 
 
 class Recorder(NamedTuple):
@@ -49,6 +50,10 @@ class Recorder(NamedTuple):
     qp_infeasible: np.ndarray  # (N,) int64 infeasible periods
     nearest: np.ndarray  # (N,) scratch: each follower's smallest h (48) this step
     min_h: np.ndarray  # (1,) the smallest h (48) of the run so far (inf before the first)
+    events: np.ndarray  # (E, EVENT_WIDTH) infeasible periods (sim.infeasibility)
+    events_recorded: np.ndarray  # (1,) int64 rows of ``events`` in use
+    open_event: np.ndarray  # (N,) int64 each follower's open period's row (-1: none)
+    in_period: np.ndarray  # (N,) bool each follower's last tick was infeasible
 
 
 class SimLog(NamedTuple):
@@ -87,6 +92,7 @@ def make_recorder(n: int) -> Recorder:
         qp_infeasible=np.zeros(n, dtype=np.int64),
         nearest=np.zeros(n),
         min_h=np.full(1, np.inf),
+        **make_event_table(n),
     )
 
 

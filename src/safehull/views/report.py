@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from safehull.atomic import write_text_atomic
-from safehull.metrics.safety import describe_loss
 from safehull.results.result import Result
+from safehull.views.report_safety import infeasible_tables, safety_lines
 
 #: Frames of the 3-D view at most (evenly spaced in time).
 MAX_FRAMES = 120
@@ -273,7 +273,8 @@ def run_figure(result: Result, title: str) -> dict:
 def _metrics_table(results: Sequence[Result], labels: Sequence[str]) -> str:
     keys: list[str] = []
     for r in results:
-        keys += [k for k in r.metrics if k not in keys]
+        # The event list has its own table (views.report_safety).
+        keys += [k for k in r.metrics if k not in keys and k != "infeasible_events"]
 
     def cell(value) -> str:
         if isinstance(value, float):
@@ -319,23 +320,6 @@ pre {{ background: #f6f6f6; padding: 0.5em; font-size: 11px; max-height: 30em; o
 """
 
 
-def _safety_lines(results: Sequence[Result], labels: Sequence[str]) -> str:
-    """First, per run: which margins it lost and when (status unsafe), or that it kept
-    them all."""
-    out = []
-    for result, label in zip(results, labels, strict=True):
-        losses = result.metrics.get("safety_lost") or []
-        name = html.escape(label)
-        status = html.escape(str(result.metrics.get("status", "?")))
-        if not losses:
-            out.append(f'<p class="kept" data-safety="kept">{name}: every safety margin kept '
-                       f"(status {status})</p>")  # fmt: skip
-        for loss in losses:
-            out.append(f'<p class="lost" data-safety="lost">{name}: '
-                       f"{html.escape(describe_loss(loss))}</p>")  # fmt: skip
-    return "".join(out)
-
-
 def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) -> str:
     """The report page of one or more runs (side by side), as a string."""
     import plotly.io as pio
@@ -357,7 +341,7 @@ def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) 
     return PAGE.format(
         title=html.escape(title), plotly_js=get_plotlyjs(), runs="".join(runs),
         table=_metrics_table(results, labels), scenarios="".join(scenarios),
-        safety=_safety_lines(results, labels),
+        safety=safety_lines(results, labels) + infeasible_tables(results, labels),
         version=html.escape(__version__), frames=MAX_FRAMES, points=MAX_SERIES_POINTS,
     )  # fmt: skip
 
