@@ -10,6 +10,7 @@ the user wins.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import sys
@@ -49,3 +50,32 @@ def has_cached_function(module: str, function: str) -> bool:
 def has_cached_engine(function: str = "run_steps") -> bool:
     """Whether a function of the loop (sim/loop.py; run_steps by default) is compiled on disk."""
     return has_cached_function("loop", function)
+
+
+@contextlib.contextmanager
+def first_compilation(name: str, cached: bool):
+    """Hold an exclusive lock named ``name`` in the cache folder around a first call that
+    compiles (``cached`` False), so that processes starting at once compile it once.
+
+    Several processes of a fresh install (a Dask sweep's workers, the test workers, a
+    station and its vehicles) reaching the same function together would each compile it
+    (numba's cache is shared only once written): minutes of CPU, each. Under the lock the
+    first compiles and writes the cache, the others wait and then load it. Where the
+    platform has no ``fcntl`` (Windows) the call just compiles.
+    """
+    if cached:
+        yield
+        return
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    root = cache_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / f"{name}.lock", "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)

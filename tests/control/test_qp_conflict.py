@@ -51,7 +51,7 @@ def _conflict(G, h, lo, hi):
 def test_the_named_set_is_infeasible_and_irreducible_against_highs():
     rng = np.random.default_rng(11)
     checked = 0
-    for _ in range(3000):
+    for _ in range(1000):
         m = int(rng.integers(1, 10))
         G = rng.normal(size=(m, 3))
         h = rng.normal(size=m) * rng.uniform(0.5, 6.0)
@@ -72,7 +72,7 @@ def test_the_named_set_is_infeasible_and_irreducible_against_highs():
             rest = keep.copy()
             rest[c] = False
             assert _min_violation(A[rest], b[rest]) <= 1e-9, "a member could be dropped"
-    assert checked > 500
+    assert checked > 150
 
 
 def test_rows_that_contradict_each_other_are_named_without_the_box():

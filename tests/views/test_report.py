@@ -173,3 +173,32 @@ def test_the_page_says_first_which_margins_a_run_lost(paper_runs):
     assert lost == [f"nominal: {describe_loss(loss)}"] and "pair 2-3" in lost[0]
     assert '<p class="kept" data-safety="kept">ecbf: every safety margin kept (status ok)' in page
     assert page.index('data-safety="lost"') < page.index('class="run"')
+
+
+def test_the_page_lists_each_infeasible_period_with_what_conflicted():
+    """A run's infeasible periods are a table (follower, times, ticks, slack, what was kept,
+    the conflicting rows), and the periods past the shown ones are counted, not hidden."""
+    from types import SimpleNamespace
+
+    from safehull.views.report_safety import SHOWN_EVENTS, infeasible_tables
+
+    def event(k):
+        return {"follower": k % 5 + 1, "start_s": 1.0 + k, "end_s": 1.5 + k, "ticks": 500,
+                "max_slack_m_s2": 0.25, "walls_obstacles_kept": k % 2 == 0, "explained": True,
+                "conflict": {"followers": [2, 4], "walls": [], "obstacles": [3],
+                             "box": ["+x"]}}  # fmt: skip
+
+    periods = SHOWN_EVENTS + 7
+    crowded = SimpleNamespace(
+        metrics={
+            "infeasible_periods": periods,
+            "infeasible_events": [event(k) for k in range(periods)],
+        }
+    )
+    calm = SimpleNamespace(metrics={"infeasible_periods": 0, "infeasible_events": []})
+    page = infeasible_tables([crowded, calm], ["crowded", "calm"])
+    assert page.count("<h3 ") == 1 and f'data-infeasible="{periods}"' in page
+    cells = re.findall(r"<tr><td>(\d+)</td><td>([\d.]+)</td>.*?<td>([^<]*)</td></tr>", page)
+    assert len(cells) == SHOWN_EVENTS
+    assert cells[0] == ("1", "1.000", "followers 2, 4; obstacle 3; box +x")
+    assert "… and 7 more" in page and "calm" not in page

@@ -50,7 +50,7 @@ def run_engine(
     -------
     EngineRun (``log`` None when streamed)
     """
-    from safehull._numba_cache import has_cached_engine
+    from safehull._numba_cache import first_compilation, has_cached_engine
 
     if scenario.plant == "rotorpy":
         raise ValueError(
@@ -73,10 +73,12 @@ def run_engine(
         edges.update(range(0, steps + 1, span))
         edges.update(range(0, steps + 1, step_chunk))
         bounds = np.array(sorted(edges), dtype=np.int64)
-    if on_compile is not None and not has_cached_engine():
+    cached = has_cached_engine()
+    if on_compile is not None and not cached:
         on_compile()
     t0 = time.perf_counter()
-    run_steps(0, 0, clock, plant, world, team, state, log)
+    with first_compilation("run_steps", cached):
+        run_steps(0, 0, clock, plant, world, team, state, log)
     compile_time = time.perf_counter() - t0
 
     code, k_reached, wall, flushed = OK, 0, 0.0, 0

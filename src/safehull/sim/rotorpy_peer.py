@@ -33,7 +33,7 @@ def run_peer(
     thrust and R_d (``cmd_ctatt``) and, as an external force, the scenario's drag rho v and
     disturbance Delta(t). The loop is Python, as fast as RotorPy.
     """
-    from safehull._numba_cache import has_cached_engine
+    from safehull._numba_cache import first_compilation, has_cached_engine
     from safehull.plant.rotorpy_plant import RotorPyFleet, rotorpy_parameter_set, rotorpy_wind
 
     rc = scenario.rotorpy
@@ -46,11 +46,13 @@ def run_peer(
     for s, v0 in zip(fleet.states, scenario.initial_velocity, strict=True):
         s["v"] = v0.copy()
 
-    if on_compile is not None and not has_cached_engine():
+    cached = has_cached_engine()
+    if on_compile is not None and not cached:
         on_compile()
     t0 = time.perf_counter()
     dry_clock = clock._replace(log_every=1 << 62)
-    peer_step(0, dry_clock, plant, world, team, copy_state(state), empty_log(1, n))
+    with first_compilation("run_steps", cached):
+        peer_step(0, dry_clock, plant, world, team, copy_state(state), empty_log(1, n))
     compile_time = time.perf_counter() - t0
 
     code, k_done = OK, clock.steps

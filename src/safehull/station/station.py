@@ -31,6 +31,7 @@ import time
 
 import numpy as np
 
+from safehull._numba_cache import first_compilation, has_cached_function
 from safehull.station import mavlink as ml
 from safehull.station import peers as pr
 from safehull.station import protocol
@@ -92,7 +93,11 @@ class GroundStation:
         """Compile everything a tick calls before any vehicle is armed (numba caches it on
         disk): a compilation inside the mission would stall the ticks for seconds."""
         x = np.asarray(self.scenario.initial_position, float)
-        self.controller.tick(0.0, 1.0 / self.cfg.rate_hz, x.copy(), np.zeros_like(x), dry=True)
+        # The law's one compiled copy, shared with every other station or follower process.
+        cached = has_cached_function("follower", "compiled_follower_law")
+        with first_compilation("follower_law", cached):
+            self.controller.tick(0.0, 1.0 / self.cfg.rate_hz, x.copy(), np.zeros_like(x),
+                                 dry=True)  # fmt: skip
         self.controller.attitude_setpoints(np.tile(np.eye(3), (self.n, 1, 1)))
 
     # --- the link -----------------------------------------------------------------------
