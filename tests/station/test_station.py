@@ -120,8 +120,12 @@ def test_fly_refuses_bad_input_with_exit_2(tmp_path, capsys):
 
 
 @pytest.mark.flight
-def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
+def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys, monkeypatch):
+    import safehull.run
     from safehull.station.launch import free_udp_ports
+
+    simulated = []  # a flight that never ticked has no reference run to compare with
+    monkeypatch.setattr(safehull.run, "simulate", lambda *a, **k: simulated.append(a))
 
     ports = free_udp_ports(3)
     text = "heartbeat_timeout_s = 1.0\n" + _vehicle_tables(ports)
@@ -131,7 +135,7 @@ def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys):
     assert main(["fly", "experiment", "--vehicles", str(path), "--out", str(out), "--json"]) == 3
     flight = json.loads((out / "flight.json").read_text())
     assert flight["status"] == "aborted" and "no heartbeat" in flight["abort_reason"]
-    assert flight["ticks"] == 0
+    assert flight["ticks"] == 0 and simulated == []
     assert not any(e[2] in ("armed", "offboard") for e in flight["events"])
 
 

@@ -105,15 +105,21 @@ def fly(
             station.close()
             stop(procs)
         flight = station.record()
-    # The vehicles are down: the simulator's run of the same scenario, for the record.
-    reference = None
-    with contextlib.suppress(Exception):
+    # The vehicles are down: the simulator's run of the same scenario, for the record
+    # (how far the flight went from it); a flight that never ticked has nothing to compare.
+    reference, reference_error = None, None
+    if len(flight.log.t) > 0:
         from safehull.run import simulate
 
-        reference = simulate(scenario)
+        try:
+            reference = simulate(scenario)
+        except Exception as exc:  # the flight's own record is written all the same
+            reference_error = f"{type(exc).__name__}: {exc}"
     from safehull.station.record import flight_result
 
     result = flight_result(flight, reference)
+    if reference_error is not None:
+        result.metrics["reference_error"] = reference_error
     if vehicles.signing_key_hex:  # the record does not keep the key
         text = text.replace(vehicles.signing_key_hex, "<key>")
 
