@@ -97,8 +97,8 @@ def _team_tick(scenario, t, dt, x, v, vhat, leader_p, leader_q, eso):
     u, u_bar = np.zeros((n, 3)), np.zeros((n, 3))
     eso, vhat_state = eso.copy(), vhat.copy()
     report = make_report(n)
-    bad = team_tick(t, dt, team, x, v, vhat.copy(), leader_p, leader_q, ptr, index, eso,
-                    vhat_state, make_escape(n), heard, scratch, u, u_bar, report)  # fmt: skip
+    bad = team_tick(t, dt, team, x, v, vhat.copy(), np.zeros(n), leader_p, leader_q, ptr, index,
+                    eso, vhat_state, make_escape(n), heard, scratch, u, u_bar, report)  # fmt: skip
     return u, u_bar, eso, vhat_state, report, bad
 
 
@@ -237,8 +237,8 @@ def test_a_follower_on_its_own_computer_runs_the_team_ticks_law(name):
             scratch = make_scratch(n - 1 + len(scenario.barriers))
             ui, ubi, esoi, vhati = np.zeros(3), np.zeros(3), eso[i].copy(), vhat[i].copy()
             status, modified, slack, rows, fallback = follower_tick(
-                i, 2.0, scenario.control_dt, team, x, v, vhat.copy(), p, q, ptr, index, esoi,
-                vhati, np.zeros(ESCAPE_WIDTH), heard, scratch, ui, ubi,
+                i, 2.0, scenario.control_dt, team, x, v, vhat.copy(), np.zeros(n), p, q, ptr,
+                index, esoi, vhati, np.zeros(ESCAPE_WIDTH), heard, scratch, ui, ubi,
             )  # fmt: skip
             np.testing.assert_array_equal(ui, u[i])
             np.testing.assert_array_equal(ubi, u_bar[i])

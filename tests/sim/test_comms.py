@@ -99,7 +99,9 @@ def test_deliver_fills_what_the_follower_reads_from_the_history():
         sent, _ = _reference_newest(model, now, j, 1)
         np.testing.assert_array_equal(model.inbox_x[j], 100 * (sent % w) + j)
         np.testing.assert_array_equal(model.inbox_vhat[j], 100 * (sent % w) + j)
+        assert model.inbox_age[j] == (now - sent) * model.control_dt  # the rows' age
     np.testing.assert_array_equal(model.inbox_x[1], -1.0)
+    assert model.inbox_age[1] == 0.0
 
 
 def test_ideal_links_and_a_delay_below_the_tolerance_give_the_same_run():

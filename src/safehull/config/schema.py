@@ -330,6 +330,11 @@ class CommsConfig(_Model):
     position_noise_m: NonNegative = 0.0
     velocity_noise_m_s: NonNegative = 0.0
     hold_s: Positive = 1.0  # how long back a follower's newest message of another is kept
+    # The safety rows on a message that is not this tick's (control.staleness):
+    # "as_received" (the message as it is), "advanced" (moved by its age at its velocity),
+    # "robust" (advanced, and the ECBF rows lowered by the margin that bounds what the age
+    # can hide: the pair's true condition (59) holds while both meet their rows).
+    stale_rows: Literal["as_received", "advanced", "robust"] = "as_received"
 
 
 class ScenarioConfig(_Model):

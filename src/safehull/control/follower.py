@@ -31,6 +31,13 @@ from safehull.control.nominal import nominal_command
 from safehull.control.qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
 from safehull.control.qp_conflict import BOX_FACES
 from safehull.control.qp_priority import relax_pairs_first
+from safehull.control.staleness import (
+    AS_RECEIVED,
+    ROBUST,
+    advance_message,
+    message_error_bounds,
+    stale_pair_margin,
+)
 
 __all__ = [
     "FollowerDesign",
@@ -65,6 +72,8 @@ class FollowerDesign(NamedTuple):
     braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
     deadlock_*: control.deadlock's resolve flag, speed (m/s), push (m/s^2), after (s),
     turn (rad) and hold (s).
+    stale_rows: AS_RECEIVED, ADVANCED or ROBUST (control.staleness) for a message that is
+    not this tick's.
     """
 
     gravity: np.ndarray
@@ -103,12 +112,14 @@ class FollowerDesign(NamedTuple):
     deadlock_after: float
     deadlock_turn: float
     deadlock_hold: float
+    stale_rows: int
 
 
 class FollowerScratch(NamedTuple):
     """Preallocated work arrays of one follower tick (reused every tick)."""
 
-    vec: np.ndarray  # (10, 3): e, rate, delta_hat, y0, y, lo, hi, w, barrier point, its rate
+    vec: np.ndarray  # (11, 3): e, rate, delta_hat, y0, y, lo, hi, w, barrier point, its
+    #                  rate, a stale message advanced by its age
     rows: np.ndarray  # (max_rows, 4): ECBF rows [normal, rhs]
     normals: np.ndarray  # (max_rows, 3)
     rhs: np.ndarray  # (max_rows,)
@@ -126,7 +137,7 @@ def make_scratch(max_rows: int) -> FollowerScratch:
     walls and obstacles)."""
     rows = max(1, max_rows)
     return FollowerScratch(
-        vec=np.zeros((10, 3)),
+        vec=np.zeros((11, 3)),
         rows=np.zeros((rows, 4)),
         normals=np.zeros((rows, 3)),
         rhs=np.zeros(rows),
@@ -182,6 +193,36 @@ def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
 
 
 @nb.njit(cache=True)
+def stale_ecbf_row(design, x, v, heard, j, share, term, own_hat, literal, scratch, m):
+    """Row m: the ECBF row (56)-(60) for sensed follower j whose message is
+    heard.sensed_age[j] > 0 old, on the message advanced by its age and (stale_rows ROBUST)
+    lowered by the margin for what the age can hide (control.staleness); returns m + 1.
+    Not inlined: fresh messages (every ideal link) never pay for its code."""
+    d, h = design, heard
+    age = h.sensed_age[j]
+    x_j = scratch.vec[10]
+    advance_message(h.sensed_x[j], h.sensed_v[j], age, x_j)
+    g = np.sqrt(d.gravity[0] ** 2 + d.gravity[1] ** 2 + d.gravity[2] ** 2) if literal else 0.0
+    e_x, e_v = message_error_bounds(h.sensed_alpha[j], h.sensed_drag[j], h.sensed_v[j], age,
+                                    d.disturbance_bound, g)  # fmt: skip
+    norm = ecbf_row(
+        x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.safe_distance,
+        d.gain_h, d.gain_hdot, share, term, own_hat, scratch.rows[m],
+    )  # fmt: skip
+    if d.stale_rows == ROBUST:
+        margin = stale_pair_margin(
+            x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.gain_h,
+            d.gain_hdot, share, term, own_hat, d.alpha, e_x, e_v,
+        )  # fmt: skip
+        scratch.rows[m, 3] -= margin / norm if norm > 0.0 else margin
+    for k in range(3):
+        scratch.normals[m, k] = scratch.rows[m, k]
+    scratch.rhs[m] = scratch.rows[m, 3]
+    scratch.source[m] = j
+    return m + 1
+
+
+@nb.njit(cache=True)
 def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
     """The braking rows (B4) for the sensed followers within the sensing radius, from row
     m on; returns the new row count. Not inlined: the ECBF's loop stays as it was."""
@@ -195,8 +236,12 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
             continue
         beta_j = pair_deceleration(h.sensed_alpha[j], d.gravity, literal, d.metric,
                                    d.braking_fraction, d.disturbance_bound)  # fmt: skip
+        x_j = h.sensed_x[j]
+        if h.sensed_age[j] > 0.0 and d.stale_rows != AS_RECEIVED:  # advanced, no margin
+            x_j = scratch.vec[10]
+            advance_message(h.sensed_x[j], h.sensed_v[j], h.sensed_age[j], x_j)
         braking_row(
-            x, v, h.sensed_x[j], h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
+            x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
             d.safe_distance, beta_i, beta_j, d.braking_gain, term, own_hat, scratch.rows[m],
         )  # fmt: skip
         for k in range(3):
@@ -277,6 +322,9 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, 
                 if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
                     continue
                 share = d.alpha / (d.alpha + h.sensed_alpha[j])
+                if h.sensed_age[j] > 0.0 and d.stale_rows != AS_RECEIVED:
+                    m = stale_ecbf_row(d, x, v, h, j, share, term, own_hat, not shift, scratch, m)
+                    continue
                 ecbf_row(
                     x, v, h.sensed_x[j], h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
                     d.safe_distance, d.gain_h, d.gain_hdot, share, term, own_hat,

@@ -4,7 +4,7 @@
 - from the leaders it listens to: p_j, q_j, with a_ij;
 - from the followers it senses (candidates for a safety row): x_j, v_j, with their drag
   rho_j and input bound alpha_j (design constants a vehicle announces once; the pair
-  constraint (56)-(60) needs them).
+  constraint (56)-(60) needs them), and each message's age (control.staleness).
 
 A :class:`Heard` is a set of preallocated buffers; ``counts`` says how many rows of each
 kind are valid this tick. Whoever delivers messages (the simulator's team tick, a ground
@@ -38,6 +38,7 @@ class Heard(NamedTuple):
     sensed_v: np.ndarray  # (S, 3) m/s
     sensed_drag: np.ndarray  # (S, 3) rho_j
     sensed_alpha: np.ndarray  # (S,) alpha_j, m/s^2
+    sensed_age: np.ndarray  # (S,) how old each sensed message is, s (0: sent this tick)
 
 
 def make_heard(max_neighbours: int, max_leaders: int, max_sensed: int) -> Heard:
@@ -56,4 +57,5 @@ def make_heard(max_neighbours: int, max_leaders: int, max_sensed: int) -> Heard:
         sensed_v=np.zeros((s, 3)),
         sensed_drag=np.zeros((s, 3)),
         sensed_alpha=np.zeros(s),
+        sensed_age=np.zeros(s),
     )

@@ -124,16 +124,20 @@ def follower_design(team, i):
         team.eso_settle_time, team.sensing_radius, team.barriers, team.method,
         team.braking_fraction, team.braking_gain, team.deadlock_resolve, team.deadlock_speed,
         team.deadlock_push, team.deadlock_after, team.deadlock_turn, team.deadlock_hold,
+        team.stale_rows,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always")
-def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard):
+def hear(i, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr, sensed_index,
+         heard):  # fmt: skip
     """Deliver follower i's messages of this tick from the bus into ``heard``.
 
     Parameters
     ----------
-    bus_x, bus_v, bus_vhat : (N, 3) what every follower broadcast this tick
+    bus_x, bus_v, bus_vhat : (N, 3) what every follower broadcast this tick (or, on a bus
+        of what follower i holds, the last message of each)
+    bus_age : (N,) how old each row's message is, s (zeros: all sent this tick)
     leader_p, leader_q : (M, 3) the leaders' broadcast positions and velocities
     sensed_ptr, sensed_index : CSR candidates each follower senses (for safety rows)
     """
@@ -161,6 +165,7 @@ def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed
     for e in range(sensed_ptr[i], sensed_ptr[i + 1]):
         j = sensed_index[e]
         h.sensed_alpha[c] = team.alpha[j]
+        h.sensed_age[c] = bus_age[j]
         for k in range(3):
             h.sensed_x[c, k] = bus_x[j, k]
             h.sensed_v[c, k] = bus_v[j, k]
@@ -171,8 +176,8 @@ def hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed
 
 @nb.njit(cache=True)
 def follower_tick(
-    i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index,
-    eso_i, vhat_i, escape_i, heard, scratch, u_i, u_nominal_i,
+    i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
+    sensed_index, eso_i, vhat_i, escape_i, heard, scratch, u_i, u_nominal_i,
 ):  # fmt: skip
     """Follower i's law on its bus for one tick: its messages from the bus (its inbox,
     :func:`hear`), then the law (:func:`~safehull.control.follower.compiled_follower_law`).
@@ -183,7 +188,8 @@ def follower_tick(
 
     Returns follower_law's (status, modified, slack, rows, fallback).
     """
-    hear(i, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, heard)
+    hear(i, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr, sensed_index,
+         heard)  # fmt: skip
     return compiled_follower_law(
         t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, escape_i,
         scratch, u_i, u_nominal_i,
@@ -207,8 +213,8 @@ def record_outcome(report, i, outcome, u_i):
 
 @nb.njit(cache=True, inline="always")
 def team_tick(
-    t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q, sensed_ptr, sensed_index, eso,
-    vhat, escape, heard, scratch, u, u_nominal, report,
+    t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr, sensed_index,
+    eso, vhat, escape, heard, scratch, u, u_nominal, report,
 ):  # fmt: skip
     """Every follower's law for one tick on one snapshot of the bus.
 
@@ -221,6 +227,7 @@ def team_tick(
     team : TeamDesign
     bus_x, bus_v, bus_vhat : (N, 3) the broadcast snapshot (row i: follower i's own
         measurement and estimate)
+    bus_age : (N,) each row's age, s (zeros for a snapshot taken now)
     leader_p, leader_q : (M, 3) the leaders now
     sensed_ptr, sensed_index : CSR sensing candidates (:func:`all_others` for all pairs)
     eso : (N, 3, 3), vhat : (N, 3) the followers' observer states, advanced in place
@@ -235,9 +242,9 @@ def team_tick(
     """
     bad = 0
     for i in range(bus_x.shape[0]):
-        outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, leader_p, leader_q,
-                                sensed_ptr, sensed_index, eso[i], vhat[i], escape[i], heard,
-                                scratch, u[i], u_nominal[i])  # fmt: skip
+        outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p,
+                                leader_q, sensed_ptr, sensed_index, eso[i], vhat[i], escape[i],
+                                heard, scratch, u[i], u_nominal[i])  # fmt: skip
         if not record_outcome(report, i, outcome, u[i]):
             bad += 1
     return bad

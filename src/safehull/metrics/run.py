@@ -199,7 +199,9 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["qp_max_slack"] = float(c[counters.C_MAX_SLACK])
     out.update(infeasibility_metrics(run.state.recorder, scenario.n_walls, scenario.control_dt))
     late_fraction = out["qp_modified_fraction_after_fto_bound"]
-    out["warnings"] = _warnings(scenario, late_fraction, out["stale_link_reads"])
+    out["stale_rows"] = scenario.stale_rows
+    out["warnings"] = _warnings(scenario, late_fraction, out["stale_link_reads"],
+                                out["message_age_max_s"])  # fmt: skip
 
     # Bounds and constants the run relied on.
     out["disturbance_bound"] = scenario.disturbance_model_bound
@@ -244,9 +246,17 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
 SGN_CHATTER_WARNING = 0.2
 
 
-def _warnings(scenario, late_modified_fraction: float | None, stale_reads: int = 0) -> list[str]:
+def _warnings(scenario, late_modified_fraction: float | None, stale_reads: int = 0,
+              oldest_message_s: float = 0.0) -> list[str]:  # fmt: skip
     """Hints the run summary prints: what in the scenario degrades the result."""
     out = []
+    if scenario.safety_enabled and oldest_message_s > 0.0 and scenario.stale_rows != "robust":
+        out.append(
+            f"the safety rows read messages up to {oldest_message_s:.3g} s old "
+            f"({scenario.stale_rows}): Lemma 2.5 assumes the neighbours' states now; "
+            "comms.stale_rows = 'robust' keeps the guarantee (conservative: "
+            'docs/safety-methods.md, "Stale messages")'
+        )
     if stale_reads:
         out.append(
             f"{stale_reads} reads of another follower found no message within comms.hold_s "

@@ -11,6 +11,7 @@ from safehull.control.ecbf import (
 )
 from safehull.control.eso import eso_discretization
 from safehull.control.fto import FTO_MODES
+from safehull.control.staleness import STALE_ROWS
 from safehull.control.team import TeamDesign, team_design
 
 
@@ -60,4 +61,5 @@ def derive_team_design(scenario) -> TeamDesign:
         deadlock_after=float(sc.deadlock.after_s),
         deadlock_turn=float(np.radians(sc.deadlock.turn_deg)),
         deadlock_hold=float(sc.deadlock.hold_s),
+        stale_rows=STALE_ROWS[cfg.comms.stale_rows],
     )

@@ -216,6 +216,11 @@ class Scenario:
         return self.config.safety.method
 
     @property
+    def stale_rows(self) -> str:
+        """What the rows do with a message that is not this tick's (comms.stale_rows)."""
+        return self.config.comms.stale_rows
+
+    @property
     def allow_unsafe(self) -> bool:
         """A lost margin is reported (status unsafe) but does not fail the run."""
         return bool(self.config.safety.allow_unsafe)

@@ -86,7 +86,8 @@ def initial_state(scenario) -> SimState:
         report=make_report(n),
         escape=make_escape(n),
     )
-    bus = Bus(*(np.zeros((n, 3)) for _ in range(3)), *(np.zeros((m, 3)) for _ in range(3)))
+    bus = Bus(*(np.zeros((n, 3)) for _ in range(3)), *(np.zeros((m, 3)) for _ in range(3)),
+              np.zeros(n))  # fmt: skip
     return SimState(plant, controller, bus, make_recorder(n))
 
 

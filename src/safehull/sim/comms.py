@@ -56,6 +56,7 @@ class Comms(NamedTuple):
     inbox_x: np.ndarray  # (N, 3) scratch: the rows one follower reads this tick
     inbox_v: np.ndarray
     inbox_vhat: np.ndarray
+    inbox_age: np.ndarray  # (N,) scratch: how old each row's message is, s
 
 
 def make_comms(links: LinkSettings, n: int, control_dt: float, seed: int) -> Comms:
@@ -68,7 +69,7 @@ def make_comms(links: LinkSettings, n: int, control_dt: float, seed: int) -> Com
         active, float(links.delay), float(links.jitter), float(links.loss),
         float(links.position_noise), float(links.velocity_noise), np.uint64(seed),
         float(control_dt), np.zeros((window, rows, 9)), np.zeros((rows, 3)),
-        np.zeros((rows, 3)), np.zeros((rows, 3)),
+        np.zeros((rows, 3)), np.zeros((rows, 3)), np.zeros(rows),
     )  # fmt: skip
 
 
@@ -161,8 +162,9 @@ def newest_message(comms, now, sender, receiver, counters):
 
 @nb.njit(cache=True, inline="always")
 def _deliver_row(comms, now, sender, receiver, counters):
-    slot = comms.history[newest_message(comms, now, sender, receiver, counters)
-                         % comms.history.shape[0]]  # fmt: skip
+    sent = newest_message(comms, now, sender, receiver, counters)
+    slot = comms.history[sent % comms.history.shape[0]]
+    comms.inbox_age[sender] = (now - sent) * comms.control_dt
     for d in range(3):
         comms.inbox_x[sender, d] = slot[sender, d]
         comms.inbox_v[sender, d] = slot[sender, 3 + d]
@@ -178,6 +180,7 @@ def deliver(comms, now, i, team, sensed_ptr, sensed_index, bus_x, bus_v, bus_vha
         _deliver_row(comms, now, team.neighbour_index[e], i, counters)
     for e in range(sensed_ptr[i], sensed_ptr[i + 1]):
         _deliver_row(comms, now, sensed_index[e], i, counters)
+    comms.inbox_age[i] = 0.0
     for d in range(3):
         comms.inbox_x[i, d] = bus_x[i, d]
         comms.inbox_v[i, d] = bus_v[i, d]

@@ -72,10 +72,11 @@ def control_period(t, sample, clock, plant, world, team, state):
             deliver(comms, sample, i, design, team.sensed_ptr, team.sensed_index, bus.x, bus.v,
                     bus.vhat, rec.counters)  # fmt: skip
             heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
+            heard_age = comms.inbox_age
         else:
-            heard_x, heard_v, heard_vhat = bus.x, bus.v, bus.vhat
+            heard_x, heard_v, heard_vhat, heard_age = bus.x, bus.v, bus.vhat, bus.age
         # control.team.follower_tick's two steps, inlined: its messages, then the law.
-        hear(i, design, heard_x, heard_v, heard_vhat, bus.leader_p, bus.leader_q,
+        hear(i, design, heard_x, heard_v, heard_vhat, heard_age, bus.leader_p, bus.leader_q,
              team.sensed_ptr, team.sensed_index, team.heard)  # fmt: skip
         outcome = follower_law(
             t, clock.control_dt, follower_design(design, i), heard_x[i], heard_v[i], team.heard,

@@ -50,6 +50,7 @@ class Bus(NamedTuple):
     leader_p: np.ndarray  # (M, 3) leaders at the current control sample
     leader_q: np.ndarray
     leader_r: np.ndarray  # their accelerations (the leader script's; no follower reads it)
+    age: np.ndarray  # (N,) zeros: the broadcast is this period's (the ideal links' ages)
 
 
 class SimState(NamedTuple):

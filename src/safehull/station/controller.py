@@ -52,6 +52,9 @@ class StationController:
         self.escape = make_escape(n)
         self.peer_vhat = sc.fto_initial.copy()  # the others' last announced v_hat_jd
         self.u = np.zeros((n, 3))
+        # The vehicles' states are read as they arrive (state_age in the flight log): the
+        # rows take them as current.
+        self.age = np.zeros(n)
         self.u_nominal = np.zeros((n, 3))
         self.report = make_report(n)
         self.heard = make_heard(n, m, n)
@@ -108,15 +111,16 @@ class StationController:
                 bus_vhat[i] = vhat[i]
             for i in self.own:
                 outcome = follower_tick(
-                    i, t, dt, self.design, x, v, bus_vhat, p, q, self.sensed_ptr,
+                    i, t, dt, self.design, x, v, bus_vhat, self.age, p, q, self.sensed_ptr,
                     self.sensed_index, eso[i], vhat[i], escape[i], self.heard, self.scratch,
                     self.u[i], self.u_nominal[i],
                 )  # fmt: skip
                 record_outcome(self.report, i, outcome, self.u[i])
             return
         team_tick(
-            t, dt, self.design, x, v, vhat.copy(), p, q, self.sensed_ptr, self.sensed_index,
-            eso, vhat, escape, self.heard, self.scratch, self.u, self.u_nominal, self.report,
+            t, dt, self.design, x, v, vhat.copy(), self.age, p, q, self.sensed_ptr,
+            self.sensed_index, eso, vhat, escape, self.heard, self.scratch, self.u,
+            self.u_nominal, self.report,
         )  # fmt: skip
 
     def attitude_setpoints(self, R: np.ndarray) -> None:
