@@ -31,14 +31,14 @@ def _group(item) -> str | None:
     return None
 
 
-#: Flights that also simulate (a reference run, the mocap demo's): last among the flights,
-#: so that the simulator's loop is compiled (and cached) by the other worker meanwhile, not
-#: by both at once (measured: ~2 min of CPU twice on a 2-core box).
-SIMULATING_FLIGHTS = (
-    "test_the_demo_replays_a_simulated_run_to_every_vehicle",
-    "test_experiment_flown_end_to_end_with_a_link_cut",
-    "test_per_vehicle_processes_fly_the_experiment_with_a_link_cut",
-    "test_the_whole_experiment_flown_by_the_ground_station",
+#: Flights that need neither the simulator's loop nor a reference run: first among the
+#: flights, so that the other worker compiles the loop (~2-4 min of one core, cached for
+#: all) while this one flies; every `fly` ends with a reference run of the simulator, and
+#: under the compile lock (_numba_cache.first_compilation) it would wait for that.
+EARLY_FLIGHTS = (
+    "test_no_vehicle_heard_means_nobody_is_armed",
+    "test_signed_links_refuse_a_vehicle_with_another_key",
+    "test_forwarded_poses_arrive_as_recorded",
 )
 
 
@@ -48,7 +48,7 @@ def pytest_collection_modifyitems(config, items):
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
     items.sort(key=lambda item: (GROUPS.index(_group(item)),
-                                 item.originalname in SIMULATING_FLIGHTS))  # fmt: skip
+                                 item.originalname not in EARLY_FLIGHTS))  # fmt: skip
 
 
 #: Flights judged by their timing under load (p99 jitter with ten vehicle processes).

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -129,3 +130,19 @@ def test_a_base_scenario_that_does_not_load_is_refused_before_any_run(tmp_path):
     assert err.value.problems[0][0].startswith("scenario (paper-ecbg)")
     runs = tmp_path / "out" / "runs"
     assert not runs.exists() or not list(runs.iterdir())
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parents[2] / "sweeps").glob("*.toml")),
+                         ids=lambda p: p.name)  # fmt: skip
+def test_every_shipped_sweep_loads_each_of_its_runs(path, paper_runs):
+    """The README's sweeps: each run's scenario with its overrides loads (a typo in a key
+    or a value would make every row of the sweep invalid), and every metric it asks for is
+    one a run reports."""
+    import safehull
+    from safehull.sweep import load_spec
+
+    spec = load_spec(path)
+    assert spec["runs"]
+    for run in spec["runs"]:
+        safehull.load_scenario(spec["scenario"], dict(spec["fixed"]) | run)
+    assert set(spec["metrics"] or []) <= set(paper_runs["paper-ecbf"].metrics)

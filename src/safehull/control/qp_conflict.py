@@ -48,10 +48,11 @@ def _load_constraint(G, h, m, lo, hi, c, ws, slot):
     ws.rhs[slot] = hi[axis] if upper else -lo[axis]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _infeasible(G, h, m, lo, hi, keep, ws, tol):
     """Whether the constraints marked in ``keep`` (m rows, then the box faces) admit no
-    common point, by the fast path's verdict (undecided counts as feasible)."""
+    common point, by the fast path's verdict (undecided counts as feasible). Not inlined:
+    the projection's code is compiled once here, not once per caller (~10 s each)."""
     count = 0
     for c in range(m + BOX_FACES):
         if keep[c]:
