@@ -152,3 +152,18 @@ def test_a_history_too_large_is_refused_naming_the_key():
         safehull.load_scenario("swarm-1000", {"comms.loss": 0.1, "comms.hold_s": 200.0})
     with pytest.raises(ScenarioError, match=r"comms\.loss"):
         safehull.load_scenario("paper-ecbf", {"comms.loss": 1.0})
+
+
+def test_rows_on_stale_messages_say_what_they_give_up():
+    """A run whose safety rows read delayed messages warns that Lemma 2.5 assumes the
+    neighbours' states now, unless comms.stale_rows = "robust" keeps the guarantee; the
+    metrics say which rows the run used."""
+    base = {"time.horizon_s": 2.0, "comms.delay_s": 0.05}
+    plain = safehull.simulate(safehull.load_scenario("paper-ecbf", base)).metrics
+    robust = safehull.simulate(
+        safehull.load_scenario("paper-ecbf", base | {"comms.stale_rows": "robust"})
+    ).metrics
+    assert plain["stale_rows"] == "as_received" and robust["stale_rows"] == "robust"
+    assert plain["message_age_max_s"] >= 0.05 and robust["message_age_max_s"] >= 0.05
+    assert any("Lemma 2.5" in w and "as_received" in w for w in plain["warnings"])
+    assert not any("Lemma 2.5" in w for w in robust["warnings"])
