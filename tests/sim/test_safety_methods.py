@@ -36,3 +36,17 @@ def test_the_method_reaches_the_compiled_design_and_ecbf_is_the_default():
     a = _run("paper-ecbf", **{"time.horizon_s": 40.0}).arrays["u"]
     b = _run("paper-ecbf", **{"time.horizon_s": 40.0, "safety.method": "braking"}).arrays["u"]
     assert not np.array_equal(a, b)
+
+
+def test_the_packed_swarm_keeps_every_pair_margin_with_the_braking_rows():
+    """packed-swarm (100 followers 2.4 m apart for D_s = 2 m): the braking rows keep every
+    pair margin with the box held, and any infeasible tick is explained; the paper's ECBF
+    rows in the same run let pairs in."""
+    braking = _run("packed-swarm").metrics
+    assert braking["safety_method"] == "braking" and braking["status"] == "ok"
+    assert braking["collision_steps"] == 0 and braking["min_safety_margin_m"] >= 0.0
+    assert braking["max_input_violation"] <= 1e-9
+    assert braking["infeasible_periods"] == len(braking["infeasible_events"])
+    assert all(e["explained"] for e in braking["infeasible_events"])
+    ecbf = _run("packed-swarm", **{"safety.method": "ecbf"}).metrics
+    assert ecbf["status"] == "unsafe" and ecbf["collision_steps"] > 0
