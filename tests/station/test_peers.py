@@ -53,6 +53,13 @@ def test_delay_line_holds_drops_and_cuts_as_configured():
     for t in (4.0, 4.9, 5.0, 6.0):
         cut.push(t, t)
     assert list(cut.due(10.0)) == [4.0, 4.9] and cut.dropped == 2
+    unstarted = DelayLine(LinkFaults(kill_link_at_s=5.0), np.random.default_rng(2), epoch=None)
+    later = DelayLine(LinkFaults(kill_link_at_s=5.0), np.random.default_rng(2), epoch=2.0)
+    for t in (4.0, 6.9, 7.0, 9.0):  # no epoch yet: never cut; epoch 2 s: cut from 7 s
+        unstarted.push(t, t)
+        later.push(t, t)
+    assert list(unstarted.due(10.0)) == [4.0, 6.9, 7.0, 9.0] and unstarted.dropped == 0
+    assert list(later.due(10.0)) == [4.0, 6.9] and later.dropped == 2
     jitter = DelayLine(LinkFaults(delay_s=0.01, jitter_s=0.02), np.random.default_rng(3))
     for k in range(1000):
         jitter.push(0.0, k)

@@ -161,9 +161,10 @@ def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
     events = [(t, who, text) for t, who, text in flight["events"]]
     lost = [t for t, who, text in events if who == 3 and "lost" in text]
     start = next(t for t, who, text in events if text == "mission start")
-    # the vehicle's clock starts before the station's (by the time the station takes to
-    # start flying): the cut is at <= 5 s station time, seen within stale_after_s (0.2 s)
-    assert len(lost) == 1 and cut - 2.0 < lost[0] < cut + 0.5 and lost[0] > start
+    offboard = next(t for t, who, text in events if who == 3 and text == "vehicle: offboard")
+    # the cut counts from the vehicle's entry into offboard (heard by the station), however
+    # long the station took to start; seen within stale_after_s (0.2 s) and a late tick
+    assert len(lost) == 1 and cut - 0.1 < lost[0] - offboard < cut + 1.0 and lost[0] > start
     assert any(text == "all heard vehicles disarmed" for _, _, text in events)
     record = safehull.load_result(out)  # result.h5, as a simulation's
     t, x = record["t"], record["x"]
@@ -328,9 +329,10 @@ def _mission_starts(flight):
 def test_per_vehicle_processes_fly_the_experiment_with_a_link_cut(tmp_path):
     """Each follower's law in its own process (safehull follower), hearing the others over
     UDP with 5 +- 2 ms delay and 5 % loss per link. The three agree on one start; vehicle 3's
-    link is cut (at 9 s of its own clock, which starts before the processes): its process
-    lands it and announces it, the other two make it an obstacle and fly on safely; the
-    merged record follows the simulation as the central station's does."""
+    link is cut 9 s after it entered offboard (before the agreed start: it waits there for
+    the others): its process lands it and announces it, the other two make it an obstacle
+    and fly on safely; the merged record follows the simulation as the central station's
+    does."""
     horizon, cut = 10.0, 9.0
     out = tmp_path / "flight"
     code = main(["fly", "experiment", "--demo", "--per-vehicle", "--quiet",
@@ -352,7 +354,10 @@ def test_per_vehicle_processes_fly_the_experiment_with_a_link_cut(tmp_path):
         assert p["ticks"] == pytest.approx(horizon * 100, rel=0.05)
     own = [t for t, who, text in flight["events"] if who == 3 and "old: lost" in text]
     told = [t for t, who, text in flight["events"] if who == 3 and "peer landing" in text]
+    offboard = next(t for t, who, text in flight["events"]
+                    if who == 3 and text == "vehicle: offboard")  # fmt: skip
     assert len(own) == 1 and start < own[0] < start + horizon
+    assert cut - 0.1 < own[0] - offboard < cut + 1.0  # however long the processes took
     assert len(told) == 2 and all(own[0] <= t < own[0] + 0.5 for t in told)
     assert sum(text == "all heard vehicles disarmed" for _, _, text in flight["events"]) == 3
     record = safehull.load_result(out)

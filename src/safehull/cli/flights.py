@@ -293,14 +293,14 @@ def add_flight_commands(sub) -> None:
         "--kill-link-at",
         type=float,
         metavar="T",
-        help="--demo: cut one vehicle's link at T s (see --kill-follower)",
+        help="--demo: cut one vehicle's link T s after it enters offboard (see --kill-follower)",
     )
     fly.add_argument("--kill-follower", type=int, default=1)
     fly.add_argument(
         "--kill-state-at",
         type=float,
         metavar="T",
-        help="--demo: one vehicle stops streaming its state at T s",
+        help="--demo: one vehicle stops streaming its state T s after it enters offboard",
     )
     fly.add_argument("--lost-action", choices=["land", "hold"], default="land",
                      help="--demo: what a vehicle gone stale is commanded to do")  # fmt: skip
@@ -379,7 +379,8 @@ def add_vehicle_commands(sub) -> None:
     vs.add_argument("--delay-ms", type=float, default=0.0)
     vs.add_argument("--jitter-ms", type=float, default=0.0)
     vs.add_argument("--loss", type=float, default=0.0, help="fraction of messages lost")
-    vs.add_argument("--kill-link-at", type=float, metavar="T", help="cut the link at T s")
+    vs.add_argument("--kill-link-at", type=float, metavar="T",
+                    help="cut the link T s after entering offboard")  # fmt: skip
     vs.add_argument("--duration", type=float, default=float("inf"), help="s")
     vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     vs.add_argument("--start-on-ground", action="store_true")
@@ -389,5 +390,5 @@ def add_vehicle_commands(sub) -> None:
                     default="local_position")  # fmt: skip
     vs.add_argument("--vision-log", help="write the mocap poses it receives here (.npz)")
     vs.add_argument("--kill-state-at", type=float, metavar="T",
-                    help="stop streaming its state at T s (its link stays up)")  # fmt: skip
+                    help="stop its state stream T s after entering offboard")  # fmt: skip
     vs.set_defaults(func=cmd_vehicle_sim)

@@ -18,7 +18,8 @@ class LinkFaults:
 
     delay_s, jitter_s : every message is held delay_s +- U(jitter_s) (never below 0), s
     loss : probability that a message is dropped, in [0, 1)
-    kill_link_at_s : from this link time on, nothing passes (None: never)
+    kill_link_at_s : from this time on, nothing passes (None: never); counted on the
+        link's clock from its ``epoch`` (the simulated vehicle: its first entry into OFFBOARD)
     seed : of the link's random draws
     """
 
@@ -32,19 +33,22 @@ class LinkFaults:
 class DelayLine:
     """Messages in, the same messages out once their delay has passed (or dropped).
 
-    Times are the link's own clock (s); ``push`` then ``due`` with a later time.
+    Times are the link's own clock (s); ``push`` then ``due`` with a later time. The cut
+    counts from ``epoch`` (link time, s; None: not yet, the link cannot be cut): a fault
+    meant "T s into the flight" must not depend on how long the other side took to start.
     """
 
-    def __init__(self, faults: LinkFaults, rng: np.random.Generator):
+    def __init__(self, faults: LinkFaults, rng: np.random.Generator, epoch: float | None = 0.0):
         self.faults = faults
         self.rng = rng
+        self.epoch = epoch
         self.queue: list = []  # (release time, sequence, message)
         self.seq = 0
         self.dropped = 0
 
     def dead(self, t: float) -> bool:
         k = self.faults.kill_link_at_s
-        return k is not None and t >= k
+        return k is not None and self.epoch is not None and t - self.epoch >= k
 
     def push(self, t: float, message) -> None:
         f = self.faults

@@ -21,6 +21,9 @@ It flies safehull's rigid-body model (1) in real time at 1 kHz, with the scenari
 vehicle, attitude loop and drag. Its own position controller (holds, position setpoints,
 landing) is a PD law through the same attitude map (3)-(4). The link can be degraded:
 a delay with jitter and a loss rate both ways, and ``kill_link_at_s`` cuts it for good.
+The two faults in time (the cut and ``kill_state_at_s``) count from the vehicle's first
+entry into OFFBOARD, its flight's start as the vehicle knows it: counted from the process's
+start they would land before the mission on a machine slow to start the station.
 """
 
 from __future__ import annotations
@@ -60,7 +63,8 @@ class SimulatedVehicle:
     initial_position : (3,) ENU, m
     drag : (3,) rho; gravity : float, m/s^2
     hover_thrust : its MPC_THR_HOVER (normalised thrust at hover)
-    faults : LinkFaults
+    faults : LinkFaults (its cut counts from the first entry into OFFBOARD)
+    kill_state_at_s : s after the first entry into OFFBOARD, no state messages (None: never)
     """
 
     def __init__(
@@ -118,8 +122,9 @@ class SimulatedVehicle:
         self.last_setpoint = -np.inf
         self.events: list[tuple[float, str]] = []
         self.t0 = None
-        self.inbox = DelayLine(self.faults, self.rng)  # incoming, delayed
-        self.outbox = DelayLine(self.faults, self.rng)
+        self.offboard_since = None  # link time of the first OFFBOARD: the faults' epoch
+        self.inbox = DelayLine(self.faults, self.rng, epoch=None)  # incoming, delayed
+        self.outbox = DelayLine(self.faults, self.rng, epoch=None)
         self.peer_address = None
 
     # --- the link -------------------------------------------------------------------
@@ -208,6 +213,8 @@ class SimulatedVehicle:
                 if streaming and self.state != DISARMED:
                     self.state = OFFBOARD
                     self._event(t, "offboard")
+                    if self.offboard_since is None:
+                        self.offboard_since = self.inbox.epoch = self.outbox.epoch = t
                     self._ack(c, m.MAV_RESULT_ACCEPTED)
                 else:  # PX4 refuses offboard without a setpoint stream (or disarmed)
                     self._ack(c, m.MAV_RESULT_TEMPORARILY_REJECTED)
@@ -249,7 +256,8 @@ class SimulatedVehicle:
         )
 
     def _send_state(self, t: float) -> None:
-        if self.kill_state_at_s is not None and t >= self.kill_state_at_s:
+        k, since = self.kill_state_at_s, self.offboard_since
+        if k is not None and since is not None and t - since >= k:
             return
         m = ml.mav
         if self.state_messages == "odometry":
