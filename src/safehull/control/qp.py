@@ -361,7 +361,7 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
         clip_to_box(ws.y, lo, hi, out)
         if certified(ws, m, out, CERT_TOL * scale):
             return OPTIMAL, 0.0, False
-    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale)
+    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, CERT_TOL * scale)
     clip_to_box(ws.points[1], lo, hi, out)
     if s_star > FEAS_TOL * scale:
         # Infeasible: a fallback only if the fast path had claimed an optimum.

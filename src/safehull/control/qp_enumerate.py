@@ -14,6 +14,11 @@ from safehull.control.qp_exact import (
     minimal_violation,
     next_combination,
 )
+from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
+
+#: The LP's certificate (upper minus dual bound) accepted within this many times the
+#: enumeration's tolerance: the slack reported is then s* to 1e-12 S.
+LP_TOL_FACTOR = 100.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -248,12 +253,24 @@ def _distance2(a, b):
 
 
 @nb.njit(cache=True)
-def robust_solve(ws, m, lo, hi, tol):
-    """The exact path: s* by the vertex enumeration, then the projection at max(s*, 0).
+def robust_solve(ws, m, lo, hi, tol, vertex_tol):
+    """The exact path: s* by the certified LP (:mod:`safehull.control.qp_lp`; the vertex
+    enumeration where its certificate fails), then the projection at max(s*, 0).
+
+    ``vertex_tol``: the KKT tolerance of :func:`~safehull.control.qp_lp.vertex_is_projection`
+    (the certificate's, ``CERT_TOL * S``).
 
     Returns s*; ``ws.points[1]`` holds the command.
     """
-    s_star = minimal_violation(ws, m, lo, hi)
+    start = ws.y  # the fast path's last iterate: near the conflict
+    if not (np.isfinite(start[0]) and np.isfinite(start[1]) and np.isfinite(start[2])):
+        start = ws.y0
+    certified, s_star, vertex = lp_minimal_violation(ws, m, m, lo, hi, start,
+                                                     LP_TOL_FACTOR * tol)  # fmt: skip
+    if not certified:
+        s_star = minimal_violation(ws, m, lo, hi)
+    elif vertex and s_star > 0.0 and vertex_is_projection(ws, m, m, s_star, vertex_tol):
+        return s_star  # the relaxed set is the LP's vertex alone: it is the command
     shift = s_star if s_star > 0.0 else 0.0
     if not _projection_onto_tight_set(ws, m, shift, tol):
         # The LP's minimizer meets every row within s* by construction: a feasible incumbent.

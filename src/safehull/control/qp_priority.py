@@ -7,9 +7,11 @@ that violates every unit row by at most the same s* (erratum 8). A wall or an ob
 does not move out of the way and does not brake for the follower: when the box and the
 static rows alone can be met, they are kept exactly and only the pair rows are relaxed,
 by the smallest uniform slack s_p that makes the rest feasible. :func:`relax_pairs_first`
-finds s_p by bisection on the fast path (each step a certified projection), and returns
-the projection of the nominal command onto {pair rows + s_p} and the static rows and
-the box.
+finds s_p as a linear program (:mod:`safehull.control.qp_lp`, certified by weak duality)
+and returns the projection of the nominal command onto {pair rows + s_p} and the static
+rows and the box: the LP's vertex itself when that set is the vertex alone (checked by
+its KKT conditions), else one certified projection at s_p. Where a certificate fails, a
+bisection on the fast path (each step a certified projection) finds s_p instead.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from safehull.control.qp import (
     solve_projection,
 )
 from safehull.control.qp_exact import clip_to_box
+from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
 
 #: Bisection on the pair slack stops at this relative width (of the slack found).
 SLACK_REL_TOL = 1e-6
@@ -65,7 +68,9 @@ def relax_pairs_first(G, h, m, first_static, lo, hi, y0, out, ws):
     (walls, obstacles). If the static rows and the box have a common point, ``out``
     receives the projection of y0 onto {pair rows relaxed by s_p} x {static rows} x box,
     s_p the smallest uniform slack (in distance, unit rows) for which that set is not
-    empty (to SLACK_REL_TOL), and the function returns (True, s_p). Otherwise the static
+    empty (to CERT_TOL * S from the LP, or to SLACK_REL_TOL relative when its projection
+    is taken just above it or found by bisection), and the function returns (True, s_p)
+    with s_p the slack of the set projected onto. Otherwise the static
     rows contradict the box and it returns (False, 0.0) with ``out`` untouched (the
     caller keeps the all-rows minimal-violation command).
     """
@@ -78,6 +83,24 @@ def relax_pairs_first(G, h, m, first_static, lo, hi, y0, out, ws):
     point = ws.points[0, :3]
     if not _feasible(G, h, m, first_static, np.inf, lo, hi, point, ws, max_iter, tol, cert):
         return False, 0.0
+    for k in range(3):
+        out[k] = point[k]
+    # The LP: pair rows relaxed, statics kept, from the static-feasible point.
+    _load_rows(G, h, m, first_static, 0.0, ws)
+    load_box(ws, m, 3, lo, hi)
+    certified, slack, vertex = lp_minimal_violation(ws, m, first_static, lo, hi, out, cert)
+    if certified and slack > 0.0:
+        if vertex and vertex_is_projection(ws, m, first_static, slack, cert):
+            for k in range(3):
+                out[k] = ws.points[1, k]
+            return True, slack
+        shift = slack + SLACK_REL_TOL * slack + tol
+        if _feasible(G, h, m, first_static, shift, lo, hi, point, ws, max_iter, tol, cert):
+            for k in range(3):
+                out[k] = point[k]
+            return True, shift
+    for k in range(3):  # the LP's scratch overlaps it
+        point[k] = out[k]
     # The static-feasible point meets the pair rows with the slack it needs: an upper bound.
     high = 0.0
     for c in range(first_static):
