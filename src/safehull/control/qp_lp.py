@@ -41,15 +41,6 @@ def _coef(ws, c, k, relaxed, m):
 
 
 @nb.njit(cache=True, inline="always")
-def _residual(ws, c, z, relaxed, m):
-    """h_c - a_c . z (>= 0: met)."""
-    r = ws.rhs[c]
-    for k in range(4):
-        r -= _coef(ws, c, k, relaxed, m) * z[k]
-    return r
-
-
-@nb.njit(cache=True, inline="always")
 def _project_cost(ws, q, relaxed, m, direction, mult):
     """The steepest descent of s inside the q working constraints ``ws.index[0:q]``.
 
@@ -141,7 +132,7 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
 
     Rows and box are in ``ws.rows`` / ``ws.rhs`` (unit rows 0 .. m - 1, the box as
     rows m .. m + 5 as :func:`safehull.control.qp.load_box` lays it). Scratch:
-    ``ws.index[0:4]``, ``ws.points[0]`` and ``ws.points[2:9]``.
+    ``ws.index[0:4]``, ``ws.is_active``, ``ws.points[0]`` and ``ws.points[2:9]``.
 
     Returns (certified, s, vertex): when certified, s is the optimum to ``tol`` (an upper
     bound on it, the violation at ``ws.points[1, :3]``, a point of the box meeting the
@@ -173,6 +164,10 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
         elif q < 4 and z[k] <= lo[k]:
             work[q] = m + 2 * k + 1
             q += 1
+    for c in range(total):
+        ws.is_active[c] = False
+    for a in range(q):
+        ws.is_active[work[a]] = True
     certified = False
     for _ in range(8 * total + 32):
         if not _project_cost(ws, q, relaxed, m, direction, mult):
@@ -183,17 +178,27 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
         if q < 4 and size > _PIVOT_TOL:
             # Move along the descent until a constraint blocks (ties: smallest index).
             step, block = np.inf, -1
-            for c in range(total):
-                inside = False
-                for a in range(q):
-                    inside = inside or work[a] == c
-                if inside:
+            least = _PIVOT_TOL * size
+            d0, d1, d2, d3 = direction[0], direction[1], direction[2], direction[3]
+            for c in range(m):
+                if ws.is_active[c]:
                     continue
-                slope = 0.0
-                for k in range(4):
-                    slope += _coef(ws, c, k, relaxed, m) * direction[k]
-                if slope > _PIVOT_TOL * size:
-                    ratio = max(_residual(ws, c, z, relaxed, m), 0.0) / slope
+                g0, g1, g2 = ws.rows[c, 0], ws.rows[c, 1], ws.rows[c, 2]
+                sigma = 1.0 if c < relaxed else 0.0
+                slope = g0 * d0 + g1 * d1 + g2 * d2 - sigma * d3
+                if slope > least:
+                    res = ws.rhs[c] - (g0 * z[0] + g1 * z[1] + g2 * z[2]) + sigma * z[3]
+                    ratio = max(res, 0.0) / slope
+                    if ratio < step:
+                        step, block = ratio, c
+            for c in range(m, total):  # box faces: +e_k <= hi_k, -e_k <= -lo_k
+                if ws.is_active[c]:
+                    continue
+                k = (c - m) // 2
+                sign = 1.0 if (c - m) % 2 == 0 else -1.0
+                slope = sign * direction[k]
+                if slope > least:
+                    ratio = max(ws.rhs[c] - sign * z[k], 0.0) / slope
                     if ratio < step:
                         step, block = ratio, c
             if block < 0:
@@ -201,6 +206,7 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
             for k in range(4):
                 z[k] += step * direction[k]
             work[q] = block
+            ws.is_active[block] = True
             q += 1
             continue
         # No descent inside the working set: optimal unless a multiplier is negative;
@@ -212,6 +218,7 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
         if drop < 0:
             certified = True
             break
+        ws.is_active[work[drop]] = False
         for a in range(drop, q - 1):
             work[a] = work[a + 1]
         q -= 1
