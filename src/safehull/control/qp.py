@@ -19,8 +19,13 @@ polytope of R^3. Two paths, and a certificate between them:
    of the normals. A few dot products per solve. On nearly dependent rows the dual method
    can drive its multipliers to 1e8 and end far from the optimum while thinking it is
    optimal; the certificate catches it.
-3. **Robust path** (``control/qp_exact.py``: certificate failed, iteration limit, or the
-   rows contradict each other). With three variables everything can be enumerated exactly:
+3. **Relaxed path** (certificate failed, iteration limit, or the rows contradict each
+   other): the minimal violation s* as a linear program in (y, s), solved by a primal
+   active-set method and certified by weak duality (``control/qp_lp.py``); the command is
+   the LP's vertex when the relaxed set is that point alone (its KKT conditions checked),
+   else the certified fast-path projection onto the rows relaxed by s*.
+4. **Exact path** (``control/qp_exact.py``, ``control/qp_enumerate.py``: where those
+   certificates fail). With three variables everything can be enumerated exactly:
 
    - the minimal violation ``s* = min over the box of max_c (g_c . y - h_c)`` (unit normals
      g_c) is a linear program whose optimum lies at a vertex of {(y, s)}: each axis free or
@@ -50,6 +55,7 @@ import numpy as np
 
 from safehull.control.qp_enumerate import robust_solve
 from safehull.control.qp_exact import MAX_DIM, clip_to_box
+from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
 
 OPTIMAL = 0
 RELAXED = 1
@@ -64,6 +70,8 @@ FEAS_TOL = 1e-12
 #: thin wedge (rows 1e-9 from parallel) turns a violation of 1e-13 S into an error of S / 10.
 _ENUM_TOL = 1e-14
 _DEP_TOL = 1e-14
+#: The LP's certificate (upper minus dual bound, times S): s* reported to 1e-12 S.
+_LP_TOL = 1e-12
 
 
 class QPWorkspace(NamedTuple):
@@ -305,6 +313,29 @@ def certified(ws, m, out, tol):
     return abs(r0) <= tol and abs(r1) <= tol and abs(r2) <= tol
 
 
+@nb.njit(cache=True)
+def shifted_projection(ws, m, shift, max_iter, scale, out):
+    """The certified projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by
+    the fast path, into ``out``; the rows' right-hand sides are restored after (to one
+    rounding, below the enumeration's tolerance) when it fails. Not inlined: the
+    projection's code is made once here for the relaxed path.
+
+    At s* the relaxed set has no interior (a point, a segment or a face): the dual active
+    set meets rows that cancel each other, and counts one met once it is within its own
+    tolerance; where it cannot settle, its certificate fails and the enumeration answers.
+    """
+    for c in range(m):
+        ws.rhs[c] += shift
+    if solve_projection(ws, m + 6, 3, max_iter, FEAS_TOL * scale) == OPTIMAL:
+        for k in range(3):
+            out[k] = min(max(ws.y[k], -ws.rhs[m + 2 * k + 1]), ws.rhs[m + 2 * k])
+        if certified(ws, m, out, CERT_TOL * scale):
+            return True
+    for c in range(m):
+        ws.rhs[c] -= shift
+    return False
+
+
 @nb.njit(cache=True, inline="always")
 def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     """Solve (62) with a certified answer; the minimal-violation command if infeasible.
@@ -361,10 +392,21 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
         clip_to_box(ws.y, lo, hi, out)
         if certified(ws, m, out, CERT_TOL * scale):
             return OPTIMAL, 0.0, False
-    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, CERT_TOL * scale)
+    claimed = status != RELAXED  # the fast path had claimed an optimum: a fallback
+    start = ws.y  # the fast path's last iterate: near the conflict
+    if not (np.isfinite(start[0]) and np.isfinite(start[1]) and np.isfinite(start[2])):
+        start = ws.y0
+    lp_ok, s_lp, vertex = lp_minimal_violation(ws, m, m, lo, hi, start, _LP_TOL * scale)
+    if lp_ok and s_lp > FEAS_TOL * scale:
+        if vertex and vertex_is_projection(ws, m, m, s_lp, CERT_TOL * scale):
+            # The relaxed set is the LP's vertex alone: it is the command.
+            clip_to_box(ws.points[1], lo, hi, out)
+            return RELAXED, s_lp, claimed
+        if shifted_projection(ws, m, s_lp, max_iter, scale, out):
+            return RELAXED, s_lp, claimed
+    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, s_lp if lp_ok else np.nan)
     clip_to_box(ws.points[1], lo, hi, out)
     if s_star > FEAS_TOL * scale:
-        # Infeasible: a fallback only if the fast path had claimed an optimum.
-        return RELAXED, s_star, status != RELAXED
+        return RELAXED, s_star, claimed
     # Feasible after all: the fast path's answer was refuted (or it gave up).
     return OPTIMAL, 0.0, True

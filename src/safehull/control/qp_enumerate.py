@@ -14,11 +14,6 @@ from safehull.control.qp_exact import (
     minimal_violation,
     next_combination,
 )
-from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
-
-#: The LP's certificate (upper minus dual bound) accepted within this many times the
-#: enumeration's tolerance: the slack reported is then s* to 1e-12 S.
-LP_TOL_FACTOR = 100.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -253,24 +248,16 @@ def _distance2(a, b):
 
 
 @nb.njit(cache=True)
-def robust_solve(ws, m, lo, hi, tol, vertex_tol):
-    """The exact path: s* by the certified LP (:mod:`safehull.control.qp_lp`; the vertex
-    enumeration where its certificate fails), then the projection at max(s*, 0).
-
-    ``vertex_tol``: the KKT tolerance of :func:`~safehull.control.qp_lp.vertex_is_projection`
-    (the certificate's, ``CERT_TOL * S``).
+def robust_solve(ws, m, lo, hi, tol, s_known):
+    """The exact path: s* (``s_known`` when the caller's LP certified it, else by the
+    vertex enumeration: ``s_known`` NaN), then the projection at max(s*, 0) onto the
+    constraints tight at the LP's minimizer (``ws.points[1]``), else by enumeration.
 
     Returns s*; ``ws.points[1]`` holds the command.
     """
-    start = ws.y  # the fast path's last iterate: near the conflict
-    if not (np.isfinite(start[0]) and np.isfinite(start[1]) and np.isfinite(start[2])):
-        start = ws.y0
-    certified, s_star, vertex = lp_minimal_violation(ws, m, m, lo, hi, start,
-                                                     LP_TOL_FACTOR * tol)  # fmt: skip
-    if not certified:
+    s_star = s_known
+    if not np.isfinite(s_star):
         s_star = minimal_violation(ws, m, lo, hi)
-    elif vertex and s_star > 0.0 and vertex_is_projection(ws, m, m, s_star, vertex_tol):
-        return s_star  # the relaxed set is the LP's vertex alone: it is the command
     shift = s_star if s_star > 0.0 else 0.0
     if not _projection_onto_tight_set(ws, m, shift, tol):
         # The LP's minimizer meets every row within s* by construction: a feasible incumbent.
