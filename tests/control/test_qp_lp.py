@@ -121,3 +121,36 @@ def test_a_point_that_is_not_optimal_is_refused():
     upper, lower, _ = _violation_bounds(ws, m, m, lo, hi, np.array([0.3, 0.0, 0.0]), mult, 2,
                                         0.0)  # fmt: skip
     assert upper == pytest.approx(0.8) and lower == pytest.approx(0.5)  # gap 0.3: refused
+
+
+def test_the_projection_at_s_star_where_the_relaxed_set_is_more_than_a_vertex():
+    """Where the relaxed set at s* is a segment or a face (the LP's vertex is not the
+    answer), the fast path's certified projection at s* is the command: it equals daqp's
+    whenever it is accepted, and it is accepted on most such instances."""
+    from safehull.control.qp import shifted_projection
+
+    rng = np.random.default_rng(9)
+    ws = make_workspace(12)
+    out = np.zeros(3)
+    tried = accepted = 0
+    for trial in range(1200):
+        G, h, lo, hi, y0 = random_instance(rng, ("plain", "parallel", "box-aligned")[trial % 3])
+        g, b = unit_rows(G, h)
+        m = _load(ws, g, b, lo, hi, y0)
+        S = _scale(lo, hi, y0)
+        certified, s, vertex = lp_minimal_violation(ws, m, m, lo, hi, y0, 1e-12 * S)
+        if not certified or s <= 1e-12 * S:
+            continue
+        if vertex and vertex_is_projection(ws, m, m, s, 1e-9 * S):
+            continue
+        tried += 1
+        if shifted_projection(ws, m, s, 8 * (m + 7) + 32, S, out):
+            accepted += 1
+            assert np.all(out >= lo) and np.all(out <= hi)
+            assert (g @ out - b).max() <= s + 1e-9 * S
+            reference = daqp_projection(g, b + s + 1e-12 * S, lo, hi, y0)
+            if reference is not None:
+                np.testing.assert_allclose(out, reference, atol=1e-6 * S)
+        else:  # refused: the rows were restored for the enumeration
+            np.testing.assert_allclose(ws.rhs[:m], b, rtol=1e-15, atol=1e-15 * S)
+    assert tried >= 50 and accepted >= 0.6 * tried, (tried, accepted)

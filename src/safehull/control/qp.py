@@ -275,6 +275,15 @@ def solve_projection(ws, m, n, max_iter, tol):
     return FAILED
 
 
+@nb.njit(cache=True)
+def projection_once(ws, m, n, max_iter, tol):
+    """:func:`solve_projection` compiled once, for the rare paths (the relaxed QP's
+    projection at s*, the pair-slack LP's projection and bisection, the conflict finder).
+    The fast path inlines its own copy; each further inlined copy cost 7-20 s of
+    compilation (measured), a call here costs nothing where it runs a few times a tick."""
+    return solve_projection(ws, m, n, max_iter, tol)
+
+
 @nb.njit(cache=True, inline="always")
 def load_box(ws, start, n, lo, hi):
     """The box lo <= y <= hi as rows start .. start + 2n - 1 of the workspace."""
@@ -317,8 +326,8 @@ def certified(ws, m, out, tol):
 def shifted_projection(ws, m, shift, max_iter, scale, out):
     """The certified projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by
     the fast path, into ``out``; the rows' right-hand sides are restored after (to one
-    rounding, below the enumeration's tolerance) when it fails. Not inlined: the
-    projection's code is made once here for the relaxed path.
+    rounding, below the enumeration's tolerance) when it fails. Not inlined, and the
+    projection called (:func:`projection_once`): the rare path compiles no copy of it.
 
     At s* the relaxed set has no interior (a point, a segment or a face): the dual active
     set meets rows that cancel each other, and counts one met once it is within its own
@@ -326,7 +335,7 @@ def shifted_projection(ws, m, shift, max_iter, scale, out):
     """
     for c in range(m):
         ws.rhs[c] += shift
-    if solve_projection(ws, m + 6, 3, max_iter, FEAS_TOL * scale) == OPTIMAL:
+    if projection_once(ws, m + 6, 3, max_iter, FEAS_TOL * scale) == OPTIMAL:
         for k in range(3):
             out[k] = min(max(ws.y[k], -ws.rhs[m + 2 * k + 1]), ws.rhs[m + 2 * k])
         if certified(ws, m, out, CERT_TOL * scale):

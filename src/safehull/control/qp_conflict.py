@@ -22,7 +22,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.qp import FEAS_TOL, RELAXED, solve_projection
+from safehull.control.qp import FEAS_TOL, RELAXED, projection_once
 
 #: Constraints of a QP beside its rows: the box's faces +x, -x, +y, -y, +z, -z.
 BOX_FACES = 6
@@ -51,14 +51,15 @@ def _load_constraint(G, h, m, lo, hi, c, ws, slot):
 @nb.njit(cache=True)
 def _infeasible(G, h, m, lo, hi, keep, ws, tol):
     """Whether the constraints marked in ``keep`` (m rows, then the box faces) admit no
-    common point, by the fast path's verdict (undecided counts as feasible). Not inlined:
-    the projection's code is compiled once here, not once per caller (~10 s each)."""
+    common point, by the fast path's verdict (undecided counts as feasible). Not inlined,
+    and the projection called (:func:`~safehull.control.qp.projection_once`): compiled
+    once, not once per caller (~10 s each)."""
     count = 0
     for c in range(m + BOX_FACES):
         if keep[c]:
             _load_constraint(G, h, m, lo, hi, c, ws, count)
             count += 1
-    return solve_projection(ws, count, 3, 8 * count + 32, tol) == RELAXED
+    return projection_once(ws, count, 3, 8 * count + 32, tol) == RELAXED
 
 
 @nb.njit(cache=True, inline="always")

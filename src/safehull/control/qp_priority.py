@@ -25,7 +25,7 @@ from safehull.control.qp import (
     OPTIMAL,
     certified,
     load_box,
-    solve_projection,
+    projection_once,
 )
 from safehull.control.qp_exact import clip_to_box
 from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
@@ -50,11 +50,11 @@ def _load_rows(G, h, m, first_static, pair_shift, ws):
 @nb.njit(cache=True)
 def _feasible(G, h, m, first_static, shift, lo, hi, point, ws, max_iter, tol, cert):
     """Whether the pair rows + shift, the static rows and the box have a certified
-    projection of ws.y0; it is left in ``point``. Not inlined: the projection's code
-    is compiled once here, not once per call."""
+    projection of ws.y0; it is left in ``point``. Not inlined, and the projection
+    called (:func:`~safehull.control.qp.projection_once`): its code is compiled once."""
     _load_rows(G, h, m, first_static, shift, ws)
     load_box(ws, m, 3, lo, hi)
-    if solve_projection(ws, m + 6, 3, max_iter, tol) != OPTIMAL:
+    if projection_once(ws, m + 6, 3, max_iter, tol) != OPTIMAL:
         return False
     clip_to_box(ws.y, lo, hi, point)
     return certified(ws, m, point, cert)
