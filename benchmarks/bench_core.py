@@ -31,7 +31,8 @@ import numpy as np
 
 import safehull
 from safehull.control.ecbf import downwash_metric, ecbf_row
-from safehull.control.qp import make_workspace, solve_safety_qp
+from safehull.control.qp import solve_safety_qp
+from safehull.control.qp_dual import make_workspace
 from safehull.sim.drive import run_engine
 
 

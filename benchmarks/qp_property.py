@@ -26,7 +26,8 @@ def _run(args: tuple[int, int, int]) -> tuple[Counter, Counter, list]:
     import numpy as np
     from qp_reference import KINDS, judge, random_instance
 
-    from safehull.control.qp import make_workspace, solve_safety_qp
+    from safehull.control.qp import solve_safety_qp
+    from safehull.control.qp_dual import make_workspace
 
     seed, start, count = args
     rng = np.random.default_rng([seed, start])

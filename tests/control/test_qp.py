@@ -10,7 +10,8 @@ import zlib
 import numpy as np
 import pytest
 
-from safehull.control.qp import CERT_TOL, FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
+from safehull.control.qp import CERT_TOL, FAILED, OPTIMAL, RELAXED, solve_safety_qp
+from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_enumerate import enumerate_projection
 from safehull.control.qp_exact import minimal_violation
 

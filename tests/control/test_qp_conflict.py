@@ -8,13 +8,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linprog
 
-from safehull.control.qp import make_workspace
 from safehull.control.qp_conflict import (
     BOX_FACES,
     MAX_CONFLICT,
     conflicting_rows,
     static_rows_feasible,
 )
+from safehull.control.qp_dual import make_workspace
 from safehull.sim.counters import CONFLICT_SLOTS
 
 

@@ -11,7 +11,7 @@ import pytest
 from qp_reference import KINDS, daqp_projection, lp_min_violation, random_instance, unit_rows
 from scipy.optimize import linprog
 
-from safehull.control.qp import load_box, make_workspace
+from safehull.control.qp_dual import load_box, make_workspace
 from safehull.control.qp_lp import _violation_bounds, lp_minimal_violation, vertex_is_projection
 
 

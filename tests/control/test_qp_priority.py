@@ -9,7 +9,7 @@ import numpy as np
 from qp_reference import daqp_projection, lp_min_violation, unit_rows
 from scipy.optimize import linprog
 
-from safehull.control.qp import make_workspace
+from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_priority import relax_pairs_first
 
 

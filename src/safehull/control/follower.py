@@ -28,8 +28,9 @@ from safehull.control.eso import eso_discretize, eso_update
 from safehull.control.fto import fto_rate, synchronization_error
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 from safehull.control.nominal import nominal_command
-from safehull.control.qp import FAILED, OPTIMAL, RELAXED, make_workspace, solve_safety_qp
+from safehull.control.qp import FAILED, OPTIMAL, RELAXED, solve_safety_qp
 from safehull.control.qp_conflict import BOX_FACES
+from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_priority import relax_pairs_first
 from safehull.control.staleness import (
     AS_RECEIVED,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.qp import FEAS_TOL, RELAXED, projection_once
+from safehull.control.qp_dual import FEAS_TOL, RELAXED, projection_once
 
 #: Constraints of a QP beside its rows: the box's faces +x, -x, +y, -y, +z, -z.
 BOX_FACES = 6

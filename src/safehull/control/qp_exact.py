@@ -9,7 +9,7 @@ dual active-set method's answer fails its certificate or the rows contradict the
   (:func:`enumerate_projection`).
 
 It works on the unit rows, right-hand sides and box faces the caller loaded into a
-``qp.QPWorkspace`` (``rows``, ``rhs``, ``y0``, ``y``) and its scratch (``index``,
+``qp_dual.QPWorkspace`` (``rows``, ``rhs``, ``y0``, ``y``) and its scratch (``index``,
 ``points``, ``vec``). See :mod:`safehull.control.qp` for the tolerances.
 """
 

@@ -131,7 +131,7 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
     meeting the kept rows; clipped to the box).
 
     Rows and box are in ``ws.rows`` / ``ws.rhs`` (unit rows 0 .. m - 1, the box as
-    rows m .. m + 5 as :func:`safehull.control.qp.load_box` lays it). Scratch:
+    rows m .. m + 5 as :func:`safehull.control.qp_dual.load_box` lays it). Scratch:
     ``ws.index[0:4]``, ``ws.is_active``, ``ws.points[0]`` and ``ws.points[2:9]``.
 
     Returns (certified, s, vertex): when certified, s is the optimum to ``tol`` (an upper

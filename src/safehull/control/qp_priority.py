@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.qp import (
+from safehull.control.qp_dual import (
     CERT_TOL,
     FEAS_TOL,
     OPTIMAL,
