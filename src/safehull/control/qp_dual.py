@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from safehull.control.qp_exact import MAX_DIM
+from safehull.control.qp_exact import MAX_DIM, cholesky_solve
 
 OPTIMAL = 0
 RELAXED = 1
@@ -91,30 +91,8 @@ def _gram_solve(ws, q, n, p):
             for k in range(n):
                 g += rows[ia, k] * rows[ic, k]
             gram[a, c] = g
-    # Cholesky in place (lower triangle).
-    for a in range(q):
-        s = gram[a, a]
-        for c in range(a):
-            s -= gram[a, c] * gram[a, c]
-        if s <= 1e-300:
-            return -1.0
-        d = np.sqrt(s)
-        gram[a, a] = d
-        for e in range(a + 1, q):
-            t = gram[e, a]
-            for c in range(a):
-                t -= gram[e, c] * gram[a, c]
-            gram[e, a] = t / d
-    for a in range(q):
-        s = b[a]
-        for c in range(a):
-            s -= gram[a, c] * r[c]
-        r[a] = s / gram[a, a]
-    for a in range(q - 1, -1, -1):
-        s = r[a]
-        for c in range(a + 1, q):
-            s -= gram[c, a] * r[c]
-        r[a] = s / gram[a, a]
+    if not cholesky_solve(gram, q, b, r, 1e-300):
+        return -1.0
     zz = 0.0
     for k in range(n):
         s = rows[p, k]

@@ -76,6 +76,39 @@ def box_range(ws, c, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
+def cholesky_solve(gram, q, rhs, x, floor):
+    """Solve G x = rhs for the q x q symmetric positive definite G held in the lower
+    triangle of ``gram`` (overwritten by its Cholesky factor L, G = L L^T).
+
+    False (x undefined) if a squared pivot is at or below ``floor``: the rows that made G
+    are numerically dependent."""
+    for a in range(q):
+        s = gram[a, a]
+        for c in range(a):
+            s -= gram[a, c] * gram[a, c]
+        if s <= floor:
+            return False
+        d = np.sqrt(s)
+        gram[a, a] = d
+        for e in range(a + 1, q):
+            t = gram[e, a]
+            for c in range(a):
+                t -= gram[e, c] * gram[a, c]
+            gram[e, a] = t / d
+    for a in range(q):
+        s = rhs[a]
+        for c in range(a):
+            s -= gram[a, c] * x[c]
+        x[a] = s / gram[a, a]
+    for a in range(q - 1, -1, -1):
+        s = x[a]
+        for c in range(a + 1, q):
+            s -= gram[c, a] * x[c]
+        x[a] = s / gram[a, a]
+    return True
+
+
+@nb.njit(cache=True, inline="always")
 def _solve_small(a, f, x):
     """Solve the f x f system in the augmented matrix ``a`` (partial pivoting) into x.
 

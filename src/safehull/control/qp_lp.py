@@ -27,6 +27,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from safehull.control.qp_exact import cholesky_solve
+
 #: Direction components and pivots below this (relative) are round-off.
 _PIVOT_TOL = 1e-12
 
@@ -59,29 +61,8 @@ def _project_cost(ws, q, relaxed, m, direction, mult):
             for k in range(4):
                 g += _coef(ws, ia, k, relaxed, m) * _coef(ws, ib, k, relaxed, m)
             gram[a, b] = g
-    for a in range(q):
-        s = gram[a, a]
-        for b in range(a):
-            s -= gram[a, b] * gram[a, b]
-        if s <= _PIVOT_TOL * _PIVOT_TOL:
-            return False
-        d = np.sqrt(s)
-        gram[a, a] = d
-        for e in range(a + 1, q):
-            t = gram[e, a]
-            for b in range(a):
-                t -= gram[e, b] * gram[a, b]
-            gram[e, a] = t / d
-    for a in range(q):
-        s = rhs[a]
-        for b in range(a):
-            s -= gram[a, b] * mult[b]
-        mult[a] = s / gram[a, a]
-    for a in range(q - 1, -1, -1):
-        s = mult[a]
-        for b in range(a + 1, q):
-            s -= gram[b, a] * mult[b]
-        mult[a] = s / gram[a, a]
+    if not cholesky_solve(gram, q, rhs, mult, _PIVOT_TOL * _PIVOT_TOL):
+        return False
     for k in range(4):
         s = 1.0 if k == 3 else 0.0
         for a in range(q):
