@@ -264,15 +264,16 @@ def test_ten_vehicles_on_loopback(tmp_path, monkeypatch):
     itself is benchmarks/bench_station.py's). Eleven processes on two cores, beside the
     other test worker: a loaded machine makes some late (p99 jitter 6.3-23 ms measured
     beside the suite, 0.27 ms alone), and a tighter bound made this test depend on what
-    else ran. For the same reason a vehicle counts as lost after 1 s without a state here
-    (the demo's 0.2 s otherwise): on a clean 2-core CI run all ten vehicle processes once
-    went 0.57 s without sending, at the same instant (starved beside the other worker, not
-    a link fault), and the station rightly landed them all."""
+    else ran. For the same reason a vehicle counts as lost after 3 s without a state here
+    (the demo's 0.2 s otherwise): on clean 2-core CI runs all ten vehicle processes and the
+    station went 0.57 s, and once 1.06-1.62 s, without sending, at the same instant (the
+    whole box starved beside the other worker, not a link fault), and the station rightly
+    landed them all. What this test checks is the team under load, not a stall-free box."""
     from safehull.station import run as station_run
 
     demo = station_run.demo_vehicles
     monkeypatch.setattr(station_run, "demo_vehicles",
-                        lambda *a, **k: "stale_after_s = 1.0\n" + demo(*a, **k))  # fmt: skip
+                        lambda *a, **k: "stale_after_s = 3.0\n" + demo(*a, **k))  # fmt: skip
     out = tmp_path / "flight"
     code = main(["fly", "experiment-10", "--demo", "--set", "time.horizon_s=6", "--out",
                  str(out), "--json"])  # fmt: skip
