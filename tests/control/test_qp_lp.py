@@ -144,7 +144,7 @@ def test_the_projection_at_s_star_where_the_relaxed_set_is_more_than_a_vertex():
         if vertex and vertex_is_projection(ws, m, m, s, 1e-9 * S):
             continue
         tried += 1
-        if shifted_projection(ws, m, s, 8 * (m + 7) + 32, S, out):
+        if shifted_projection(ws, m, s, lo, hi, 8 * (m + 7) + 32, S, out):
             accepted += 1
             assert np.all(out >= lo) and np.all(out <= hi)
             assert (g @ out - b).max() <= s + 1e-9 * S

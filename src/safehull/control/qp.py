@@ -77,7 +77,7 @@ _LP_TOL = 1e-12
 
 
 @nb.njit(cache=True)
-def shifted_projection(ws, m, shift, max_iter, scale, out):
+def shifted_projection(ws, m, shift, lo, hi, max_iter, scale, out):
     """The certified projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by
     the fast path, into ``out``; the rows' right-hand sides are restored after (to one
     rounding, below the enumeration's tolerance) when it fails. Not inlined, and the
@@ -90,8 +90,7 @@ def shifted_projection(ws, m, shift, max_iter, scale, out):
     for c in range(m):
         ws.rhs[c] += shift
     if projection_once(ws, m + 6, 3, max_iter, FEAS_TOL * scale) == OPTIMAL:
-        for k in range(3):
-            out[k] = min(max(ws.y[k], -ws.rhs[m + 2 * k + 1]), ws.rhs[m + 2 * k])
+        clip_to_box(ws.y, lo, hi, out)
         if certified(ws, m, out, CERT_TOL * scale):
             return True
     for c in range(m):
@@ -165,7 +164,7 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
             # The relaxed set is the LP's vertex alone: it is the command.
             clip_to_box(ws.points[1], lo, hi, out)
             return RELAXED, s_lp, claimed
-        if shifted_projection(ws, m, s_lp, max_iter, scale, out):
+        if shifted_projection(ws, m, s_lp, lo, hi, max_iter, scale, out):
             return RELAXED, s_lp, claimed
     s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, s_lp if lp_ok else np.nan)
     clip_to_box(ws.points[1], lo, hi, out)

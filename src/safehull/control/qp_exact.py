@@ -109,7 +109,7 @@ def cholesky_solve(gram, q, rhs, x, floor):
 
 
 @nb.njit(cache=True, inline="always")
-def _solve_small(a, f, x):
+def solve_small(a, f, x):
     """Solve the f x f system in the augmented matrix ``a`` (partial pivoting) into x.
 
     False if a pivot is zero or the solution is not finite (the candidate is skipped).
@@ -215,7 +215,7 @@ def minimal_violation(ws, m, lo, hi):
                         else:
                             b -= diff * cand[d]
                     a[r, f] = b
-                if _solve_small(a, f, free_x):
+                if solve_small(a, f, free_x):
                     col = 0
                     for d in range(3):
                         if (mask >> d) & 1:

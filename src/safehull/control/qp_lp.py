@@ -27,14 +27,14 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.qp_exact import cholesky_solve
+from safehull.control.qp_exact import cholesky_solve, solve_small
 
 #: Direction components and pivots below this (relative) are round-off.
 _PIVOT_TOL = 1e-12
 
 
 @nb.njit(cache=True, inline="always")
-def _coef(ws, c, k, relaxed, m):
+def _coef(ws, c, k, relaxed):
     """Component k of constraint c's normal in (y, s): a unit row (with -1 on s when it
     is relaxed) or a box face (rows m .. m + 5 of the workspace)."""
     if k < 3:
@@ -43,7 +43,7 @@ def _coef(ws, c, k, relaxed, m):
 
 
 @nb.njit(cache=True, inline="always")
-def _project_cost(ws, q, relaxed, m, direction, mult):
+def _project_cost(ws, q, relaxed, direction, mult):
     """The steepest descent of s inside the q working constraints ``ws.index[0:q]``.
 
     Solves (N N^T) r = N e_s by Cholesky (N the working normals), leaves the direction
@@ -54,19 +54,19 @@ def _project_cost(ws, q, relaxed, m, direction, mult):
     rhs = ws.points[7]
     for a in range(q):
         ia = work[a]
-        rhs[a] = _coef(ws, ia, 3, relaxed, m)
+        rhs[a] = _coef(ws, ia, 3, relaxed)
         for b in range(a + 1):
             ib = work[b]
             g = 0.0
             for k in range(4):
-                g += _coef(ws, ia, k, relaxed, m) * _coef(ws, ib, k, relaxed, m)
+                g += _coef(ws, ia, k, relaxed) * _coef(ws, ib, k, relaxed)
             gram[a, b] = g
     if not cholesky_solve(gram, q, rhs, mult, _PIVOT_TOL * _PIVOT_TOL):
         return False
     for k in range(4):
         s = 1.0 if k == 3 else 0.0
         for a in range(q):
-            s -= _coef(ws, work[a], k, relaxed, m) * mult[a]
+            s -= _coef(ws, work[a], k, relaxed) * mult[a]
         direction[k] = -s
     for a in range(q):
         mult[a] = -mult[a]
@@ -151,7 +151,7 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
         ws.is_active[work[a]] = True
     certified = False
     for _ in range(8 * total + 32):
-        if not _project_cost(ws, q, relaxed, m, direction, mult):
+        if not _project_cost(ws, q, relaxed, direction, mult):
             return False, 0.0, False
         size = 0.0
         for k in range(4):
@@ -234,8 +234,6 @@ def vertex_is_projection(ws, m, relaxed, shift, tol):
     """
     work, mult, y = ws.index, ws.points[8], ws.points[1]
     a, nu, v = ws.points[9:12], ws.points[2], ws.points[0]
-    if m + 6 > ws.rows.shape[0]:
-        return False
     for i in range(4):
         if not (1e-9 < mult[i] < MAX_VERTEX_MULTIPLIER):
             return False
@@ -258,7 +256,7 @@ def vertex_is_projection(ws, m, relaxed, shift, tol):
             col += 1
         for k in range(3):
             a[k, 3] = v[k]
-        solved = _solve3(a, nu)
+        solved = solve_small(a, 3, nu)
         skip += 1
     if not solved:
         return False
@@ -284,30 +282,4 @@ def vertex_is_projection(ws, m, relaxed, shift, tol):
             r -= nu[i] * ws.rows[work[i], k]
         if not abs(r) <= tol:
             return False
-    return True
-
-
-@nb.njit(cache=True, inline="always")
-def _solve3(a, x):
-    """Solve the 3x3 system in the augmented matrix a (columns 0-2, right side column 3)
-    by partial pivoting into x[0:3]; False if singular (relative pivot 1e-12)."""
-    for col in range(3):
-        piv = col
-        for r in range(col + 1, 3):
-            if abs(a[r, col]) > abs(a[piv, col]):
-                piv = r
-        if abs(a[piv, col]) <= 1e-12:
-            return False
-        if piv != col:
-            for c in range(4):
-                a[col, c], a[piv, c] = a[piv, c], a[col, c]
-        for r in range(col + 1, 3):
-            f = a[r, col] / a[col, col]
-            for c in range(col, 4):
-                a[r, c] -= f * a[col, c]
-    for r in range(2, -1, -1):
-        s = a[r, 3]
-        for c in range(r + 1, 3):
-            s -= a[r, c] * x[c]
-        x[r] = s / a[r, r]
     return True
