@@ -107,11 +107,14 @@ def _braking_design(name="obstacle-field", **extra):
     return sc, follower_design(sc.controller, 0)
 
 
-def test_static_rows_are_the_barrier_condition():
+@pytest.mark.parametrize("buffer", [0.0, 0.3])
+def test_static_rows_are_the_barrier_condition(buffer):
     """Walls, segments, spheres and cylinders: ||c|| (rhs - n . y) = dh_B/dt + kappa h_B
-    by central differences (no disturbance; the follower's drag in the dynamics)."""
-    sc, d = _braking_design()
-    assert d.method == BRAKING
+    by central differences (no disturbance; the follower's drag in the dynamics); with a
+    buffer delta (B7), h_B of the surface moved out by delta (a wall's offset c - delta, an
+    obstacle's distance + delta)."""
+    sc, d = _braking_design(**{"safety.braking_buffer_m": buffer})
+    assert d.method == BRAKING and d.braking_buffer == buffer
     barriers = sc.controller.barriers
     kinds = {int(b[0]) for b in barriers}
     rng = np.random.default_rng(3)
@@ -128,7 +131,13 @@ def test_static_rows_are_the_barrier_condition():
             if min(abs(s), abs(s - 1.0)) < 0.05:
                 continue
 
-        def h(t, b=b, x=x, v=v, a=a):
+        moved = b.copy()
+        if int(b[0]) == WALL:
+            moved[4] -= buffer
+        else:
+            moved[7] += buffer
+
+        def h(t, b=moved, x=x, v=v, a=a):
             return static_braking_barrier(
                 b, x + v * t + 0.5 * a * t * t, v + a * t, d.alpha, d.gravity, False,
                 d.braking_fraction, d.disturbance_bound, np.zeros(3), np.zeros(3),

@@ -50,3 +50,21 @@ def test_the_packed_swarm_keeps_every_pair_margin_with_the_braking_rows():
     assert all(e["explained"] for e in braking["infeasible_events"])
     ecbf = _run("packed-swarm", **{"safety.method": "ecbf"}).metrics
     assert ecbf["status"] == "unsafe" and ecbf["collision_steps"] > 0
+
+
+def test_the_braking_buffer_keeps_the_crowd_outside_every_margin():
+    """crowd-pillars (100 followers squeezed between six pillars and each other): the braking
+    rows let a pair rest at their boundary, and with no buffer the held commands and the
+    crowd's relaxed pair rows push pairs and pillars millimetres inside (unsafe). With the
+    shipped buffer (B7) every pair and pillar margin, measured against D_s itself, stays
+    >= 0 with the box held, and every infeasible tick is explained."""
+    shipped = _run("crowd-pillars").metrics
+    assert safehull.load_scenario("crowd-pillars").controller.braking_buffer == 0.02
+    assert shipped["status"] == "ok" and shipped["collision_steps"] == 0
+    assert shipped["min_safety_margin_m"] >= 0.0 and shipped["min_obstacle_margin_m"] >= 0.0
+    assert shipped["max_input_violation"] <= 1e-9
+    assert shipped["qp_infeasible_steps"] > 0  # a crowd: the buffer is what keeps it
+    assert all(e["explained"] for e in shipped["infeasible_events"])
+    bare = _run("crowd-pillars", **{"safety.braking_buffer_m": 0.0}).metrics
+    assert bare["status"] == "unsafe" and bare["collision_steps"] > 0
+    assert bare["min_safety_margin_m"] < 0.0

@@ -266,6 +266,10 @@ class SafetyConfig(_Model):
     braking_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
     #: braking: kappa of dh_B/dt >= -kappa h_B (B2), 1/s
     braking_gain: Positive = 2.0
+    #: braking: delta of (B7), the distance the rows keep above D_s and above the walls'
+    #: and obstacles' surfaces, m: what the rows cannot see between two control samples and
+    #: what a relaxed pair row gives up in a crowd stay outside D_s (docs/safety-methods.md)
+    braking_buffer_m: NonNegative = 0.0
     deadlock: DeadlockConfig = Field(default_factory=DeadlockConfig)
     #: a run that loses a margin is still reported ``unsafe``, but exits 0 (a baseline
     #: expected to collide, such as the paper's Case 1 without the filter)

@@ -1,4 +1,4 @@
-"""Braking-distance barriers (``safety.method = "braking"``), (B1)-(B6) of docs/design.md.
+"""Braking-distance barriers (``safety.method = "braking"``), (B1)-(B7) of docs/safety-methods.md.
 
 The paper's ECBF (48)-(61) ignores the input box when it shapes the barrier, so a crowded
 team can reach states where no command in the box satisfies every row. The braking
@@ -193,14 +193,16 @@ def braking_static_row(b, x, v, d, term, delta_hat, zeros, point, pv, row):
     if int(b[0]) == WALL:
         beta = wall_deceleration(b[1:4], d.alpha, d.gravity, literal, d.braking_fraction,
                                  d.disturbance_bound)  # fmt: skip
-        braking_wall_row(b[1:4], b[4], x, v, d.drag, beta, d.braking_gain, term, delta_hat, row)
+        # (B7): the wall moved in by the buffer.
+        braking_wall_row(b[1:4], b[4] - d.braking_buffer, x, v, d.drag, beta, d.braking_gain,
+                         term, delta_hat, row)  # fmt: skip
         return
     closest_point(b, x, v, point, pv)
     metric = b[8:11]
     beta = pair_deceleration(d.alpha, d.gravity, literal, metric, d.braking_fraction,
                              d.disturbance_bound)  # fmt: skip
-    braking_row(x, v, point, pv, d.drag, zeros, metric, b[7], beta, 0.0, d.braking_gain, term,
-                delta_hat, row)  # fmt: skip
+    braking_row(x, v, point, pv, d.drag, zeros, metric, b[7] + d.braking_buffer, beta, 0.0,
+                d.braking_gain, term, delta_hat, row)  # fmt: skip
 
 
 @nb.njit(cache=True)

@@ -71,6 +71,8 @@ class FollowerDesign(NamedTuple):
     barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
     method: ECBF (the paper's rows (48)-(61)) or BRAKING (control.braking, (B1)-(B6));
     braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
+    braking_buffer: delta of (B7), m: what the braking rows keep above D_s and the walls'
+    and obstacles' surfaces.
     deadlock_*: control.deadlock's resolve flag, speed (m/s), push (m/s^2), after (s),
     turn (rad) and hold (s).
     stale_rows: AS_RECEIVED, ADVANCED or ROBUST (control.staleness) for a message that is
@@ -107,6 +109,7 @@ class FollowerDesign(NamedTuple):
     method: int
     braking_fraction: float
     braking_gain: float
+    braking_buffer: float
     deadlock_resolve: bool
     deadlock_speed: float
     deadlock_push: float
@@ -243,7 +246,8 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
             advance_message(h.sensed_x[j], h.sensed_v[j], h.sensed_age[j], x_j)
         braking_row(
             x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
-            d.safe_distance, beta_i, beta_j, d.braking_gain, term, own_hat, scratch.rows[m],
+            d.safe_distance + d.braking_buffer, beta_i, beta_j, d.braking_gain, term, own_hat,
+            scratch.rows[m],
         )  # fmt: skip
         for k in range(3):
             scratch.normals[m, k] = scratch.rows[m, k]

@@ -122,9 +122,9 @@ def follower_design(team, i):
         team.safety_enabled, team.safe_distance, team.metric, team.gain_h, team.gain_hdot,
         team.input_form, team.margin_mode, team.disturbance_bound, team.eso_error_bound,
         team.eso_settle_time, team.sensing_radius, team.barriers, team.method,
-        team.braking_fraction, team.braking_gain, team.deadlock_resolve, team.deadlock_speed,
-        team.deadlock_push, team.deadlock_after, team.deadlock_turn, team.deadlock_hold,
-        team.stale_rows,
+        team.braking_fraction, team.braking_gain, team.braking_buffer, team.deadlock_resolve,
+        team.deadlock_speed, team.deadlock_push, team.deadlock_after, team.deadlock_turn,
+        team.deadlock_hold, team.stale_rows,
     )  # fmt: skip
 
 

@@ -55,6 +55,7 @@ def derive_team_design(scenario) -> TeamDesign:
         method=SAFETY_METHODS[sc.method],
         braking_fraction=float(sc.braking_fraction),
         braking_gain=float(sc.braking_gain),
+        braking_buffer=float(sc.braking_buffer_m),
         deadlock_resolve=bool(sc.deadlock.resolve),
         deadlock_speed=float(sc.deadlock.speed_m_s),
         deadlock_push=float(sc.deadlock.push_m_s2),
