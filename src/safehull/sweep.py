@@ -4,7 +4,8 @@ A sweep varies any scenario keys (the ``--set`` keys) over a grid, random draws,
 (each grid point with every draw), runs every resulting scenario, and keeps one row of
 metrics per run::
 
-    scenario = "paper-ecbf"                # a shipped name, or a path beside the spec
+    scenario = "paper-ecbf"                # a shipped name, or a path beside the spec (or a
+                                           # list of them: every run on each, a column)
     set = { "time.horizon_s" = 30.0 }      # fixed for every run
     metrics = ["min_safety_margin_m", "collision_steps"]   # optional: default every scalar
 
@@ -48,9 +49,10 @@ from typing import Any
 import numpy as np
 
 from safehull.config.errors import ScenarioError
+from safehull.views.sweep_figures import sweep_figures
 
 #: The columns every row has, before the varied keys and the metrics.
-ROW_KEYS = ("key", "status", "error", "wall_s")
+ROW_KEYS = ("key", "status", "error", "wall_s", "scenario")
 #: Fault injection for the tests: the run with this key kills its worker process the first
 #: time it is tried (a marker file beside the runs says it was).
 CRASH_ENV = "SAFEHULL_SWEEP_CRASH_KEY"
@@ -65,9 +67,10 @@ def load_spec(path: str | Path) -> dict:
 
     Returns
     -------
-    dict with ``scenario`` (name or resolved path), ``fixed`` overrides, ``runs`` (a list
-    of override dicts, one per run, varied keys only), ``varied`` (the varied keys) and
-    ``metrics`` (None: every scalar).
+    dict with ``scenario`` (name or resolved path; the list when several), ``scenarios``
+    (always a list), ``fixed`` overrides, ``runs`` (a list of override dicts, one per run,
+    varied keys only), ``run_scenarios`` (each run's scenario), ``varied`` (the varied
+    keys) and ``metrics`` (None: every scalar).
 
     Raises
     ------
@@ -86,11 +89,17 @@ def load_spec(path: str | Path) -> dict:
     known = {"scenario", "set", "metrics", "grid", "random"}
     for key in sorted(set(spec) - known):
         problems.append((key, f"unknown key (expected {', '.join(sorted(known))})"))
-    scenario = spec.get("scenario")
-    if not isinstance(scenario, str):
-        problems.append(("scenario", "a shipped scenario name or a .toml path is needed"))
-    elif scenario.endswith(".toml") and not Path(scenario).is_absolute():
-        scenario = str(path.parent / scenario)
+    named = spec.get("scenario")
+    listed = named if isinstance(named, list) else [named]
+    scenarios = []
+    if not listed or not all(isinstance(n, str) for n in listed) or len(set(listed)) < len(listed):
+        problems.append(("scenario", "a shipped scenario name or a .toml path is needed (or a "
+                                     "list of different ones)"))  # fmt: skip
+    else:
+        for name in listed:
+            if name.endswith(".toml") and not Path(name).is_absolute():
+                name = str(path.parent / name)
+            scenarios.append(name)
     fixed = spec.get("set", {})
     if not isinstance(fixed, dict):
         problems.append(("set", "a table of KEY = value"))
@@ -119,10 +128,13 @@ def load_spec(path: str | Path) -> dict:
         raise ScenarioError(problems, source)
     points = [dict(zip([k for k, _ in axes], combo, strict=True))
               for combo in itertools.product(*[v for _, v in axes])] or [{}]  # fmt: skip
-    runs = [p | d for p in points for d in (draws or [{}])]
+    each = [p | d for p in points for d in (draws or [{}])]
+    runs = [run for _ in scenarios for run in each]
+    run_scenarios = [name for name in scenarios for _ in each]
     varied = [k for k, _ in axes] + [k for k in (random or {}) if k not in ("draws", "seed")]
-    return {"scenario": scenario, "fixed": fixed, "runs": runs, "varied": varied,
-            "metrics": metrics}  # fmt: skip
+    return {"scenario": scenarios[0] if len(scenarios) == 1 else scenarios,
+            "scenarios": scenarios, "fixed": fixed, "runs": runs,
+            "run_scenarios": run_scenarios, "varied": varied, "metrics": metrics}  # fmt: skip
 
 
 def _draws(random, problems) -> list[dict]:
@@ -181,7 +193,8 @@ def run_one(scenario: str, overrides: dict, varied: dict, metrics, crash_marker=
     if os.environ.get(CRASH_ENV) == key and crash_marker and not Path(crash_marker).exists():
         Path(crash_marker).write_text("crashed once\n")
         os._exit(17)  # a worker dying mid-run (fault injection for the tests)
-    row: dict[str, Any] = {"key": key, "status": "ok", "error": None, "wall_s": 0.0}
+    row: dict[str, Any] = {"key": key, "status": "ok", "error": None, "wall_s": 0.0,
+                           "scenario": Path(scenario).stem}  # fmt: skip
     row |= {f"set:{k}": v for k, v in varied.items()}
     began = time.perf_counter()
     try:
@@ -241,13 +254,12 @@ def run_sweep(
     out = Path(out)
     folder = out / "runs"
     folder.mkdir(parents=True, exist_ok=True)
-    runs = []
-    for overrides in spec["runs"]:
+    unique = {}
+    for scenario, overrides in zip(spec["run_scenarios"], spec["runs"], strict=True):
         full = dict(spec["fixed"]) | overrides
-        runs.append((run_key(spec["scenario"], full), full, overrides))
-    unique = {key: (full, varied) for key, full, varied in runs}
+        unique[run_key(scenario, full)] = (scenario, full, overrides)
     already = done_keys(folder) & set(unique)
-    pending = [(k, f, v) for k, (f, v) in unique.items() if k not in already]
+    pending = [(k, sc, f, v) for k, (sc, f, v) in unique.items() if k not in already]
     total = len(unique)
     counts = {"runs": total, "already_done": len(already), "ran": 0, "ok": 0,
               "unsafe": 0, "invalid": 0, "error": 0, "other": 0}  # fmt: skip
@@ -263,7 +275,7 @@ def run_sweep(
             rate = (time.perf_counter() - began) / counts["ran"]
             progress(len(already) + counts["ran"], total, rate * (len(pending) - counts["ran"]))
 
-    args = [(spec["scenario"], f, v, spec["metrics"], marker) for _, f, v in pending]
+    args = [(sc, f, v, spec["metrics"], marker) for _, sc, f, v in pending]
     if workers == 0 and scheduler is None:
         for a in args:
             finished(run_one(*a))
@@ -271,24 +283,26 @@ def run_sweep(
         _run_on_dask(args, workers, scheduler, finished)
     rows = _collect(folder, set(unique))
     counts["rows"] = len(rows)
-    _summarise(rows, spec["varied"], out)
+    sweep_figures(rows, spec["varied"], out)
     (out / "sweep.json").write_text(json.dumps(counts | {"varied": spec["varied"]}, indent=1))
     return counts
 
 
 def _check_base(spec: dict, source: str) -> None:
-    """The scenario with the fixed overrides must load: a typo there would make every run
+    """Each scenario with the fixed overrides must load: a typo there would make every run
     an invalid row."""
     from safehull.scenario.build import load_scenario
 
-    try:
-        load_scenario(spec["scenario"], dict(spec["fixed"]))
-    except ScenarioError as exc:
-        raise ScenarioError(
-            [(f"scenario ({spec['scenario']}): {k}", r) for k, r in exc.problems], source
-        ) from None
-    except (OSError, ValueError) as exc:
-        raise _problem("scenario", str(exc), source) from None
+    problems = []
+    for scenario in spec["scenarios"]:
+        try:
+            load_scenario(scenario, dict(spec["fixed"]))
+        except ScenarioError as exc:
+            problems += [(f"scenario ({scenario}): {k}", r) for k, r in exc.problems]
+        except (OSError, ValueError) as exc:
+            problems.append((f"scenario ({scenario})", str(exc)))
+    if problems:
+        raise ScenarioError(problems, source)
 
 
 def _run_on_dask(args, workers, scheduler, finished) -> None:
@@ -323,60 +337,6 @@ def _collect(folder: Path, keys: set[str]):
     pq.write_table(table, folder.parent / ".metrics.parquet.tmp")
     os.replace(folder.parent / ".metrics.parquet.tmp", folder.parent / "metrics.parquet")
     return table.to_pylist()
-
-
-def violation(row) -> bool | None:
-    """A pair below D_s in the run (None when it did not run)."""
-    if row.get("status") in ("invalid", "error") or row.get("min_safety_margin_m") is None:
-        return None
-    return bool(row["min_safety_margin_m"] < 0.0 or (row.get("collision_steps") or 0) > 0)
-
-
-def _summarise(rows, varied, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    margins = [r["min_safety_margin_m"] for r in rows
-               if r.get("min_safety_margin_m") is not None]  # fmt: skip
-    fig, ax = plt.subplots(figsize=(6, 3.5), layout="constrained")
-    if margins:
-        ax.hist(margins, bins=min(40, max(5, len(margins) // 5)), color="tab:blue")
-    ax.axvline(0.0, color="tab:red", lw=1)
-    ax.set_xlabel("smallest safety margin of the run (m)")
-    ax.set_ylabel("runs")
-    ax.set_title(f"{len(margins)} runs")
-    fig.savefig(out / "sweep_margin.png", dpi=120)
-    plt.close(fig)
-    fig, axes = plt.subplots(1, max(1, len(varied)), figsize=(4 * max(1, len(varied)), 3.2),
-                             layout="constrained", squeeze=False)  # fmt: skip
-    for ax, key in zip(axes[0], varied or [None], strict=False):
-        if key is None:
-            break
-        points: dict = {}
-        for r in rows:
-            hit = violation(r)
-            value = r.get(f"set:{key}")
-            if hit is None or not isinstance(value, int | float):
-                continue
-            points.setdefault(value, []).append(hit)
-        if points:
-            xs = np.array(sorted(points))
-            if len(xs) > 12:  # a continuous draw: ten bins
-                edges = np.linspace(xs.min(), xs.max(), 11)
-                grouped = {}
-                for value, hits in points.items():
-                    k = min(int(np.searchsorted(edges, value, side="right")) - 1, 9)
-                    grouped.setdefault(0.5 * (edges[k] + edges[k + 1]), []).extend(hits)
-                points = grouped
-                xs = np.array(sorted(points))
-            ax.plot(xs, [np.mean(points[x]) for x in xs], "o-")
-        ax.set_ylim(-0.05, 1.05)
-        ax.set_xlabel(key)
-        ax.set_ylabel("P(a pair below D_s)")
-    fig.savefig(out / "sweep_violation.png", dpi=120)
-    plt.close(fig)
 
 
 def print_progress(done: int, total: int, eta_s: float) -> None:

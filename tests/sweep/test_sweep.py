@@ -122,6 +122,47 @@ def test_a_worker_dying_mid_run_costs_no_finished_run(tmp_path, monkeypatch):
     assert a[victim]["min_safety_margin_m"] == b[victim]["min_safety_margin_m"]
 
 
+def test_a_sweep_over_several_scenarios_runs_every_point_on_each(tmp_path):
+    """scenario = [a, b]: every grid point on each scenario, one row each with its
+    scenario's name, and each row's metrics those of that scenario simulated directly;
+    a name given twice, or one that does not load, is refused naming it."""
+    import safehull
+
+    path = tmp_path / "two.toml"
+    path.write_text('scenario = ["paper-ecbf", "paper-nominal"]\n'
+                    'set = { "time.horizon_s" = 3.0 }\n'
+                    'metrics = ["min_safety_margin_m", "qp_infeasible_steps"]\n'
+                    '[grid]\n"safety.alpha" = [4.0, 6.0]\n')  # fmt: skip
+    spec = load_spec(path)
+    assert spec["scenarios"] == ["paper-ecbf", "paper-nominal"]
+    assert spec["run_scenarios"] == ["paper-ecbf"] * 2 + ["paper-nominal"] * 2
+    counts = run_sweep(path, tmp_path / "out", workers=0)
+    assert counts["rows"] == 4
+    rows = list(_rows(tmp_path / "out").values())
+    for row in rows:
+        direct = safehull.simulate(
+            safehull.load_scenario(
+                row["scenario"], {"time.horizon_s": 3.0, "safety.alpha": row["set:safety.alpha"]}
+            )
+        )
+        assert row["min_safety_margin_m"] == direct.metrics["min_safety_margin_m"]
+    assert sorted((r["scenario"], r["set:safety.alpha"]) for r in rows) == [
+        ("paper-ecbf", 4.0),
+        ("paper-ecbf", 6.0),
+        ("paper-nominal", 4.0),
+        ("paper-nominal", 6.0),
+    ]
+    twice = tmp_path / "twice.toml"
+    twice.write_text('scenario = ["paper-ecbf", "paper-ecbf"]\n[grid]\nseed = [0, 1]\n')
+    with pytest.raises(ScenarioError, match="scenario"):
+        load_spec(twice)
+    typo = tmp_path / "typo2.toml"
+    typo.write_text('scenario = ["paper-ecbf", "paper-ecbg"]\n[grid]\nseed = [0, 1]\n')
+    with pytest.raises(ScenarioError) as err:
+        run_sweep(typo, tmp_path / "typo", workers=0)
+    assert [k for k, _ in err.value.problems][0].startswith("scenario (paper-ecbg)")
+
+
 def test_a_base_scenario_that_does_not_load_is_refused_before_any_run(tmp_path):
     spec = tmp_path / "typo.toml"
     spec.write_text('scenario = "paper-ecbg"\n[grid]\n"safety.alpha" = [4.0, 5.0]\n')
@@ -143,6 +184,6 @@ def test_every_shipped_sweep_loads_each_of_its_runs(path, paper_runs):
 
     spec = load_spec(path)
     assert spec["runs"]
-    for run in spec["runs"]:
-        safehull.load_scenario(spec["scenario"], dict(spec["fixed"]) | run)
+    for scenario, run in zip(spec["run_scenarios"], spec["runs"], strict=True):
+        safehull.load_scenario(scenario, dict(spec["fixed"]) | run)
     assert set(spec["metrics"] or []) <= set(paper_runs["paper-ecbf"].metrics)
