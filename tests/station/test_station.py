@@ -440,3 +440,50 @@ def test_the_whole_experiment_flown_by_the_ground_station(tmp_path):
     assert side.min() > 2.0  # a triangle (x_d 2.8 m apart), not a line
     assert np.all(x[np.argmin(np.abs(t - 18.0)), :, 2] > 1.2)  # in the air mid-mission
     assert np.all(x[-1, :, 2] < 0.3)  # landed with the leaders (32-38 s)
+
+
+def test_the_station_explains_each_infeasible_period_as_a_simulation_does():
+    """Two vehicles head-on, 0.1 m outside D_s and closing at 6 m/s (alpha = 1.5 cannot
+    stop that; the braking rows know it): the station's tick relaxes their QPs and records
+    one event per follower and period, with the partner and the box faces that contradict
+    the pair row; the next infeasible tick extends it, a feasible one closes it, the next
+    opens another; a lost
+    vehicle's ticks are not counted; in per-vehicle mode only its own followers."""
+    from safehull.control.qp import RELAXED
+    from safehull.station.controller import StationController
+
+    scenario = safehull.load_scenario("experiment", {"safety.method": "braking"})
+    crash_x = np.array([[0.0, 0.0, 1.0], [0.9, 0.0, 1.0], [0.0, 20.0, 1.0]])
+    crash_v = np.array([[3.0, 0.0, 0.0], [-3.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    calm_x = np.array([[0.0, 0.0, 1.0], [3.0, 0.0, 1.0], [0.0, 20.0, 1.0]])
+
+    def controller(own, per_vehicle):
+        return StationController(scenario, 1000.0, own, per_vehicle, np.full(3, 0.5),
+                                 np.full(3, 35.0))  # fmt: skip
+
+    ctl = controller([0, 1, 2], False)
+    ctl.tick(1.0, 0.001, crash_x, crash_v)
+    assert list(ctl.report.status[:2]) == [RELAXED, RELAXED]
+    ctl.tick(1.001, 0.001, crash_x, crash_v)
+    ctl.tick(1.002, 0.001, calm_x, np.zeros((3, 3)))
+    ctl.tick(1.003, 0.001, crash_x, crash_v)
+    m = ctl.infeasibility()
+    assert m["infeasible_periods"] == 4 and m["infeasible_events_unlisted"] == 0
+    first = {e["follower"]: e for e in m["infeasible_events"] if e["start_s"] == 1.0}
+    assert sorted(first) == [1, 2]
+    for me, other in ((1, 2), (2, 1)):
+        e = first[me]
+        assert e["ticks"] == 2 and e["end_s"] == pytest.approx(1.002)
+        assert e["explained"] and e["conflict"]["followers"] == [other]
+        assert e["conflict"]["box"] and not e["conflict"]["obstacles"]
+        assert e["max_slack_m_s2"] > 0.0
+    assert sorted(e["start_s"] for e in m["infeasible_events"]) == [1.0, 1.0, 1.003, 1.003]
+    # a lost vehicle is not explained; per-vehicle, only the process's own follower is
+    ctl = controller([0, 1, 2], False)
+    lost = np.array([False, True, False])
+    ctl.treat_as_obstacles(lost, crash_x, 0.1)
+    ctl.tick(1.0, 0.001, crash_x, crash_v)
+    assert all(e["follower"] != 2 for e in ctl.infeasibility()["infeasible_events"])
+    ctl = controller([1], True)
+    ctl.tick(1.0, 0.001, crash_x, crash_v)
+    assert [e["follower"] for e in ctl.infeasibility()["infeasible_events"]] == [2]

@@ -7,6 +7,8 @@ import sys
 import time
 import tomllib
 
+from safehull.metrics.infeasibility import describe_conflict
+
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DIVERGED, EXIT_UNSAFE = 0, 1, 2, 3, 4
 
 
@@ -108,3 +110,14 @@ def add_peer_faults(parser) -> None:
     parser.add_argument("--peer-jitter-ms", type=float, default=0.0)
     parser.add_argument("--peer-loss", type=float, default=0.0,
                         help="fraction of peer messages lost (each link alone)")  # fmt: skip
+
+
+def infeasible_rows(m: dict) -> list[tuple[str, str]]:
+    """The summary row of a run's or a flight's infeasible periods and the first one's
+    conflict (safehull.sim.infeasibility)."""
+    periods = m.get("infeasible_periods")
+    if not periods:
+        return []
+    events = m.get("infeasible_events") or []
+    first = f"; first: {describe_conflict(events[0])}" if events else ""
+    return [("infeasible periods", f"{periods}{first}")]

@@ -20,6 +20,7 @@ from safehull.cli.common import (
     UsageError,
     add_peer_faults,
     fmt,
+    infeasible_rows,
     parse_overrides,
     peer_fault_options,
     print_event,
@@ -121,6 +122,7 @@ def cmd_fly(args) -> int:
                 ),
                 ("min safety margin", fmt(margin, "m")),
                 ("QP infeasible ticks", str(summary["qp_infeasible_steps"])),
+                *infeasible_rows(summary),
                 ("lost followers", str(summary["lost_followers"] or "none")),
             ]
         )

@@ -18,10 +18,10 @@ from safehull.cli.common import (
     EXIT_UNSAFE,
     Progress,
     fmt,
+    infeasible_rows,
     parse_overrides,
     print_table,
 )
-from safehull.metrics.infeasibility import describe_conflict
 from safehull.metrics.safety import describe_loss
 from safehull.output import (
     prepare_output,
@@ -40,16 +40,6 @@ def _deadlock_rows(m: dict) -> list[tuple[str, str]]:
                           f"{m['stalled_time_s']:.1f} follower-s stalled{end}")]  # fmt: skip
 
 
-def _infeasible_rows(m: dict) -> list[tuple[str, str]]:
-    """The infeasible periods and the first one's conflict (sim.infeasibility)."""
-    periods = m.get("infeasible_periods")
-    if not periods:
-        return []
-    events = m.get("infeasible_events") or []
-    first = f"; first: {describe_conflict(events[0])}" if events else ""
-    return [("infeasible periods", f"{periods}{first}")]
-
-
 def summary_rows(metrics: dict) -> list[tuple[str, str]]:
     """The lines of the summary table of a run."""
     m = metrics
@@ -65,7 +55,7 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
         *(("safety lost", describe_loss(loss)) for loss in m.get("safety_lost") or []),
         ("safety method", m.get("safety_method", "ecbf")),
         *_deadlock_rows(m),
-        *_infeasible_rows(m),
+        *infeasible_rows(m),
         ("min safety margin", fmt(m["min_safety_margin_m"], "m") + where),
         (
             "collision steps",

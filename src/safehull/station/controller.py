@@ -1,14 +1,19 @@
 """The station's controller: the simulator's compiled law on measured states.
 
 Every tick the station hands it the latest state of every vehicle and the measured dt; it
-runs :func:`safehull.control.team.team_tick` (the central station: every follower on one
-snapshot) or :func:`safehull.control.team.follower_tick` for its own followers only
-(per-vehicle mode, the others' estimates as last announced over the peer link), and maps
-each command through (3)-(4) to an attitude setpoint and a normalized thrust. A lost
+runs :func:`safehull.control.team.follower_tick` for every follower on one snapshot (the
+central station: what :func:`safehull.control.team.team_tick` does, one follower at a time
+so that each infeasible tick is explained while its rows are at hand) or for its own
+followers only (per-vehicle mode, the others' estimates as last announced over the peer
+link), and maps each command through (3)-(4) to an attitude setpoint and a normalized
+thrust. Every infeasible period goes into the same event table as a simulation's
+(:mod:`safehull.sim.infeasibility`: who, when, the smallest conflicting set of rows). A lost
 vehicle becomes a vertical-cylinder obstacle for the others and leaves their sensing lists.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -16,14 +21,30 @@ from safehull.control.barriers import static_barrier_table
 from safehull.control.deadlock import make_escape
 from safehull.control.follower import make_scratch
 from safehull.control.messages import make_heard
-from safehull.control.team import follower_tick, make_report, record_outcome, team_tick
+from safehull.control.qp import RELAXED
+from safehull.control.team import follower_tick, make_report, record_outcome
 from safehull.leaders import leader_table, leaders_at
+from safehull.metrics.infeasibility import infeasibility_metrics
 from safehull.scenario.observers import MAX_ESO_OMEGA_DT
+from safehull.sim.counters import N_COUNTERS
+from safehull.sim.infeasibility import make_event_table, note_outcome
 from safehull.station import mavlink as ml
 
 
 class RateTooLowError(ValueError):
     """The station's rate is too slow for the ESO's bandwidth (omega * dt bound)."""
+
+
+class InfeasibleTable(NamedTuple):
+    """The recorder fields :func:`~safehull.sim.infeasibility.note_outcome` writes: the
+    counters (N_COUNTERS,) and the event table of
+    :func:`~safehull.sim.infeasibility.make_event_table`."""
+
+    counters: np.ndarray
+    events: np.ndarray
+    events_recorded: np.ndarray
+    open_event: np.ndarray
+    in_period: np.ndarray
 
 
 class StationController:
@@ -57,6 +78,12 @@ class StationController:
         self.age = np.zeros(n)
         self.u_nominal = np.zeros((n, 3))
         self.report = make_report(n)
+        self.period = 1.0 / rate_hz
+        self.infeasible = InfeasibleTable(counters=np.zeros(N_COUNTERS), **make_event_table(n))
+        # A warm-up tick writes its outcomes here: it compiles the explanation, records none.
+        self.warm_up_table = InfeasibleTable(counters=np.zeros(N_COUNTERS),
+                                             **make_event_table(n, capacity=1))  # fmt: skip
+        self.lost = np.zeros(n, dtype=bool)
         self.heard = make_heard(n, m, n)
         self.scratch = make_scratch(n - 1 + len(self.base_barriers) + n)
         self.sense(np.zeros(n, dtype=bool))
@@ -96,6 +123,7 @@ class StationController:
         self.design = self.design._replace(
             barriers=np.ascontiguousarray(np.vstack([self.base_barriers, rows]))
         )
+        self.lost = np.asarray(lost, dtype=bool).copy()
         self.sense(lost)
 
     def tick(self, t: float, dt: float, x: np.ndarray, v: np.ndarray, dry: bool = False):
@@ -105,23 +133,34 @@ class StationController:
         leaders_at(self.leaders, t, p, q, r)
         eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
         escape = self.escape.copy() if dry else self.escape
-        if self.per_vehicle:
+        if self.per_vehicle:  # the others' estimates as last announced
             bus_vhat = self.peer_vhat.copy()
             for i in self.own:
                 bus_vhat[i] = vhat[i]
-            for i in self.own:
-                outcome = follower_tick(
-                    i, t, dt, self.design, x, v, bus_vhat, self.age, p, q, self.sensed_ptr,
-                    self.sensed_index, eso[i], vhat[i], escape[i], self.heard, self.scratch,
-                    self.u[i], self.u_nominal[i],
-                )  # fmt: skip
-                record_outcome(self.report, i, outcome, self.u[i])
-            return
-        team_tick(
-            t, dt, self.design, x, v, vhat.copy(), self.age, p, q, self.sensed_ptr,
-            self.sensed_index, eso, vhat, escape, self.heard, self.scratch, self.u,
-            self.u_nominal, self.report,
-        )  # fmt: skip
+            followers = self.own
+        else:  # every follower on one snapshot: the order does not matter
+            bus_vhat, followers = vhat.copy(), range(self.n)
+        explain = self.design.safety_enabled
+        table = self.warm_up_table if dry else self.infeasible
+        for i in followers:
+            outcome = follower_tick(
+                i, t, dt, self.design, x, v, bus_vhat, self.age, p, q, self.sensed_ptr,
+                self.sensed_index, eso[i], vhat[i], escape[i], self.heard, self.scratch,
+                self.u[i], self.u_nominal[i],
+            )  # fmt: skip
+            record_outcome(self.report, i, outcome, self.u[i])
+            # While follower i's rows are in the scratch; a call only where a period opens,
+            # lasts or closes (and once when warming up, to compile it before the flight).
+            if explain and not self.lost[i] and (dry or outcome[0] == RELAXED
+                                                 or table.in_period[i]):  # fmt: skip
+                note_outcome(t, i, outcome[0], outcome[2], outcome[3], self.scratch,
+                             self.sensed_ptr, self.sensed_index, table)  # fmt: skip
+
+    def infeasibility(self) -> dict:
+        """The flight's infeasible periods as a simulation's metrics name them
+        (``infeasible_periods``, ``infeasible_events``, ``infeasible_events_unlisted``); an
+        obstacle numbered past the scenario's own is a lost vehicle's cylinder."""
+        return infeasibility_metrics(self.infeasible, self.scenario.n_walls, self.period)
 
     def attitude_setpoints(self, R: np.ndarray) -> None:
         """q and throttle of every vehicle for its command and measured attitude R."""

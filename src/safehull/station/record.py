@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from safehull.leaders import evaluate_leaders
+from safehull.metrics.infeasibility import LISTED_EVENTS
 from safehull.metrics.margins import nearest_margins
 from safehull.metrics.safety import apply_safety_status
 
@@ -53,6 +54,9 @@ class FlightRecord:
     abort_reason: str | None = None
     signal: int | None = None
     extra_metrics: dict | None = None
+    #: infeasible_periods, infeasible_events, infeasible_events_unlisted (a simulation's
+    #: names, safehull.metrics.infeasibility)
+    infeasibility: dict | None = None
 
     @property
     def n(self) -> int:
@@ -118,6 +122,8 @@ def flight_summary(record: FlightRecord, reference=None) -> dict:
     excess = np.abs(u + gravity).max(axis=2) - sc.alpha[None, :]
     out["max_input_violation"] = float(max(0.0, np.where(flown, excess, -np.inf).max(initial=0.0)))
     out["qp_infeasible_steps"] = int((status > 0).sum())
+    if record.infeasibility is not None:
+        out.update(record.infeasibility)
     ticks = max(1, int(flown.sum()))
     modified = np.array(record.log.modified, dtype=bool).reshape(len(t), n)
     out["qp_modified_fraction"] = float((modified & flown).sum() / ticks)
@@ -211,6 +217,7 @@ def save_follower_log(record: FlightRecord, follower: int, t0_wall_s: float, pee
         "peer_delay_p99_s": float(np.percentile(delays, 99)) if delays.size else None,
         "events": [list(e) for e in log.events],
         "round_trip_ns": [int(r) for r in log.round_trip],
+        "infeasibility": record.infeasibility,
     }
     from safehull.atomic import write_bytes_atomic
 
@@ -256,6 +263,7 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
     t0 = min((m["t0_wall_s"] for m, _ in logs.values()), default=0.0)
     processes, aborts, signal_ = [], [], None
     lost, jumps = [True] * n, [0] * n  # a follower with no log is lost
+    periods, events, unlisted = 0, [], 0
     for i in range(n):
         if i not in logs:
             failures.setdefault(i, "left no log")
@@ -265,6 +273,10 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
         shift = meta["t0_wall_s"] - t0
         for when, who, text in meta["events"]:
             merged.events.append((round(when + shift, 3), who if who is not None else i + 1, text))
+        own = meta.get("infeasibility") or {}
+        periods += own.get("infeasible_periods") or 0
+        events += own.get("infeasible_events") or []
+        unlisted += own.get("infeasible_events_unlisted") or 0
         if meta["abort_reason"]:
             aborts.append(f"follower {i + 1}: {meta['abort_reason']}")
         signal_ = signal_ if signal_ is not None else meta["signal"]
@@ -298,6 +310,7 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
                     x[:, i, k] = np.interp(grid, a["t"], a["x_known"][:, i, k])
                 break
     merged.events.sort(key=lambda e: e[0])
+    events.sort(key=lambda e: (e["start_s"], e["follower"]))
     merged.t = grid.tolist()
     merged.x, merged.v = list(x), list(series["v"])
     merged.u, merged.u_nominal = list(series["u"]), list(series["u_nominal"])
@@ -312,6 +325,11 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
         jumps=jumps,
         abort_reason="; ".join(aborts) or None,
         signal=signal_,
+        infeasibility={
+            "infeasible_periods": periods,
+            "infeasible_events": events[:LISTED_EVENTS],
+            "infeasible_events_unlisted": unlisted + max(0, len(events) - LISTED_EVENTS),
+        },
         extra_metrics={
             "architecture": "per-vehicle",
             "peer_delay_p99_s": max(delays) if delays else None,

@@ -316,6 +316,7 @@ class GroundStation:
             scenario=self.scenario, rate_hz=float(self.cfg.rate_hz), log=self.log,
             lost=[t.lost for t in self.tracks], jumps=[t.jumps for t in self.tracks],
             abort_reason=self.abort_reason, signal=self.signal,
+            infeasibility=self.controller.infeasibility(),
         )  # fmt: skip
 
     def summary(self, reference=None) -> dict:
