@@ -103,3 +103,26 @@ def test_largest_hull_distance_over_samples_equals_least_squares(rng):
         inside[11, 4] = leaders[11, 0] + [0.0, 0.0, 9.0]
         far = hull_distance(inside[11, 4], leaders[11])
         assert largest_hull_distance(inside, leaders) == pytest.approx(far, abs=2e-5)
+
+
+def test_a_goal_inside_a_keep_out_or_behind_one_is_out_of_reach_not_a_deadlock():
+    """A cylinder of radius 0.5 m at the origin (keep-out 0.5 + D_s / 2 = 1.5 m, D_s = 2):
+    follower 0's x_d 0.6 m from its axis is out of reach; follower 2's x_d is 1.8 m from
+    where 0 rests (< D_s), so out of reach through 0; follower 1's x_d is free (a deadlock
+    if stalled); follower 3 is out of reach but not stalled, so not listed; follower 4's
+    x_d lies beyond a wall's margin."""
+    from safehull.control.barriers import static_barrier_table
+    from safehull.metrics.deadlock import unreachable_goals
+
+    metric = np.array([1.0, 1.0, 1.0 / 1.5**2])
+    table = static_barrier_table([("half_space", np.array([1.0, 0.0, 0.0]), 10.0)],
+                                 [("cylinder", np.zeros(3), 0.5)], 2.0, metric)  # fmt: skip
+    x_desired = np.array([[0.6, 0.0, 5.0], [8.0, 8.0, 5.0], [3.3, 0.0, 5.0], [0.0, 0.3, 5.0],
+                          [10.5, -8.0, 5.0]])  # fmt: skip
+    x = np.array([[1.5, 0.0, 5.0], [6.0, 8.0, 5.0], [5.0, 0.0, 5.0], [-5.0, 0.0, 5.0],
+                  [8.0, -8.0, 5.0]])  # fmt: skip
+    assert unreachable_goals([0, 1, 2, 4], x, x_desired, table, metric, 2.0) == [0, 2, 4]
+    # without the cylinder nobody is blocked but the one beyond the wall
+    walls_only = table[:1]
+    assert unreachable_goals([0, 1, 2, 4], x, x_desired, walls_only, metric, 2.0) == [4]
+    assert unreachable_goals([], x, x_desired, table, metric, 2.0) == []

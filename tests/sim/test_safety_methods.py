@@ -65,6 +65,10 @@ def test_the_braking_buffer_keeps_the_crowd_outside_every_margin():
     assert shipped["max_input_violation"] <= 1e-9
     assert shipped["qp_infeasible_steps"] > 0  # a crowd: the buffer is what keeps it
     assert all(e["explained"] for e in shipped["infeasible_events"])
+    # who is stalled at the end has a goal inside a pillar's keep-out (or next to one who
+    # does): the scenario's doing, no deadlock left by the filter
+    assert shipped["deadlocked_at_end"] == [] and shipped["deadlocks_left"] == 0
+    assert shipped["unreachable_goal_at_end"] == shipped["stalled_at_end"]
     bare = _run("crowd-pillars", **{"safety.braking_buffer_m": 0.0}).metrics
     assert bare["status"] == "unsafe" and bare["collision_steps"] > 0
     assert bare["min_safety_margin_m"] < 0.0

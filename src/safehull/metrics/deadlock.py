@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from safehull.control.barriers import static_h_hdot
 from safehull.control.deadlock import ESCAPE_LEFT, ESCAPES, STALLED_FOR, STALLED_TOTAL
 
 
@@ -18,3 +19,32 @@ def deadlock_metrics(escape) -> dict:
         "stalled_time_s": float(escape[:, STALLED_TOTAL].sum()),
         "stalled_at_end": [int(i) + 1 for i in np.flatnonzero(held)],
     }
+
+
+def unreachable_goals(stalled, x, x_desired, barriers, metric, safe_distance) -> list[int]:
+    """Of the ``stalled`` followers (0-based), those whose goal no command could reach: its
+    x_d inside a wall's or an obstacle's keep-out (the barrier h(x_d) < 0, (48) with the
+    barrier's own D_s), or within D_s (in Lambda^-1) of a follower whose own goal is
+    unreachable and which rests where it is (repeated until none is added). Such a stall is
+    the scenario's, not a deadlock of the filter.
+
+    Parameters
+    ----------
+    stalled : iterable of int; x, x_desired : (N, 3) final positions and goals, m
+    barriers : (K, STATIC_WIDTH) the static barrier table; metric : (3,) diag (Lambda^-1)^2
+    safe_distance : D_s, m
+    """
+    point, rate, zero = np.zeros(3), np.zeros(3), np.zeros(3)
+    left = {int(i) for i in stalled}
+    blocked = {i for i in left
+               if any(static_h_hdot(b, x_desired[i], zero, point, rate)[0] < 0.0
+                      for b in barriers)}  # fmt: skip
+    grown = True
+    while grown:
+        grown = False
+        for i in sorted(left - blocked):
+            z = np.sqrt(metric) * (x[sorted(blocked)] - x_desired[i])
+            if blocked and (np.linalg.norm(z, axis=1) < safe_distance).any():
+                blocked.add(i)
+                grown = True
+    return sorted(blocked)

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from safehull.metrics.deadlock import deadlock_metrics
+from safehull.metrics.deadlock import deadlock_metrics, unreachable_goals
 from safehull.metrics.hull import containment_error, largest_hull_distance
 from safehull.metrics.infeasibility import infeasibility_metrics
 from safehull.metrics.safety import apply_safety_status
@@ -228,6 +228,18 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["compile_time_s"] = run.compile_time_s
     out["realtime_factor"] = simulated / run.wall_time_s if run.wall_time_s > 0 else None
     out.update(deadlock_metrics(run.state.controller.escape))
+    stalled = [i - 1 for i in out["stalled_at_end"]]
+    unreachable = []
+    if stalled and len(series["t"]):
+        unreachable = unreachable_goals(
+            stalled, np.asarray(series["x"][-1], float), np.asarray(series["x_desired"][-1], float),
+            scenario.barriers, scenario.metric, scenario.safe_distance,
+        )  # fmt: skip
+    # Stalled at the end because the goal itself is out of reach (the scenario's doing), and
+    # the deadlocks the filter left.
+    out["unreachable_goal_at_end"] = [i + 1 for i in unreachable]
+    out["deadlocked_at_end"] = [i + 1 for i in stalled if i not in unreachable]
+    out["deadlocks_left"] = len(out["deadlocked_at_end"])  # a scalar for a sweep's table
     apply_safety_status(out, scenario.allow_unsafe)
     nulls = sorted(_non_finite_keys(out))
     if nulls:
