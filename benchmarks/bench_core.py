@@ -78,10 +78,11 @@ def _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows):
 
 
 @nb.njit(cache=True, inline="always")
-def _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out):
-    """Follower 0's rows against its 8 neighbours in case c, and the QP (62)."""
+def _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out, jammed):
+    """Follower 0's rows against its 8 neighbours in case c, and the QP (62) (``jammed``:
+    as for a follower whose last QP was infeasible)."""
     m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-    solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws)
+    solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws, jammed)
     return out[0]
 
 
@@ -90,16 +91,19 @@ def _filter_loop(xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
     """Every case once (``y0s[c, 1]`` is a zero vector: no own estimate in the margin)."""
     acc = 0.0
     for c in range(xs.shape[0]):
-        acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
+        acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out,
+                            False)  # fmt: skip
     return acc
 
 
 @nb.njit(cache=True, _nrt=False)
-def _filter_repeat(c, reps, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out):
+def _filter_repeat(c, reps, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out,
+                   jammed):  # fmt: skip
     """One case ``reps`` times: per-case timing from Python with the call overhead amortized."""
     acc = 0.0
     for _ in range(reps):
-        acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
+        acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out,
+                            jammed)  # fmt: skip
     return acc
 
 
@@ -136,13 +140,16 @@ def bench_filter(repeats: int) -> dict:
         per_call.append((time.perf_counter() - t0) / count)
     # Per-case times (each case 400 times in compiled code), for the median and the tail.
     reps = 400
-    _filter_repeat(0, 1, *args)
-    per_case = []
+    _filter_repeat(0, 1, *args, False)
+    per_case, jammed = [], []
     for c in range(2000):
         t0 = time.perf_counter()
-        _filter_repeat(c, reps, *args)
+        _filter_repeat(c, reps, *args, False)
         per_case.append((time.perf_counter() - t0) / reps)
-    per_case = np.array(per_case)
+        t0 = time.perf_counter()  # as in a lasting jam: the last period was infeasible too
+        _filter_repeat(c, reps, *args, True)
+        jammed.append((time.perf_counter() - t0) / reps)
+    per_case, jammed = np.array(per_case), np.array(jammed)
 
     # Baseline: quadprog on the same problems (rows built once, outside the timing).
     problems = []
@@ -155,7 +162,7 @@ def bench_filter(repeats: int) -> dict:
     statuses = []
     for c in range(2000):
         _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-        status, *_ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws)
+        status, *_ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws, False)
         statuses.append((status, not np.allclose(out, y0s[c, 0])))
     baseline = []
     for _ in range(max(3, repeats // 2)):
@@ -178,6 +185,9 @@ def bench_filter(repeats: int) -> dict:
         if np.any(status != 0)
         else float("nan"),
         "infeasible_p99_s": float(np.quantile(per_case[status != 0], 0.99))
+        if np.any(status != 0)
+        else float("nan"),
+        "jammed_median_s": float(np.median(jammed[status != 0]))
         if np.any(status != 0)
         else float("nan"),
         "modified": np.mean([mod for _, mod in statuses]),
@@ -266,6 +276,12 @@ def main() -> None:
         f"(feasible {flt['feasible_median_s'] * 1e9:.0f}, infeasible "
         f"{flt['infeasible_median_s'] * 1e9:.0f}; p99 {flt['filter_p99_s'] * 1e9:.0f}; "
         f"mean {flt['filter_mean_s'] * 1e9:.0f})"
+    )
+    feasible = flt["feasible_median_s"]
+    print(
+        f"   infeasible as in a lasting jam (the LP first): median "
+        f"{flt['jammed_median_s'] * 1e9:.0f} ns, {flt['jammed_median_s'] / feasible:.1f} x the "
+        f"feasible median (goal 3 x; cold {flt['infeasible_median_s'] / feasible:.1f} x)"
     )
     print(
         f"   quadprog    mean   {flt['quadprog_s'] * 1e9:5.0f} ns (solve only, from Python)   "

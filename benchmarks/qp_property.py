@@ -36,7 +36,9 @@ def _run(args: tuple[int, int, int]) -> tuple[Counter, Counter, list]:
     for trial in range(start, start + count):
         kind = KINDS[trial % len(KINDS)]
         G, h, lo, hi, y0 = random_instance(rng, kind)
-        status, slack, fallback = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws)
+        # every other instance as for a follower whose last QP was infeasible (the LP first)
+        status, slack, fallback = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws,
+                                                  trial % 2 == 1)  # fmt: skip
         statuses[("OPTIMAL", "RELAXED", "FAILED")[status]] += 1
         tally["fallback"] += bool(fallback)
         why = judge(G, h, lo, hi, y0, status, slack, out.copy())

@@ -73,7 +73,8 @@ def _law(scenario, i, t, dt, x, v, heard, eso_i, vhat_i, design=None):
     u, u_bar = np.zeros(3), np.zeros(3)
     eso_i, vhat_i = eso_i.copy(), vhat_i.copy()
     outcome = compiled_follower_law(t, dt, design, x[i].copy(), v[i].copy(), heard, eso_i,
-                                    vhat_i, np.zeros(ESCAPE_WIDTH), scratch, u, u_bar)  # fmt: skip
+                                    vhat_i, np.zeros(ESCAPE_WIDTH), False, scratch, u,
+                                    u_bar)  # fmt: skip
     return u, u_bar, eso_i, vhat_i, outcome
 
 
@@ -238,7 +239,7 @@ def test_a_follower_on_its_own_computer_runs_the_team_ticks_law(name):
             ui, ubi, esoi, vhati = np.zeros(3), np.zeros(3), eso[i].copy(), vhat[i].copy()
             status, modified, slack, rows, fallback = follower_tick(
                 i, 2.0, scenario.control_dt, team, x, v, vhat.copy(), np.zeros(n), p, q, ptr,
-                index, esoi, vhati, np.zeros(ESCAPE_WIDTH), heard, scratch, ui, ubi,
+                index, esoi, vhati, np.zeros(ESCAPE_WIDTH), False, heard, scratch, ui, ubi,
             )  # fmt: skip
             np.testing.assert_array_equal(ui, u[i])
             np.testing.assert_array_equal(ubi, u_bar[i])

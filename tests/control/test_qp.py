@@ -26,7 +26,15 @@ def _solve(G, h, lo=-BOX, hi=BOX, y0=None, ws=None):
     ws = ws or make_workspace(max(1, len(h)))
     out = np.zeros(3)
     status, slack, fallback = solve_safety_qp(
-        np.atleast_2d(np.asarray(G, float)), np.asarray(h, float), len(h), lo, hi, y0, out, ws
+        np.atleast_2d(np.asarray(G, float)),
+        np.asarray(h, float),
+        len(h),
+        lo,
+        hi,
+        y0,
+        out,
+        ws,
+        False,
     )
     return status, slack, fallback, out
 
@@ -57,7 +65,8 @@ def test_line_of_three_middle_follower_offsets(offset):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_hostile_instances_judged_independently(kind):
-    """1500 instances of each kind (21 000 in all) at scales 1e-8..1e8: zero wrong."""
+    """1500 instances of each kind (21 000 in all) at scales 1e-8..1e8: zero wrong, every
+    other one solved as for a follower whose last QP was infeasible (the LP first)."""
     rng = np.random.default_rng(zlib.crc32(kind.encode()))
     ws = make_workspace(12)
     out = np.zeros(3)
@@ -65,7 +74,7 @@ def test_hostile_instances_judged_independently(kind):
     statuses = set()
     for trial in range(1500):
         G, h, lo, hi, y0 = random_instance(rng, kind)
-        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws)
+        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws, trial % 2 == 1)
         statuses.add(status)
         why = judge(G, h, lo, hi, y0, status, slack, out.copy())
         if why:
@@ -80,7 +89,7 @@ def test_box_is_never_left_and_relaxed_rows_within_slack():
     out = np.zeros(3)
     for trial in range(3000):
         G, h, lo, hi, y0 = random_instance(rng, KINDS[trial % len(KINDS)])
-        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws)
+        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws, trial % 3 == 0)
         assert np.all(out >= lo) and np.all(out <= hi)  # exactly, by construction
         g, b = unit_rows(G, h)
         S = max(np.abs(lo).max(), np.abs(hi).max(), np.abs(y0).max())

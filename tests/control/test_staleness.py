@@ -137,8 +137,8 @@ def test_the_law_builds_each_row_on_the_message_its_mode_says(mode):
     heard.sensed_age[: n - 1] = ages
     scratch = make_scratch(n - 1)
     compiled_follower_law(0.0, scenario.control_dt, design, x[0].copy(), v[0].copy(), heard,
-                          eso[0].copy(), vhat[0].copy(), np.zeros(ESCAPE_WIDTH), scratch,
-                          np.zeros(3), np.zeros(3))  # fmt: skip
+                          eso[0].copy(), vhat[0].copy(), np.zeros(ESCAPE_WIDTH), False,
+                          scratch, np.zeros(3), np.zeros(3))  # fmt: skip
     d = design
     for r, j in enumerate(range(1, n)):  # every other follower is sensed, in order
         x_j = x[j] + (0.0 if mode == "as_received" else ages[r]) * v[j]

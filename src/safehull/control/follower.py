@@ -258,7 +258,8 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
 
 
 @nb.njit(cache=True, inline="always")
-def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, u_nominal_out):
+def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch, u_out,
+                 u_nominal_out):  # fmt: skip
     """Follower i's command for this tick; advances its own observers over the tick.
 
     Parameters
@@ -271,6 +272,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, 
     eso : (3, 3) own ESO state per axis [x_hat, v_hat, Delta_hat], updated in place
     vhat : (3,) own FTO estimate v_hat_id (m/s), updated in place
     escape : (ESCAPE_WIDTH,) own deadlock state (control.deadlock), updated in place
+    jammed : bool, its last tick's QP was infeasible (status RELAXED): the QP starts with
+        its minimal-violation LP (:func:`~safehull.control.qp.solve_safety_qp`)
     scratch : FollowerScratch
     u_out, u_nominal_out : (3,) receive u_i* (applied, m/s^2) and u_bar_i
 
@@ -353,7 +356,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, 
             hi[k] = d.alpha
         turn_nominal(d, escape, y0, not shift)
         status, slack, fallback = solve_safety_qp(
-            scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp
+            scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, jammed
         )
         if status == RELAXED and 0 < first_static < m:
             # Pair rows are given up before walls and obstacles (docs/safety-methods.md).
@@ -383,8 +386,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out, 
 
 
 @nb.njit(cache=True)
-def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out,
-                          u_nominal_out):  # fmt: skip
+def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
+                          u_out, u_nominal_out):  # fmt: skip
     """:func:`follower_law` as one compiled function of its own: what every caller outside
     the simulator's loop runs (a station's tick, a follower on its own computer, a test).
 
@@ -393,5 +396,5 @@ def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch
     inlines :func:`follower_law` itself: there a call would pass ~50 arrays per follower
     per period (measured 1.6x slower for the loop's own period function).
     """
-    return follower_law(t, dt, design, x, v, heard, eso, vhat, escape, scratch, u_out,
+    return follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch, u_out,
                         u_nominal_out)  # fmt: skip

@@ -20,10 +20,11 @@ polytope of R^3. Two paths, and a certificate between them:
    can drive its multipliers to 1e8 and end far from the optimum while thinking it is
    optimal; the certificate catches it.
 3. **Relaxed path** (certificate failed, iteration limit, or the rows contradict each
-   other): the minimal violation s* as a linear program in (y, s), solved by a primal
-   active-set method and certified by weak duality (``control/qp_lp.py``); the command is
-   the LP's vertex when the relaxed set is that point alone (its KKT conditions checked),
-   else the certified fast-path projection onto the rows relaxed by s*.
+   other; first, for a follower whose last QP was infeasible, since a jam lasts): the
+   minimal violation s* as a linear program in (y, s), solved by a primal active-set
+   method and certified by weak duality (``control/qp_lp.py``); the command is the LP's
+   vertex when the relaxed set is that point alone (its KKT conditions checked), else the
+   certified fast-path projection onto the rows relaxed by s*.
 4. **Exact path** (``control/qp_exact.py``, ``control/qp_enumerate.py``: where those
    certificates fail). With three variables everything can be enumerated exactly:
 
@@ -99,7 +100,7 @@ def shifted_projection(ws, m, shift, lo, hi, max_iter, scale, out):
 
 
 @nb.njit(cache=True, inline="always")
-def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
+def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed):
     """Solve (62) with a certified answer; the minimal-violation command if infeasible.
 
     Parameters
@@ -111,6 +112,10 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     y0 : (3,) nominal command
     out : (3,) receives the solution (always inside the box)
     ws : QPWorkspace with room for m rows
+    jammed : bool, this follower's last QP was infeasible: start with the minimal-violation
+        LP (a jam lasts: the fast path would only find again that the rows contradict each
+        other), and take the fast path only if the LP finds them feasible. The answer is
+        the same certified one either way; only the order of the paths changes.
 
     Returns
     -------
@@ -124,8 +129,10 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     slack : float
         s*, the largest distance by which a unit safety row is violated (0 when OPTIMAL).
     fallback : bool
-        The fast path's answer failed its certificate (or its verdict was refuted) and the
-        exact enumeration gave the command: counted by the caller (``qp_fallback_steps``).
+        The fast path's answer failed its certificate (or its verdict was refuted; for a
+        ``jammed`` follower, the rows had a common point after all and no certified fast
+        answer was found) and the exact enumeration gave the command: counted by the
+        caller (``qp_fallback_steps``).
     """
     n = 3
     scale = 0.0
@@ -149,15 +156,18 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
     for k in range(n):
         ws.y0[k] = y0[k]
     max_iter = 8 * (m + 2 * n + 1) + 32
-    status = solve_projection(ws, m + 2 * n, n, max_iter, FEAS_TOL * scale)
-    if status == OPTIMAL:
-        clip_to_box(ws.y, lo, hi, out)
-        if certified(ws, m, out, CERT_TOL * scale):
-            return OPTIMAL, 0.0, False
-    claimed = status != RELAXED  # the fast path had claimed an optimum: a fallback
-    start = ws.y  # the fast path's last iterate: near the conflict
-    if not (np.isfinite(start[0]) and np.isfinite(start[1]) and np.isfinite(start[2])):
-        start = ws.y0
+    claimed = False  # the fast path claimed an optimum its certificate refused: a fallback
+    start = ws.y0
+    if not jammed:
+        status = solve_projection(ws, m + 2 * n, n, max_iter, FEAS_TOL * scale)
+        if status == OPTIMAL:
+            clip_to_box(ws.y, lo, hi, out)
+            if certified(ws, m, out, CERT_TOL * scale):
+                return OPTIMAL, 0.0, False
+        claimed = status != RELAXED
+        start = ws.y  # the fast path's last iterate: near the conflict
+        if not (np.isfinite(start[0]) and np.isfinite(start[1]) and np.isfinite(start[2])):
+            start = ws.y0
     lp_ok, s_lp, vertex = lp_minimal_violation(ws, m, m, lo, hi, start, _LP_TOL * scale)
     if lp_ok and s_lp > FEAS_TOL * scale:
         if vertex and vertex_is_projection(ws, m, m, s_lp, CERT_TOL * scale):
@@ -166,6 +176,12 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws):
             return RELAXED, s_lp, claimed
         if shifted_projection(ws, m, s_lp, lo, hi, max_iter, scale, out):
             return RELAXED, s_lp, claimed
+    elif jammed and lp_ok:  # the jam is over: the rows have a common point
+        if projection_once(ws, m + 2 * n, n, max_iter, FEAS_TOL * scale) == OPTIMAL:
+            clip_to_box(ws.y, lo, hi, out)
+            if certified(ws, m, out, CERT_TOL * scale):
+                return OPTIMAL, 0.0, False
+        claimed = True
     s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, s_lp if lp_ok else np.nan)
     clip_to_box(ws.points[1], lo, hi, out)
     if s_star > FEAS_TOL * scale:

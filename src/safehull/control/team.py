@@ -21,6 +21,7 @@ import numpy as np
 
 from safehull.control.follower import FollowerDesign, compiled_follower_law
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
+from safehull.control.qp import RELAXED
 
 #: The FollowerDesign fields that differ per follower: the team holds them as arrays
 #: with one row per follower (the others are shared).
@@ -177,7 +178,7 @@ def hear(i, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_pt
 @nb.njit(cache=True)
 def follower_tick(
     i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
-    sensed_index, eso_i, vhat_i, escape_i, heard, scratch, u_i, u_nominal_i,
+    sensed_index, eso_i, vhat_i, escape_i, jammed_i, heard, scratch, u_i, u_nominal_i,
 ):  # fmt: skip
     """Follower i's law on its bus for one tick: its messages from the bus (its inbox,
     :func:`hear`), then the law (:func:`~safehull.control.follower.compiled_follower_law`).
@@ -192,7 +193,7 @@ def follower_tick(
          heard)  # fmt: skip
     return compiled_follower_law(
         t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, escape_i,
-        scratch, u_i, u_nominal_i,
+        jammed_i, scratch, u_i, u_nominal_i,
     )  # fmt: skip
 
 
@@ -244,7 +245,8 @@ def team_tick(
     for i in range(bus_x.shape[0]):
         outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p,
                                 leader_q, sensed_ptr, sensed_index, eso[i], vhat[i], escape[i],
-                                heard, scratch, u[i], u_nominal[i])  # fmt: skip
+                                report.status[i] == RELAXED, heard, scratch, u[i],
+                                u_nominal[i])  # fmt: skip
         if not record_outcome(report, i, outcome, u[i]):
             bad += 1
     return bad

@@ -7,6 +7,7 @@ import numba as nb
 import numpy as np
 
 from safehull.control.follower import follower_law
+from safehull.control.qp import RELAXED
 from safehull.control.team import follower_design, hear, record_outcome
 from safehull.leaders import leaders_at
 from safehull.neighbours import SKIN, fastest_speed, refresh_candidates
@@ -80,8 +81,8 @@ def control_period(t, sample, clock, plant, world, team, state):
              team.sensed_ptr, team.sensed_index, team.heard)  # fmt: skip
         outcome = follower_law(
             t, clock.control_dt, follower_design(design, i), heard_x[i], heard_v[i], team.heard,
-            ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], team.scratch, ctrl.u[i],
-            ctrl.u_nominal[i],
+            ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], ctrl.report.status[i] == RELAXED,
+            team.scratch, ctrl.u[i], ctrl.u_nominal[i],
         )  # fmt: skip
         record_outcome(ctrl.report, i, outcome, ctrl.u[i])
         if design.safety_enabled:  # while follower i's rows are in the scratch

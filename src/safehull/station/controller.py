@@ -145,7 +145,8 @@ class StationController:
         for i in followers:
             outcome = follower_tick(
                 i, t, dt, self.design, x, v, bus_vhat, self.age, p, q, self.sensed_ptr,
-                self.sensed_index, eso[i], vhat[i], escape[i], self.heard, self.scratch,
+                self.sensed_index, eso[i], vhat[i], escape[i],
+                not dry and self.report.status[i] == RELAXED, self.heard, self.scratch,
                 self.u[i], self.u_nominal[i],
             )  # fmt: skip
             record_outcome(self.report, i, outcome, self.u[i])
