@@ -234,17 +234,18 @@ def fastest_speed(v):
 def brute_force_candidates(x, metric, radius):
     """The same lists by checking every pair (for tests): CSR (ptr, index)."""
     x = np.asarray(x, float)
+    metric = np.asarray(metric, float)
     n = len(x)
     ptr, index = [0], []
     finite = np.all(np.isfinite(x), axis=1)
+    others = np.arange(n)
     for i in range(n):
-        for j in range(n):
-            if not (finite[i] and finite[j]) or j == i:
-                continue
-            h = -0.0  # summed as the law's barrier (48) sums, so ties agree
-            for k in range(3):
-                h += metric[k] * (x[i, k] - x[j, k]) ** 2
-            if h <= radius * radius:
-                index.append(j)
+        d = x[i] - x
+        # summed in the order of the law's barrier (48), from -0.0, so that ties agree
+        h = -0.0 + metric[0] * d[:, 0] ** 2
+        h = h + metric[1] * d[:, 1] ** 2
+        h = h + metric[2] * d[:, 2] ** 2
+        keep = (h <= radius * radius) & finite & (others != i) if finite[i] else others < 0
+        index.extend(np.flatnonzero(keep).tolist())
         ptr.append(len(index))
     return np.array(ptr, dtype=np.int64), np.array(index, dtype=np.int64)
