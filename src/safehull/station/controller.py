@@ -2,10 +2,10 @@
 
 Every tick the station hands it the latest state of every vehicle and the measured dt; it
 runs :func:`safehull.control.team.follower_tick` for every follower on one snapshot (the
-central station: what :func:`safehull.control.team.team_tick` does, one follower at a time
-so that each infeasible tick is explained while its rows are at hand) or for its own
-followers only (per-vehicle mode, the others' estimates as last announced over the peer
-link), and maps each command through (3)-(4) to an attitude setpoint and a normalized
+central station: what :func:`safehull.control.team.team_tick` does, with each infeasible
+tick explained while its rows are at hand: :func:`explained_tick`, one compiled call) or
+for its own followers only (per-vehicle mode, the others' estimates as last announced over
+the peer link), and maps each command through (3)-(4) to an attitude setpoint and a normalized
 thrust. Every infeasible period goes into the same event table as a simulation's
 (:mod:`safehull.sim.infeasibility`: who, when, the smallest conflicting set of rows). A lost
 vehicle becomes a vertical-cylinder obstacle for the others and leaves their sensing lists.
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 
 from safehull.control.barriers import static_barrier_table
@@ -45,6 +46,29 @@ class InfeasibleTable(NamedTuple):
     events_recorded: np.ndarray
     open_event: np.ndarray
     in_period: np.ndarray
+
+
+@nb.njit(cache=True)
+def explained_tick(
+    followers, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
+    sensed_index, eso, vhat, escape, heard, scratch, u, u_nominal, report, lost, explain,
+    table, warm_up,
+):  # fmt: skip
+    """The station's tick in one compiled call: for each follower in ``followers``, its
+    law on the bus (:func:`~safehull.control.team.follower_tick`, jammed when its last tick
+    was infeasible), its outcome into ``report`` and, while its rows are in the scratch,
+    into the event table ``table`` (``explain``: the filter is on; lost vehicles are not
+    explained). A Python loop over the followers cost ~0.15 ms of dispatch each (2 ms a
+    tick for ten vehicles, measured): one call for the team, as the simulator."""
+    for i in followers:
+        jammed = (not warm_up) and report.status[i] == RELAXED
+        outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p,
+                                leader_q, sensed_ptr, sensed_index, eso[i], vhat[i], escape[i],
+                                jammed, heard, scratch, u[i], u_nominal[i])  # fmt: skip
+        record_outcome(report, i, outcome, u[i])
+        if explain and not lost[i]:
+            note_outcome(t, i, outcome[0], outcome[2], outcome[3], scratch, sensed_ptr,
+                         sensed_index, table)  # fmt: skip
 
 
 class StationController:
@@ -84,6 +108,8 @@ class StationController:
         self.warm_up_table = InfeasibleTable(counters=np.zeros(N_COUNTERS),
                                              **make_event_table(n, capacity=1))  # fmt: skip
         self.lost = np.zeros(n, dtype=bool)
+        self.everyone = np.arange(n, dtype=np.int64)
+        self.ticked = np.array(self.own, dtype=np.int64)
         self.heard = make_heard(n, m, n)
         self.scratch = make_scratch(n - 1 + len(self.base_barriers) + n)
         self.sense(np.zeros(n, dtype=bool))
@@ -137,25 +163,14 @@ class StationController:
             bus_vhat = self.peer_vhat.copy()
             for i in self.own:
                 bus_vhat[i] = vhat[i]
-            followers = self.own
         else:  # every follower on one snapshot: the order does not matter
-            bus_vhat, followers = vhat.copy(), range(self.n)
-        explain = self.design.safety_enabled
-        table = self.warm_up_table if dry else self.infeasible
-        for i in followers:
-            outcome = follower_tick(
-                i, t, dt, self.design, x, v, bus_vhat, self.age, p, q, self.sensed_ptr,
-                self.sensed_index, eso[i], vhat[i], escape[i],
-                not dry and self.report.status[i] == RELAXED, self.heard, self.scratch,
-                self.u[i], self.u_nominal[i],
-            )  # fmt: skip
-            record_outcome(self.report, i, outcome, self.u[i])
-            # While follower i's rows are in the scratch; a call only where a period opens,
-            # lasts or closes (and once when warming up, to compile it before the flight).
-            if explain and not self.lost[i] and (dry or outcome[0] == RELAXED
-                                                 or table.in_period[i]):  # fmt: skip
-                note_outcome(t, i, outcome[0], outcome[2], outcome[3], self.scratch,
-                             self.sensed_ptr, self.sensed_index, table)  # fmt: skip
+            bus_vhat = vhat.copy()
+        explained_tick(
+            self.ticked if self.per_vehicle else self.everyone, t, dt, self.design, x, v,
+            bus_vhat, self.age, p, q, self.sensed_ptr, self.sensed_index, eso, vhat, escape,
+            self.heard, self.scratch, self.u, self.u_nominal, self.report, self.lost,
+            self.design.safety_enabled, self.warm_up_table if dry else self.infeasible, dry,
+        )  # fmt: skip
 
     def infeasibility(self) -> dict:
         """The flight's infeasible periods as a simulation's metrics name them
