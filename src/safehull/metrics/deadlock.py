@@ -42,9 +42,10 @@ def unreachable_goals(stalled, x, x_desired, barriers, metric, safe_distance) ->
     grown = True
     while grown:
         grown = False
+        resting = x[sorted(blocked)]
         for i in sorted(left - blocked):
-            z = np.sqrt(metric) * (x[sorted(blocked)] - x_desired[i])
-            if blocked and (np.linalg.norm(z, axis=1) < safe_distance).any():
+            z = np.sqrt(metric) * (resting - x_desired[i])
+            if len(z) and (np.linalg.norm(z, axis=1) < safe_distance).any():
                 blocked.add(i)
                 grown = True
     return sorted(blocked)

@@ -52,7 +52,7 @@ class InfeasibleTable(NamedTuple):
 def explained_tick(
     followers, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
     sensed_index, eso, vhat, escape, heard, scratch, u, u_nominal, report, lost, explain,
-    table, warm_up,
+    table,
 ):  # fmt: skip
     """The station's tick in one compiled call: for each follower in ``followers``, its
     law on the bus (:func:`~safehull.control.team.follower_tick`, jammed when its last tick
@@ -61,10 +61,10 @@ def explained_tick(
     explained). A Python loop over the followers cost ~0.15 ms of dispatch each (2 ms a
     tick for ten vehicles, measured): one call for the team, as the simulator."""
     for i in followers:
-        jammed = (not warm_up) and report.status[i] == RELAXED
         outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p,
                                 leader_q, sensed_ptr, sensed_index, eso[i], vhat[i], escape[i],
-                                jammed, heard, scratch, u[i], u_nominal[i])  # fmt: skip
+                                report.status[i] == RELAXED, heard, scratch, u[i],
+                                u_nominal[i])  # fmt: skip
         record_outcome(report, i, outcome, u[i])
         if explain and not lost[i]:
             note_outcome(t, i, outcome[0], outcome[2], outcome[3], scratch, sensed_ptr,
@@ -169,7 +169,7 @@ class StationController:
             self.ticked if self.per_vehicle else self.everyone, t, dt, self.design, x, v,
             bus_vhat, self.age, p, q, self.sensed_ptr, self.sensed_index, eso, vhat, escape,
             self.heard, self.scratch, self.u, self.u_nominal, self.report, self.lost,
-            self.design.safety_enabled, self.warm_up_table if dry else self.infeasible, dry,
+            self.design.safety_enabled, self.warm_up_table if dry else self.infeasible,
         )  # fmt: skip
 
     def infeasibility(self) -> dict:
