@@ -13,7 +13,7 @@ import pytest
 from safehull.control.qp import CERT_TOL, FAILED, OPTIMAL, RELAXED, solve_safety_qp
 from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_enumerate import enumerate_projection
-from safehull.control.qp_exact import minimal_violation
+from safehull.control.qp_exact import minimal_violation, minimal_violation_by_cuts
 
 pytest.importorskip("daqp")
 
@@ -113,6 +113,33 @@ def test_minimal_violation_matches_highs():
         # Its minimizer is in the box and attains s.
         assert np.all(ws.points[1, :3] >= lo) and np.all(ws.points[1, :3] <= hi)
         assert (g @ ws.points[1, :3] - b).max() == pytest.approx(s, abs=1e-12 * S)
+
+
+def test_cutting_planes_give_the_full_enumerations_minimal_violation():
+    """The cutting-plane enumeration from any seed (near the optimum, at a box corner, far
+    outside) equals the full enumeration and HiGHS, and its minimizer attains it."""
+    rng = np.random.default_rng(17)
+    ws = make_workspace(12)
+    rounds = []
+    for trial in range(3000):
+        G, h, lo, hi, y0 = random_instance(rng, KINDS[trial % len(KINDS)])
+        g, b = unit_rows(G, h)
+        m = len(b)
+        S = max(np.abs(lo).max(), np.abs(hi).max())
+        ws.rows[:m], ws.rhs[:m], ws.y0[:] = g, b, y0
+        ws.y[:] = y0
+        full = minimal_violation(ws, m, lo, hi)
+        minimizer = ws.points[1, :3].copy()
+        seed = [minimizer + rng.normal(size=3) * 1e-7 * S, lo.copy(), 10.0 * hi][trial % 3]
+        ws.points[2, :3] = seed
+        s = minimal_violation_by_cuts(ws, m, lo, hi, ws.points[2], 1e-14 * S)
+        y = ws.points[1, :3]
+        assert s == pytest.approx(full, abs=1e-12 * S)
+        assert s == pytest.approx(lp_min_violation(G, h, lo, hi), abs=1e-8 * S)
+        assert np.all(y >= lo) and np.all(y <= hi)
+        assert (g @ y - b).max() == pytest.approx(s, abs=1e-12 * S)
+        rounds.append(m)
+    assert max(rounds) > 6  # the instances reach past the cut's own limit
 
 
 def test_enumeration_equals_closed_form_projection_onto_a_halfspace():

@@ -20,8 +20,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from safehull.control.barriers import static_row
-from safehull.control.braking import BRAKING, braking_row, braking_static_row, pair_deceleration
+from safehull.control.braking import BRAKING
 from safehull.control.deadlock import turn_nominal, watch_stall
 from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from safehull.control.eso import eso_discretize, eso_update
@@ -32,13 +31,13 @@ from safehull.control.qp import FAILED, OPTIMAL, RELAXED, solve_safety_qp
 from safehull.control.qp_conflict import BOX_FACES
 from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_priority import relax_pairs_first
-from safehull.control.staleness import (
-    AS_RECEIVED,
-    ROBUST,
-    advance_message,
-    message_error_bounds,
-    stale_pair_margin,
+from safehull.control.rows import (
+    braking_pair_rows,
+    braking_static_rows,
+    stale_ecbf_row,
+    static_rows,
 )
+from safehull.control.staleness import AS_RECEIVED
 
 __all__ = [
     "FollowerDesign",
@@ -152,109 +151,6 @@ def make_scratch(max_rows: int) -> FollowerScratch:
         source=np.zeros(rows, dtype=np.int64),
         conflict=np.zeros(rows + BOX_FACES, dtype=np.bool_),
     )
-
-
-@nb.njit(cache=True, inline="always")
-def _append_static_row(design, shift, scratch, m):
-    """Row m from scratch.rows[m] (on a = u + g_bar) into the QP's normals and rhs, on the
-    variable y of the input form (the literal form's variable is u)."""
-    lift = 0.0
-    for k in range(3):
-        scratch.normals[m, k] = scratch.rows[m, k]
-        lift += scratch.rows[m, k] * design.gravity[k]
-    scratch.rhs[m] = scratch.rows[m, 3] - (0.0 if shift else lift)
-
-
-@nb.njit(cache=True)
-def static_rows(design, x, v, term, own_hat, shift, scratch, m):
-    """The ECBF rows for the walls and obstacles, appended after row m; returns the new
-    row count. Not inlined: a run without barriers would pay for its code (~20 %)."""
-    d = design
-    point, point_velocity = scratch.vec[8], scratch.vec[9]
-    for b in range(d.barriers.shape[0]):
-        static_row(
-            d.barriers[b], x, v, d.drag, d.gain_h, d.gain_hdot, term, own_hat, scratch.zeros,
-            point, point_velocity, scratch.rows[m],
-        )  # fmt: skip
-        _append_static_row(d, shift, scratch, m)
-        scratch.source[m] = -1 - b
-        m += 1
-    return m
-
-
-@nb.njit(cache=True)
-def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
-    """The braking rows (B5)-(B6) for the walls and obstacles, as :func:`static_rows`."""
-    d = design
-    point, point_velocity = scratch.vec[8], scratch.vec[9]
-    for b in range(d.barriers.shape[0]):
-        braking_static_row(d.barriers[b], x, v, d, term, own_hat, scratch.zeros, point,
-                           point_velocity, scratch.rows[m])  # fmt: skip
-        _append_static_row(d, shift, scratch, m)
-        scratch.source[m] = -1 - b
-        m += 1
-    return m
-
-
-@nb.njit(cache=True)
-def stale_ecbf_row(design, x, v, heard, j, share, term, own_hat, literal, scratch, m):
-    """Row m: the ECBF row (56)-(60) for sensed follower j whose message is
-    heard.sensed_age[j] > 0 old, on the message advanced by its age and (stale_rows ROBUST)
-    lowered by the margin for what the age can hide (control.staleness); returns m + 1.
-    Not inlined: fresh messages (every ideal link) never pay for its code."""
-    d, h = design, heard
-    age = h.sensed_age[j]
-    x_j = scratch.vec[10]
-    advance_message(h.sensed_x[j], h.sensed_v[j], age, x_j)
-    g = np.sqrt(d.gravity[0] ** 2 + d.gravity[1] ** 2 + d.gravity[2] ** 2) if literal else 0.0
-    e_x, e_v = message_error_bounds(h.sensed_alpha[j], h.sensed_drag[j], h.sensed_v[j], age,
-                                    d.disturbance_bound, g)  # fmt: skip
-    norm = ecbf_row(
-        x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.safe_distance,
-        d.gain_h, d.gain_hdot, share, term, own_hat, scratch.rows[m],
-    )  # fmt: skip
-    if d.stale_rows == ROBUST:
-        margin = stale_pair_margin(
-            x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.gain_h,
-            d.gain_hdot, share, term, own_hat, d.alpha, e_x, e_v,
-        )  # fmt: skip
-        scratch.rows[m, 3] -= margin / norm if norm > 0.0 else margin
-    for k in range(3):
-        scratch.normals[m, k] = scratch.rows[m, k]
-    scratch.rhs[m] = scratch.rows[m, 3]
-    scratch.source[m] = j
-    return m + 1
-
-
-@nb.njit(cache=True)
-def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
-    """The braking rows (B4) for the sensed followers within the sensing radius, from row
-    m on; returns the new row count. Not inlined: the ECBF's loop stays as it was."""
-    d = design
-    h = heard
-    radius2 = d.sensing_radius * d.sensing_radius
-    beta_i = pair_deceleration(d.alpha, d.gravity, literal, d.metric, d.braking_fraction,
-                               d.disturbance_bound)  # fmt: skip
-    for j in range(h.counts[SENSED]):
-        if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
-            continue
-        beta_j = pair_deceleration(h.sensed_alpha[j], d.gravity, literal, d.metric,
-                                   d.braking_fraction, d.disturbance_bound)  # fmt: skip
-        x_j = h.sensed_x[j]
-        if h.sensed_age[j] > 0.0 and d.stale_rows != AS_RECEIVED:  # advanced, no margin
-            x_j = scratch.vec[10]
-            advance_message(h.sensed_x[j], h.sensed_v[j], h.sensed_age[j], x_j)
-        braking_row(
-            x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
-            d.safe_distance + d.braking_buffer, beta_i, beta_j, d.braking_gain, term, own_hat,
-            scratch.rows[m],
-        )  # fmt: skip
-        for k in range(3):
-            scratch.normals[m, k] = scratch.rows[m, k]
-        scratch.rhs[m] = scratch.rows[m, 3]
-        scratch.source[m] = j
-        m += 1
-    return m
 
 
 @nb.njit(cache=True, inline="always")

@@ -22,7 +22,9 @@ polytope of R^3. Two paths, and a certificate between them:
 3. **Relaxed path** (certificate failed, iteration limit, or the rows contradict each
    other; first, for a follower whose last QP was infeasible, since a jam lasts): the
    minimal violation s* as a linear program in (y, s), solved by a primal active-set
-   method and certified by weak duality (``control/qp_lp.py``); the command is the LP's
+   method and certified by weak duality (``control/qp_lp.py``); where that certificate
+   fails (nearly opposite rows), s* exactly by the enumeration below restricted to the
+   rows that matter, cutting planes from the LP's last iterate. The command is the LP's
    vertex when the relaxed set is that point alone (its KKT conditions checked), else the
    certified fast-path projection onto the rows relaxed by s*.
 4. **Exact path** (``control/qp_exact.py``, ``control/qp_enumerate.py``: where those
@@ -65,7 +67,7 @@ from safehull.control.qp_dual import (
     solve_projection,
 )
 from safehull.control.qp_enumerate import robust_solve
-from safehull.control.qp_exact import clip_to_box
+from safehull.control.qp_exact import clip_to_box, minimal_violation_by_cuts
 from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
 
 __all__ = ["CERT_TOL", "FAILED", "FEAS_TOL", "OPTIMAL", "RELAXED", "solve_safety_qp"]
@@ -182,7 +184,17 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed):
             if certified(ws, m, out, CERT_TOL * scale):
                 return OPTIMAL, 0.0, False
         claimed = True
-    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, s_lp if lp_ok else np.nan)
+    s_known = s_lp
+    if not lp_ok:
+        # The LP's certificate failed (nearly opposite rows, a weakly active third): s*
+        # exactly by cutting planes from its last iterate, then the cheap projection first.
+        for k in range(n):
+            ws.points[2, k] = ws.points[0, k]
+        s_known = minimal_violation_by_cuts(ws, m, lo, hi, ws.points[2], _ENUM_TOL * scale)
+        if s_known > FEAS_TOL * scale:
+            if shifted_projection(ws, m, s_known, lo, hi, max_iter, scale, out):
+                return RELAXED, s_known, claimed
+    s_star = robust_solve(ws, m, lo, hi, _ENUM_TOL * scale, s_known)
     clip_to_box(ws.points[1], lo, hi, out)
     if s_star > FEAS_TOL * scale:
         return RELAXED, s_star, claimed

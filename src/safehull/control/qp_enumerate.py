@@ -11,7 +11,6 @@ from safehull.control.qp_exact import (
     MAX_DIM,
     box_range,
     first_combination,
-    minimal_violation,
     next_combination,
 )
 
@@ -248,16 +247,13 @@ def _distance2(a, b):
 
 
 @nb.njit(cache=True)
-def robust_solve(ws, m, lo, hi, tol, s_known):
-    """The exact path: s* (``s_known`` when the caller's LP certified it, else by the
-    vertex enumeration: ``s_known`` NaN), then the projection at max(s*, 0) onto the
-    constraints tight at the LP's minimizer (``ws.points[1]``), else by enumeration.
+def robust_solve(ws, m, lo, hi, tol, s_star):
+    """The exact path's projection, at max(s*, 0) (s* known: the LP's or the cutting-plane
+    enumeration's): onto the constraints tight at the LP's minimizer (``ws.points[1]``),
+    else by enumeration.
 
     Returns s*; ``ws.points[1]`` holds the command.
     """
-    s_star = s_known
-    if not np.isfinite(s_star):
-        s_star = minimal_violation(ws, m, lo, hi)
     shift = s_star if s_star > 0.0 else 0.0
     if not _projection_onto_tight_set(ws, m, shift, tol):
         # The LP's minimizer meets every row within s* by construction: a feasible incumbent.

@@ -138,18 +138,27 @@ def solve_small(a, f, x):
     return True
 
 
+@nb.njit(cache=True, inline="always")
+def _violation_at(ws, m, y):
+    """(max_c (g_c . y - h_c), argmax) over all m unit rows."""
+    worst, top = -np.inf, -1
+    for c in range(m):
+        v = ws.rows[c, 0] * y[0] + ws.rows[c, 1] * y[1] + ws.rows[c, 2] * y[2] - ws.rhs[c]
+        if v > worst:
+            worst, top = v, c
+    return worst, top
+
+
 @nb.njit(cache=True)
-def minimal_violation(ws, m, lo, hi):
-    """s* = min over the box of max_c (g_c . y - h_c), exactly, for the m unit rows in ws.
+def _enumerate_picked(ws, p, lo, hi, s_best):
+    """min over the box of max over the p rows ``ws.index[14:14 + p]``, by their LP's
+    candidate vertices: every pattern of free axes and axes at a bound, with one more
+    active row than free axes (the differences of the active rows fix the free
+    coordinates). Each candidate is clipped to the box and its true violation over the
+    picked rows evaluated, so each is an upper bound and the optimal vertex is among them.
 
-    Linear program in (y, s) solved by enumerating its candidate vertices: every pattern
-    of free axes and axes at a bound, with one more active row than free axes (the
-    differences of the active rows fix the free coordinates). Each candidate is clipped to
-    the box and its true violation evaluated, so each is an upper bound on s*, and the
-    optimal vertex is among them. ``ws.y0`` must hold the nominal command.
-
-    Returns s* (-inf when m = 0); ``ws.points[1, :3]`` holds a minimizer inside the box.
-    ``ws.y`` (any point; the fast path's last iterate) seeds the first upper bound.
+    ``ws.points[1]`` holds an incumbent with violation ``s_best`` over the picked rows;
+    it is replaced by every better candidate. Returns the minimum found.
     """
     cand, best, a, comb, pick = (
         ws.points[0],
@@ -159,28 +168,6 @@ def minimal_violation(ws, m, lo, hi):
         ws.index[14:],
     )
     rows, rhs = ws.rows, ws.rhs
-    # Each row's own minimum over the box bounds s* from below (L); a row whose maximum
-    # over the box is below L is below the max everywhere and never active: drop it.
-    lower = -np.inf
-    for c in range(m):
-        low, _ = box_range(ws, c, lo, hi)
-        lower = max(lower, low)
-    p = 0
-    for c in range(m):
-        _, high = box_range(ws, c, lo, hi)
-        if high >= lower - 1e-12 * (abs(lower) + abs(high)):
-            pick[p] = c
-            p += 1
-    clip_to_box(ws.y0, lo, hi, best)
-    s_best = _picked_violation(ws, p, best, np.inf)
-    # The fast path's last iterate is often near the optimum: a tighter first bound makes
-    # the early exit of every later candidate's evaluation more effective.
-    clip_to_box(ws.y, lo, hi, cand)
-    s = _picked_violation(ws, p, cand, s_best)
-    if s < s_best:
-        s_best = s
-        for d in range(3):
-            best[d] = cand[d]
     free_x = ws.vec[2]
     for mask in range(8):
         f = (mask & 1) + ((mask >> 1) & 1) + ((mask >> 2) & 1)
@@ -229,3 +216,97 @@ def minimal_violation(ws, m, lo, hi):
                 if not next_combination(comb, k, p):
                     break
     return s_best
+
+
+@nb.njit(cache=True)
+def minimal_violation(ws, m, lo, hi):
+    """s* = min over the box of max_c (g_c . y - h_c), exactly, for the m unit rows in ws.
+
+    Linear program in (y, s) solved by enumerating its candidate vertices
+    (:func:`_enumerate_picked`) over every row that can be active. ``ws.y0`` must hold
+    the nominal command.
+
+    Returns s* (-inf when m = 0); ``ws.points[1, :3]`` holds a minimizer inside the box.
+    ``ws.y`` (any point; the fast path's last iterate) seeds the first upper bound.
+    """
+    cand, best, pick = ws.points[0], ws.points[1], ws.index[14:]
+    # Each row's own minimum over the box bounds s* from below (L); a row whose maximum
+    # over the box is below L is below the max everywhere and never active: drop it.
+    lower = -np.inf
+    for c in range(m):
+        low, _ = box_range(ws, c, lo, hi)
+        lower = max(lower, low)
+    p = 0
+    for c in range(m):
+        _, high = box_range(ws, c, lo, hi)
+        if high >= lower - 1e-12 * (abs(lower) + abs(high)):
+            pick[p] = c
+            p += 1
+    clip_to_box(ws.y0, lo, hi, best)
+    s_best = _picked_violation(ws, p, best, np.inf)
+    # The fast path's last iterate is often near the optimum: a tighter first bound makes
+    # the early exit of every later candidate's evaluation more effective.
+    clip_to_box(ws.y, lo, hi, cand)
+    s = _picked_violation(ws, p, cand, s_best)
+    if s < s_best:
+        s_best = s
+        for d in range(3):
+            best[d] = cand[d]
+    return _enumerate_picked(ws, p, lo, hi, s_best)
+
+
+#: The cutting-plane enumeration starts from this many rows (the most violated at its
+#: seed; on the jammed lattice three settle 99 % of the instances, docs/implementation-
+#: notes.md) and gives up on it past ``_MAX_CUT_ROWS``.
+_FIRST_CUT_ROWS = 3
+_MAX_CUT_ROWS = 6
+
+
+@nb.njit(cache=True)
+def minimal_violation_by_cuts(ws, m, lo, hi, seed, tol):
+    """s* as :func:`minimal_violation`, enumerating only the rows that matter: a
+    cutting-plane method over the exact enumeration.
+
+    Start from the rows most violated at ``seed`` (a point near the optimum: the LP's
+    last iterate), solve min over the box of max over those rows exactly, and check the
+    minimizer against every row. Fewer rows give a smaller minimum, so the restricted
+    minimum s_R is a lower bound on s* and the minimizer's true violation U an upper
+    bound: U <= s_R + tol proves U = s* to tol. Otherwise the row most violated at the
+    minimizer joins (it is not yet in: every picked row is below s_R there) and the
+    restricted problem is solved again; past ``_MAX_CUT_ROWS`` rows (or with few rows
+    anyway) the full enumeration answers. Where the LP's certificate fails on nearly
+    opposite rows its last iterate is within 1e-6 of the optimum and three or four rows
+    settle it: 50-100 candidates instead of the full enumeration's O(m^4).
+
+    Returns s*; ``ws.points[1, :3]`` holds a minimizer inside the box (as
+    :func:`minimal_violation`). ``seed`` must not alias ``ws.points[0:2]``.
+    """
+    if m <= _FIRST_CUT_ROWS:
+        return minimal_violation(ws, m, lo, hi)
+    best, pick = ws.points[1], ws.index[14:]
+    clip_to_box(seed, lo, hi, best)
+    # The most violated rows at the seed (a partial selection sort; m is small).
+    p = 0
+    for _ in range(_FIRST_CUT_ROWS):
+        top, worst = -1, -np.inf
+        for c in range(m):
+            taken = False
+            for i in range(p):
+                taken = taken or pick[i] == c
+            if taken:
+                continue
+            v = ws.rows[c, 0] * best[0] + ws.rows[c, 1] * best[1] + ws.rows[c, 2] * best[2]
+            v -= ws.rhs[c]
+            if top < 0 or v > worst:
+                top, worst = c, v
+        pick[p] = top
+        p += 1
+    while True:
+        s_picked = _enumerate_picked(ws, p, lo, hi, _picked_violation(ws, p, best, np.inf))
+        upper, top = _violation_at(ws, m, best)
+        if upper <= s_picked + tol:
+            return upper
+        if p == _MAX_CUT_ROWS:
+            return minimal_violation(ws, m, lo, hi)
+        pick[p] = top
+        p += 1

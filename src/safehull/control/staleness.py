@@ -21,15 +21,20 @@ received (the default), advance it (1), or advance it and lower the ECBF row by 
    condition (59) holds, whatever each one's messages' ages (each bounds its own view's
    error), so Lemma 2.5's argument goes through with the true states.
 
-What this does not cover: measurement noise (``comms.position_noise_m``), a plant whose
-acceleration leaves the box (the rigid body's attitude lag), and the braking method's rows
-(they use the advanced message, without a margin).
+The braking method's rows (B4) get a margin of their own, (B8)
+(:func:`stale_braking_margin`): each term of b0 bounded from below over the same error
+ball, since the braking barrier's slope is unbounded at its boundary.
+
+What this does not cover: measurement noise (``comms.position_noise_m``) and a plant whose
+acceleration leaves the box (the rigid body's attitude lag).
 """
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
+
+from safehull.control.braking import MIN_GAP
 
 #: comms.stale_rows: the rows on the message as received, advanced by its age, or advanced
 #: and lowered by the margin.
@@ -94,3 +99,68 @@ def stale_pair_margin(x_i, v_i, x_j, v_j, drag_i, drag_j, metric, gain_h, gain_h
     b_err = gain_h * h_err + gain_hdot * hdot_err + curvature_err + drag_err
     own = np.sqrt(3.0) * alpha_i + _norm(own_hat[0], own_hat[1], own_hat[2])
     return share * (b_err + 2.0 * normal_err * disturbance_term) + normal_err * own
+
+
+@nb.njit(cache=True)
+def stale_braking_margin(x_i, v_i, x_j, v_j, drag_i, drag_j, metric, safe_distance, beta_i,
+                         beta_j, gain, disturbance_term, own_hat, alpha_i, e_x, e_v):  # fmt: skip
+    """How much follower i lowers its braking row's right-hand side (the unnormalized one
+    of :func:`safehull.control.braking.braking_row`, -c . y_i <= rhs) for a message of j
+    known only to e_x (m), e_v (m/s): (B8) of docs/safety-methods.md.
+
+    ``x_j``, ``v_j`` are the advanced message, the others as in braking_row (alpha_i bounds
+    i's command: |y_i| <= sqrt(3) alpha_i in the box). In z = Lambda^-1 x the errors are at
+    most E_x = sqrt(m) e_x and E_v = sqrt(m) e_v (m the largest entry of the metric), so
+    the true d lies in [d - E_x, d + E_x], the direction n moves by at most
+    dn = min(2, 2 E_x / d), the closing speed by dd = dn (|z_dot| + E_v) + E_v, and each
+    term of b0 (B4) has a lower bound over that ball, taken term by term:
+
+        kappa (s- + d_dot - dd),  beta (d_dot - dd) / s+ or / s- (its sign decides),
+        (|z_dot_perp| - dd - E_v - |d_dot| dn)+^2 / (d + E_x),
+        c . p - sqrt(m) dn (|p| + rho_j e_v) - |c| rho_j e_v      (p = rho_i v_i - rho_j v_j)
+
+    with s+- = sqrt(2 beta (d +- E_x - D_s)). Where the ball reaches D_s its lower side is
+    the braking row's own floor (``MIN_GAP``): the row then asks for what a pair at the
+    boundary closing at dd would need, and the QP relaxes it when the box cannot give it.
+    The normal -c moves by at most sqrt(m) dn, which i's command and its own estimate
+    turn into sqrt(m) dn (term + |Delta_hat_i| + sqrt(3) alpha_i). Returns i's share
+    beta_i / beta of the b0 error plus that; 0 for a fresh message.
+    """
+    if e_x == 0.0 and e_v == 0.0:
+        return 0.0
+    root = np.sqrt(max(metric[0], metric[1], metric[2]))
+    big_x, big_v = root * e_x, root * e_v
+    z0 = np.sqrt(metric[0]) * (x_i[0] - x_j[0])
+    z1 = np.sqrt(metric[1]) * (x_i[1] - x_j[1])
+    z2 = np.sqrt(metric[2]) * (x_i[2] - x_j[2])
+    w0 = np.sqrt(metric[0]) * (v_i[0] - v_j[0])
+    w1 = np.sqrt(metric[1]) * (v_i[1] - v_j[1])
+    w2 = np.sqrt(metric[2]) * (v_i[2] - v_j[2])
+    d = _norm(z0, z1, z2)
+    if d == 0.0:
+        return 0.0  # braking_row imposes nothing on coinciding points either
+    n0, n1, n2 = z0 / d, z1 / d, z2 / d
+    speed = _norm(w0, w1, w2)
+    d_dot = n0 * w0 + n1 * w1 + n2 * w2
+    perp = _norm(w0 - d_dot * n0, w1 - d_dot * n1, w2 - d_dot * n2)
+    beta = beta_i + beta_j
+    s_hat = np.sqrt(2.0 * beta * max(d - safe_distance, MIN_GAP))
+    s_low = np.sqrt(2.0 * beta * max(d - big_x - safe_distance, MIN_GAP))
+    s_high = np.sqrt(2.0 * beta * max(d + big_x - safe_distance, MIN_GAP))
+    dn = min(2.0, 2.0 * big_x / d)
+    dd = dn * (speed + big_v) + big_v
+    slow = d_dot - dd
+    # b0's terms as braking_row has them, and their lower bounds over the ball.
+    predicted = gain * (s_hat + d_dot) + beta * d_dot / s_hat + perp * perp / d
+    lowest = gain * (s_low + slow) + beta * slow / (s_high if slow >= 0.0 else s_low)
+    perp_low = max(0.0, perp - dd - big_v - abs(d_dot) * dn)
+    lowest += perp_low * perp_low / (d + big_x)
+    rho_j = max(drag_j[0], drag_j[1], drag_j[2])
+    p0 = drag_i[0] * v_i[0] - drag_j[0] * v_j[0]
+    p1 = drag_i[1] * v_i[1] - drag_j[1] * v_j[1]
+    p2 = drag_i[2] * v_i[2] - drag_j[2] * v_j[2]
+    c_norm = _norm(np.sqrt(metric[0]) * n0, np.sqrt(metric[1]) * n1, np.sqrt(metric[2]) * n2)
+    drag_err = root * dn * (_norm(p0, p1, p2) + rho_j * e_v) + c_norm * rho_j * e_v
+    b0_err = max(predicted - lowest, 0.0) + drag_err
+    own = disturbance_term + _norm(own_hat[0], own_hat[1], own_hat[2]) + np.sqrt(3.0) * alpha_i
+    return (beta_i / beta) * b0_err + root * dn * own
