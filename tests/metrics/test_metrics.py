@@ -117,7 +117,7 @@ def test_a_goal_inside_a_keep_out_or_behind_one_is_out_of_reach_not_a_deadlock()
     metric = np.array([1.0, 1.0, 1.0 / 1.5**2])
     table = static_barrier_table([("half_space", np.array([1.0, 0.0, 0.0]), 10.0)],
                                  [("cylinder", np.zeros(3), 0.5)], 2.0, metric)  # fmt: skip
-    x_desired = np.array([[0.6, 0.0, 5.0], [8.0, 8.0, 5.0], [3.3, 0.0, 5.0], [0.0, 0.3, 5.0],
+    x_desired = np.array([[0.6, 0.0, 5.0], [8.0, 8.0, 5.0], [3.3, 0.0, 5.0], [-1.4, 0.3, 5.0],
                           [10.5, -8.0, 5.0]])  # fmt: skip
     x = np.array([[1.5, 0.0, 5.0], [6.0, 8.0, 5.0], [5.0, 0.0, 5.0], [-5.0, 0.0, 5.0],
                   [8.0, -8.0, 5.0]])  # fmt: skip
@@ -126,3 +126,18 @@ def test_a_goal_inside_a_keep_out_or_behind_one_is_out_of_reach_not_a_deadlock()
     walls_only = table[:1]
     assert unreachable_goals([0, 1, 2, 4], x, x_desired, walls_only, metric, 2.0) == [4]
     assert unreachable_goals([], x, x_desired, table, metric, 2.0) == []
+
+
+def test_two_goals_closer_than_the_rows_keep_are_out_of_reach_not_a_deadlock():
+    """A formation that asks two followers to stand 1.9 m apart (D_s = 2 m) cannot be
+    reached by both: stalled near those goals, neither is a deadlock; a third goal 2.1 m
+    from both is free; a 2 cm buffer (B7) makes 2.01 m too close as well."""
+    from safehull.metrics.deadlock import unreachable_goals
+
+    metric = np.ones(3)
+    x_desired = np.array([[0.0, 0.0, 5.0], [1.9, 0.0, 5.0], [0.95, 2.1, 5.0], [10.0, 0, 5.0],
+                          [12.01, 0.0, 5.0]])  # fmt: skip
+    x = x_desired + np.array([-0.05, 0.05, 0.0])
+    none = np.zeros((0, 11))
+    assert unreachable_goals([0, 1, 2, 3], x, x_desired, none, metric, 2.0) == [0, 1]
+    assert unreachable_goals([0, 2, 3, 4], x, x_desired, none, metric, 2.02) == [0, 3, 4]

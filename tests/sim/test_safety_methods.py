@@ -50,6 +50,21 @@ def test_the_packed_swarm_keeps_every_pair_margin_with_the_braking_rows():
     assert all(e["explained"] for e in braking["infeasible_events"])
     ecbf = _run("packed-swarm", **{"safety.method": "ecbf"}).metrics
     assert ecbf["status"] == "unsafe" and ecbf["collision_steps"] > 0
+    # the stalls left at the end rest by goals the shrunk formation puts closer than D_s
+    assert braking["deadlocks_left"] == 0
+    assert braking["unreachable_goal_at_end"] == braking["stalled_at_end"] != []
+
+
+def test_the_braking_rows_keep_the_swap_on_lossy_links_with_the_age_margin():
+    """swap-6-lossy (150 ms delay, 30 % loss): the braking rows on the advanced message
+    lowered by (B8) keep every pair margin and reach every x_d; the same rows on the
+    message as received let a pair in."""
+    robust = _run("swap-6-lossy").metrics
+    assert robust["status"] == "ok" and robust["collision_steps"] == 0
+    assert robust["min_safety_margin_m"] > 0.0 and robust["deadlocks_left"] == 0
+    assert robust["containment_error_final_max_m"] < 1e-6
+    plain = _run("swap-6-lossy", **{"comms.stale_rows": "as_received"}).metrics
+    assert plain["status"] == "unsafe" and plain["min_safety_margin_m"] < 0.0
 
 
 def test_the_braking_buffer_keeps_the_crowd_outside_every_margin():

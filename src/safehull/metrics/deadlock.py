@@ -24,27 +24,37 @@ def deadlock_metrics(escape) -> dict:
 def unreachable_goals(stalled, x, x_desired, barriers, metric, safe_distance) -> list[int]:
     """Of the ``stalled`` followers (0-based), those whose goal no command could reach: its
     x_d inside a wall's or an obstacle's keep-out (the barrier h(x_d) < 0, (48) with the
-    barrier's own D_s), or within D_s (in Lambda^-1) of a follower whose own goal is
-    unreachable and which rests where it is (repeated until none is added). Such a stall is
-    the scenario's, not a deadlock of the filter.
+    barrier's own D_s), closer than ``safe_distance`` (in Lambda^-1) to another follower's
+    x_d (two such goals cannot both be reached: the formation asks for less than the rows
+    keep), or within it of a follower whose own goal is unreachable and which rests where
+    it is (repeated until none is added). Such a stall is the scenario's, not a deadlock
+    of the filter.
 
     Parameters
     ----------
     stalled : iterable of int; x, x_desired : (N, 3) final positions and goals, m
     barriers : (K, STATIC_WIDTH) the static barrier table; metric : (3,) diag (Lambda^-1)^2
-    safe_distance : D_s, m
+    safe_distance : the distance the pair rows keep (D_s, plus the braking buffer B7), m
     """
     point, rate, zero = np.zeros(3), np.zeros(3), np.zeros(3)
     left = {int(i) for i in stalled}
+    root = np.sqrt(metric)
+
+    def crowded_goal(i):
+        z = np.linalg.norm(root * (x_desired - x_desired[i]), axis=1)
+        z[i] = np.inf
+        return bool((z < safe_distance).any())
+
     blocked = {i for i in left
-               if any(static_h_hdot(b, x_desired[i], zero, point, rate)[0] < 0.0
+               if crowded_goal(i)
+               or any(static_h_hdot(b, x_desired[i], zero, point, rate)[0] < 0.0
                       for b in barriers)}  # fmt: skip
     grown = True
     while grown:
         grown = False
         resting = x[sorted(blocked)]
         for i in sorted(left - blocked):
-            z = np.sqrt(metric) * (resting - x_desired[i])
+            z = root * (resting - x_desired[i])
             if len(z) and (np.linalg.norm(z, axis=1) < safe_distance).any():
                 blocked.add(i)
                 grown = True

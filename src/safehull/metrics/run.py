@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from safehull.control.braking import BRAKING
 from safehull.metrics.deadlock import deadlock_metrics, unreachable_goals
 from safehull.metrics.hull import containment_error, largest_hull_distance
 from safehull.metrics.infeasibility import infeasibility_metrics
@@ -231,9 +232,11 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     stalled = [i - 1 for i in out["stalled_at_end"]]
     unreachable = []
     if stalled and len(series["t"]):
+        design = scenario.controller
+        kept = design.safe_distance + (design.braking_buffer if design.method == BRAKING else 0.0)
         unreachable = unreachable_goals(
             stalled, np.asarray(series["x"][-1], float), np.asarray(series["x_desired"][-1], float),
-            scenario.barriers, scenario.metric, scenario.safe_distance,
+            scenario.barriers, scenario.metric, kept,
         )  # fmt: skip
     # Stalled at the end because the goal itself is out of reach (the scenario's doing), and
     # the deadlocks the filter left.
