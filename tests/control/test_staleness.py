@@ -124,21 +124,19 @@ def test_a_fresh_message_needs_no_margin():
     )
 
 
-@pytest.mark.parametrize("mode", ["as_received", "advanced", "robust"])
-def test_the_law_builds_each_row_on_the_message_its_mode_says(mode):
-    """comms.stale_rows reaches the law: each sensed follower's row is the ECBF row on the
-    message as received, advanced by its age, or advanced and lowered by the margin."""
+def _law_on_stale_messages(seed, **design_changes):
+    """One tick of paper-ecbf's follower 0 whose messages of the others are 0.05-0.3 s old:
+    (scenario, design, x, v, ages, scratch with its rows)."""
     from test_follower_inputs import _design, _inbox, _random_tick
 
     import safehull
     from safehull.control.deadlock import ESCAPE_WIDTH
     from safehull.control.follower import compiled_follower_law, make_scratch
-    from safehull.control.staleness import STALE_ROWS
 
     scenario = safehull.load_scenario("paper-ecbf")
     n = scenario.n_followers
-    design = _design(scenario.controller, 0)._replace(stale_rows=STALE_ROWS[mode])
-    x, v, vhat, p, q, eso = _random_tick(scenario, np.random.default_rng(2))
+    design = _design(scenario.controller, 0)._replace(**design_changes)
+    x, v, vhat, p, q, eso = _random_tick(scenario, np.random.default_rng(seed))
     heard = _inbox(scenario, 0, x, v, vhat, p, q)
     ages = np.linspace(0.05, 0.3, n - 1)
     heard.sensed_age[: n - 1] = ages
@@ -146,6 +144,17 @@ def test_the_law_builds_each_row_on_the_message_its_mode_says(mode):
     compiled_follower_law(0.0, scenario.control_dt, design, x[0].copy(), v[0].copy(), heard,
                           eso[0].copy(), vhat[0].copy(), np.zeros(ESCAPE_WIDTH), False,
                           scratch, np.zeros(3), np.zeros(3))  # fmt: skip
+    return scenario, design, x, v, ages, scratch
+
+
+@pytest.mark.parametrize("mode", ["as_received", "advanced", "robust"])
+def test_the_law_builds_each_row_on_the_message_its_mode_says(mode):
+    """comms.stale_rows reaches the law: each sensed follower's row is the ECBF row on the
+    message as received, advanced by its age, or advanced and lowered by the margin."""
+    from safehull.control.staleness import STALE_ROWS
+
+    scenario, design, x, v, ages, scratch = _law_on_stale_messages(2, stale_rows=STALE_ROWS[mode])
+    n = scenario.n_followers
     d = design
     for r, j in enumerate(range(1, n)):  # every other follower is sensed, in order
         x_j = x[j] + (0.0 if mode == "as_received" else ages[r]) * v[j]
@@ -221,30 +230,15 @@ def test_each_follower_meeting_its_stale_braking_row_keeps_its_true_row(mode):
 def test_the_law_builds_each_braking_row_on_the_message_its_mode_says(mode):
     """The braking method's pair rows (B4) on the message as received, advanced by its
     age, or advanced and lowered by (B8)'s margin."""
-    from test_follower_inputs import _design, _inbox, _random_tick
-
-    import safehull
     from safehull.control.braking import BRAKING
-    from safehull.control.deadlock import ESCAPE_WIDTH
     from safehull.control.ecbf import ACCELERATION
-    from safehull.control.follower import compiled_follower_law, make_scratch
     from safehull.control.staleness import STALE_ROWS
 
-    scenario = safehull.load_scenario("paper-ecbf")
-    n = scenario.n_followers
-    design = _design(scenario.controller, 0)._replace(
-        stale_rows=STALE_ROWS[mode], method=BRAKING, braking_buffer=0.05
+    scenario, d, x, v, ages, scratch = _law_on_stale_messages(
+        3, stale_rows=STALE_ROWS[mode], method=BRAKING, braking_buffer=0.05
     )
-    d = design
+    n = scenario.n_followers
     literal = d.input_form != ACCELERATION
-    x, v, vhat, p, q, eso = _random_tick(scenario, np.random.default_rng(3))
-    heard = _inbox(scenario, 0, x, v, vhat, p, q)
-    ages = np.linspace(0.05, 0.3, n - 1)
-    heard.sensed_age[: n - 1] = ages
-    scratch = make_scratch(n - 1)
-    compiled_follower_law(0.0, scenario.control_dt, design, x[0].copy(), v[0].copy(), heard,
-                          eso[0].copy(), vhat[0].copy(), np.zeros(ESCAPE_WIDTH), False,
-                          scratch, np.zeros(3), np.zeros(3))  # fmt: skip
     g = float(np.linalg.norm(d.gravity)) if literal else 0.0
     beta_i = pair_deceleration(d.alpha, d.gravity, literal, d.metric, d.braking_fraction,
                                d.disturbance_bound)  # fmt: skip

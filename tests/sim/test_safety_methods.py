@@ -4,6 +4,7 @@ QP goes infeasible, the box is held, and the paper's ECBF stays the default."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import safehull
 from safehull.control.braking import BRAKING, ECBF
@@ -87,3 +88,45 @@ def test_the_braking_buffer_keeps_the_crowd_outside_every_margin():
     bare = _run("crowd-pillars", **{"safety.braking_buffer_m": 0.0}).metrics
     assert bare["status"] == "unsafe" and bare["collision_steps"] > 0
     assert bare["min_safety_margin_m"] < 0.0
+
+
+def test_the_hocbf_is_the_ecbf_with_its_class_k_gains_as_poles(paper_runs):
+    """The classical HOCBF (psi_1 = h_dot + g1 h, psi_1_dot + g2 psi_1 >= 0) has the rows of
+    the ECBF with poles -g1, -g2: K = [g1 g2, g1 + g2], and the same run bit for bit."""
+    from safehull.control.ecbf import hocbf_gains, pole_placement_gains
+
+    rng = np.random.default_rng(4)
+    for g in rng.uniform(0.1, 10.0, (50, 2)):
+        np.testing.assert_allclose(hocbf_gains(g), pole_placement_gains(-g), rtol=1e-12)
+    hocbf = safehull.load_scenario("paper-ecbf", {"safety.method": "hocbf"})
+    assert hocbf.controller.method == ECBF and hocbf.safety_method == "hocbf"
+    assert (hocbf.controller.gain_h, hocbf.controller.gain_hdot) == (2.0, 3.0)
+    run = safehull.simulate(hocbf)
+    assert run.metrics["safety_method"] == "hocbf"
+    reference = paper_runs["paper-ecbf"].arrays  # poles (-1, -2): K = [2, 3]
+    for key, value in reference.items():
+        np.testing.assert_array_equal(run.arrays[key], value, err_msg=key)
+    other = {"time.horizon_s": 30.0}
+    a = _run("paper-ecbf", **other, **{"safety.method": "hocbf", "safety.hocbf_gains": [3.0, 0.5]})
+    b = _run("paper-ecbf", **other, **{"safety.poles": [-0.5, -3.0]})
+    np.testing.assert_array_equal(a.arrays["u"], b.arrays["u"])
+
+
+def test_the_hocbf_start_set_asks_psi_1_with_its_first_gain():
+    """Followers 1 and 2 2.5 m apart closing at 0.6 m/s: h = 2.25 m^2, h_dot = -3 m^2/s.
+    The ECBF (poles -1, -2: h_dot + 2 h = 1.5) and the HOCBF with g1 = 2 accept the start;
+    the HOCBF with g1 = 1 (psi_1 = h_dot + h = -0.75 < 0) refuses it, naming its rule."""
+    from safehull.config.errors import ScenarioError
+
+    start = {
+        "team.initial_position": [[0.0, 0.0, 10.0], [2.5, 0.0, 10.0], [0.0, 20.0, 10.0]],
+        "team.initial_velocity": [[0.3, 0.0, 0.0], [-0.3, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    }
+    safehull.load_scenario("paper-ecbf", start)
+    safehull.load_scenario("paper-ecbf", {**start, "safety.method": "hocbf",
+                                          "safety.hocbf_gains": [2.0, 1.0]})  # fmt: skip
+    with pytest.raises(ScenarioError) as info:
+        safehull.load_scenario("paper-ecbf", {**start, "safety.method": "hocbf"})
+    (key, reason), *_ = info.value.problems
+    assert key == "team.initial_velocity" and "followers 1 and 2" in reason
+    assert "HOCBF" in reason and "h_dot(0) + 1 h(0) = -0.75" in reason

@@ -259,9 +259,14 @@ class SafetyConfig(_Model):
     # infeasible QP (enumeration, polynomial in the rows near the box) stays cheap.
     walls: Annotated[list[WallConfig], Len(0, 128)] = Field(default_factory=list)
     obstacles: Annotated[list[ObstacleConfig], Len(0, 128)] = Field(default_factory=list)
-    #: the barrier the rows are built on: the paper's ECBF (48)-(61), or the braking-
-    #: distance barrier that accounts for the input box (control.braking, (B1)-(B6))
-    method: Literal["ecbf", "braking"] = "ecbf"
+    #: the barrier the rows are built on: the paper's ECBF (48)-(61), the classical HOCBF
+    #: (the same rows from class-K gains), or the braking-distance barrier that accounts for
+    #: the input box (control.braking, (B1)-(B8))
+    method: Literal["ecbf", "hocbf", "braking"] = "ecbf"
+    #: hocbf: g1, g2 of the linear class-K functions on h and on psi_1 = h_dot + g1 h, 1/s:
+    #: the ECBF's rows with K = [g1 g2, g1 + g2], the start set psi_1(0) >= 0
+    #: (control.ecbf.hocbf_gains, docs/safety-methods.md)
+    hocbf_gains: Annotated[list[Positive], Len(2, 2)] = Field(default_factory=lambda: [1.0, 2.0])
     #: braking: the fraction f of the box the barrier counts on for braking (B3)
     braking_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
     #: braking: kappa of dh_B/dt >= -kappa h_B (B2), 1/s

@@ -31,7 +31,9 @@ from safehull.control.ecbf import LITERAL
 
 ECBF = 0
 BRAKING = 1
-SAFETY_METHODS = {"ecbf": ECBF, "braking": BRAKING}
+#: The law's rows for each safety.method: the classical HOCBF's are the ECBF's (its gains
+#: from its class-K functions, control.ecbf.hocbf_gains).
+SAFETY_METHODS = {"ecbf": ECBF, "hocbf": ECBF, "braking": BRAKING}
 
 #: d - D_s below this (m) is treated as this in (B1)'s square root: the barrier is not
 #: defined inside the unsafe set, and the row there must stay finite.
@@ -80,6 +82,20 @@ def wall_deceleration(normal, alpha, gravity, literal, fraction, disturbance_bou
 
 
 @nb.njit(cache=True, inline="always")
+def downwash_coordinates(x_i, v_i, x_j, v_j, metric):
+    """(z, z_dot) = (Lambda^-1 (x_i - x_j), Lambda^-1 (v_i - v_j)) as six numbers (m, m/s):
+    the pair in the coordinates where the downwash ellipsoid is a ball."""
+    return (
+        np.sqrt(metric[0]) * (x_i[0] - x_j[0]),
+        np.sqrt(metric[1]) * (x_i[1] - x_j[1]),
+        np.sqrt(metric[2]) * (x_i[2] - x_j[2]),
+        np.sqrt(metric[0]) * (v_i[0] - v_j[0]),
+        np.sqrt(metric[1]) * (v_i[1] - v_j[1]),
+        np.sqrt(metric[2]) * (v_i[2] - v_j[2]),
+    )
+
+
+@nb.njit(cache=True, inline="always")
 def braking_row(
     x_i, v_i, x_j, v_j, drag_i, drag_j, metric, safe_distance, beta_i, beta_j, gain,
     disturbance_term, delta_hat_i, row,
@@ -112,12 +128,7 @@ def braking_row(
     float
         ||c||; 0 when the two coincide (the row is then 0 <= rhs).
     """
-    z0 = np.sqrt(metric[0]) * (x_i[0] - x_j[0])
-    z1 = np.sqrt(metric[1]) * (x_i[1] - x_j[1])
-    z2 = np.sqrt(metric[2]) * (x_i[2] - x_j[2])
-    w0 = np.sqrt(metric[0]) * (v_i[0] - v_j[0])
-    w1 = np.sqrt(metric[1]) * (v_i[1] - v_j[1])
-    w2 = np.sqrt(metric[2]) * (v_i[2] - v_j[2])
+    z0, z1, z2, w0, w1, w2 = downwash_coordinates(x_i, v_i, x_j, v_j, metric)
     d = np.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
     if d == 0.0:
         row[0], row[1], row[2], row[3] = 0.0, 0.0, 0.0, 0.0

@@ -35,6 +35,20 @@ def pole_placement_gains(poles) -> np.ndarray:
     return coeffs.real[1:][::-1].copy()
 
 
+def hocbf_gains(gamma) -> np.ndarray:
+    """K of (51) for the classical high-order CBF of relative degree 2 with linear class-K
+    functions (Xiao & Belta 2019): psi_1 = h_dot + g1 h, and psi_1_dot + g2 psi_1 >= 0,
+    i.e. h_ddot + (g1 + g2) h_dot + g1 g2 h >= 0: K = [g1 g2, g1 + g2] (``gamma`` =
+    (g1, g2) > 0, 1/s). The same rows as the ECBF with poles -g1, -g2
+    (:func:`pole_placement_gains`); only the start set differs (psi_1(0) >= 0 asks for
+    g1, where the ECBF's invariant set asks for the faster pole, erratum 14).
+    """
+    g1, g2 = (float(g) for g in gamma)
+    if not (g1 > 0.0 and g2 > 0.0):
+        raise ValueError("HOCBF class-K gains must be positive")
+    return np.array([g1 * g2, g1 + g2])
+
+
 def downwash_metric(scale: float) -> np.ndarray:
     """Diagonal of (Lambda^-1)^2 for Lambda = diag(1, 1, l) of (7)."""
     return np.array([1.0, 1.0, 1.0 / scale**2])

@@ -32,6 +32,7 @@ from safehull.control.qp_conflict import BOX_FACES
 from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_priority import relax_pairs_first
 from safehull.control.rows import (
+    append_pair_row,
     braking_pair_rows,
     braking_static_rows,
     stale_ecbf_row,
@@ -234,11 +235,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
                     d.safe_distance, d.gain_h, d.gain_hdot, share, term, own_hat,
                     scratch.rows[m],
                 )  # fmt: skip
-                for k in range(3):
-                    scratch.normals[m, k] = scratch.rows[m, k]
-                scratch.rhs[m] = scratch.rows[m, 3]
-                scratch.source[m] = j
-                m += 1
+                m = append_pair_row(scratch, m, j, 1.0, 0.0)
         first_static = m
         if d.barriers.shape[0] > 0:
             if d.method == BRAKING:

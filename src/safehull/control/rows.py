@@ -27,7 +27,28 @@ from safehull.control.staleness import (
     stale_pair_margin,
 )
 
-__all__ = ["braking_pair_rows", "braking_static_rows", "stale_ecbf_row", "static_rows"]
+__all__ = [
+    "append_pair_row",
+    "braking_pair_rows",
+    "braking_static_rows",
+    "stale_ecbf_row",
+    "static_rows",
+]
+
+
+@nb.njit(cache=True, inline="always")
+def append_pair_row(scratch, m, j, norm, margin):
+    """Row m, written in ``scratch.rows[m]`` (unit normal and right-hand side) for sensed
+    follower j, lowered by ``margin`` (on the unnormalized row, whose normal is ``norm``
+    long: a stale message's, 0 for a fresh one) into the QP's normals and right-hand
+    sides; returns m + 1."""
+    if margin != 0.0:
+        scratch.rows[m, 3] -= margin / norm if norm > 0.0 else margin
+    for k in range(3):
+        scratch.normals[m, k] = scratch.rows[m, k]
+    scratch.rhs[m] = scratch.rows[m, 3]
+    scratch.source[m] = j
+    return m + 1
 
 
 @nb.njit(cache=True, inline="always")
@@ -89,17 +110,13 @@ def stale_ecbf_row(design, x, v, heard, j, share, term, own_hat, literal, scratc
         x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.safe_distance,
         d.gain_h, d.gain_hdot, share, term, own_hat, scratch.rows[m],
     )  # fmt: skip
+    margin = 0.0
     if d.stale_rows == ROBUST:
         margin = stale_pair_margin(
             x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.gain_h,
             d.gain_hdot, share, term, own_hat, d.alpha, e_x, e_v,
         )  # fmt: skip
-        scratch.rows[m, 3] -= margin / norm if norm > 0.0 else margin
-    for k in range(3):
-        scratch.normals[m, k] = scratch.rows[m, k]
-    scratch.rhs[m] = scratch.rows[m, 3]
-    scratch.source[m] = j
-    return m + 1
+    return append_pair_row(scratch, m, j, norm, margin)
 
 
 @nb.njit(cache=True)
@@ -126,6 +143,7 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
             d.safe_distance + d.braking_buffer, beta_i, beta_j, d.braking_gain, term, own_hat,
             scratch.rows[m],
         )  # fmt: skip
+        margin = 0.0
         if stale and d.stale_rows == ROBUST:  # (B8): the margin for what the age can hide
             g = np.sqrt(d.gravity[0] ** 2 + d.gravity[1] ** 2 + d.gravity[2] ** 2) * literal
             e_x, e_v = message_error_bounds(h.sensed_alpha[j], h.sensed_drag[j],
@@ -136,10 +154,5 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
                 d.safe_distance + d.braking_buffer, beta_i, beta_j, d.braking_gain, term,
                 own_hat, d.alpha, e_x, e_v,
             )  # fmt: skip
-            scratch.rows[m, 3] -= margin / norm if norm > 0.0 else margin
-        for k in range(3):
-            scratch.normals[m, k] = scratch.rows[m, k]
-        scratch.rhs[m] = scratch.rows[m, 3]
-        scratch.source[m] = j
-        m += 1
+        m = append_pair_row(scratch, m, j, norm, margin)
     return m

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.braking import MIN_GAP
+from safehull.control.braking import MIN_GAP, downwash_coordinates
 
 #: comms.stale_rows: the rows on the message as received, advanced by its age, or advanced
 #: and lowered by the margin.
@@ -130,12 +130,7 @@ def stale_braking_margin(x_i, v_i, x_j, v_j, drag_i, drag_j, metric, safe_distan
         return 0.0
     root = np.sqrt(max(metric[0], metric[1], metric[2]))
     big_x, big_v = root * e_x, root * e_v
-    z0 = np.sqrt(metric[0]) * (x_i[0] - x_j[0])
-    z1 = np.sqrt(metric[1]) * (x_i[1] - x_j[1])
-    z2 = np.sqrt(metric[2]) * (x_i[2] - x_j[2])
-    w0 = np.sqrt(metric[0]) * (v_i[0] - v_j[0])
-    w1 = np.sqrt(metric[1]) * (v_i[1] - v_j[1])
-    w2 = np.sqrt(metric[2]) * (v_i[2] - v_j[2])
+    z0, z1, z2, w0, w1, w2 = downwash_coordinates(x_i, v_i, x_j, v_j, metric)
     d = _norm(z0, z1, z2)
     if d == 0.0:
         return 0.0  # braking_row imposes nothing on coinciding points either

@@ -99,7 +99,15 @@ def time_grid(
     return int(steps), float(control_dt), int(control_every), int(log_every)
 
 
-def unsafe_pair_starts(positions, velocities, metric, safe_distance, pole) -> list[tuple[str, str]]:
+#: What a start closing too fast breaks, by safety.method (the invariant set's p).
+START_RULE = {
+    "ecbf": "the ECBF (Lemma 2.5, docs/design.md erratum 14)",
+    "hocbf": "the HOCBF (its start set psi_1(0) = h_dot(0) + g1 h(0) >= 0)",
+}
+
+
+def unsafe_pair_starts(positions, velocities, metric, safe_distance, pole,
+                       method="ecbf") -> list[tuple[str, str]]:  # fmt: skip
     """Pairs outside Lemma 2.5's invariant set at t = 0, in O(N log N + pairs near).
 
     The ECBF keeps h >= 0 only from a start where the free response of its linear system
@@ -135,8 +143,8 @@ def unsafe_pair_starts(positions, velocities, metric, safe_distance, pole) -> li
             )
         else:
             reason = (
-                f"followers {a} and {b} start closing too fast for the ECBF (Lemma 2.5, "
-                f"docs/design.md erratum 14): h(0) = {h[k]:.3g} m^2, h_dot(0) + {pole:g} h(0) = "
+                f"followers {a} and {b} start closing too fast for {START_RULE[method]}: "
+                f"h(0) = {h[k]:.3g} m^2, h_dot(0) + {pole:g} h(0) = "
                 f"{hdot[k] + pole * h[k]:.3g} m^2/s < 0; start slower or farther apart"
             )
         out.append(("team.initial_velocity" if h[k] >= 0.0 else "team.initial_position", reason))
@@ -169,7 +177,8 @@ def static_barriers(sc: SafetyConfig, metric, problems) -> np.ndarray:
     return static_barrier_table(walls, obstacles, sc.safe_distance_m, metric)
 
 
-def unsafe_barrier_starts(barriers, positions, velocities, pole, n_walls) -> list[tuple[str, str]]:
+def unsafe_barrier_starts(barriers, positions, velocities, pole, n_walls,
+                          method="ecbf") -> list[tuple[str, str]]:  # fmt: skip
     """Followers that start inside a wall or an obstacle, or closing on one too fast for
     the ECBF (Lemma 2.5: h(0) >= 0 and h_dot(0) + p h(0) >= 0, as for pairs)."""
     out = []
@@ -184,8 +193,8 @@ def unsafe_barrier_starts(barriers, positions, velocities, pole, n_walls) -> lis
                 reason = f"follower {i + 1} starts inside {what} (h(0) = {h:.3g})"
             else:
                 reason = (
-                    f"follower {i + 1} starts closing on {what} too fast for the ECBF "
-                    f"(Lemma 2.5): h_dot(0) + {pole:g} h(0) = {hdot + pole * h:.3g} < 0"
+                    f"follower {i + 1} starts closing on {what} too fast for "
+                    f"{START_RULE[method]}: h_dot(0) + {pole:g} h(0) = {hdot + pole * h:.3g} < 0"
                 )
             key = "team.initial_position" if h < 0.0 else "team.initial_velocity"
             out.append((key, reason))

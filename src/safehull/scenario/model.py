@@ -212,7 +212,7 @@ class Scenario:
 
     @property
     def safety_method(self) -> str:
-        """The barrier of the filter's rows: "ecbf" (the paper's) or "braking"."""
+        """The barrier of the filter's rows: "ecbf" (the paper's), "hocbf" or "braking"."""
         return self.config.safety.method
 
     @property

@@ -10,6 +10,7 @@ from safehull.config.schema import (
 )
 from safehull.control.ecbf import (
     downwash_metric,
+    hocbf_gains,
     pole_placement_gains,
 )
 from safehull.links import LinkSettings, history_window
@@ -23,13 +24,29 @@ from safehull.scenario.checks import (
 from safehull.scenario.team import TeamStart
 
 
+def barrier_gains(sc) -> np.ndarray:
+    """K of (51) for the ECBF and HOCBF rows: by pole placement (the paper's), or from the
+    HOCBF's class-K gains (control.ecbf.hocbf_gains)."""
+    if sc.method == "hocbf":
+        return hocbf_gains(sc.hocbf_gains)
+    return pole_placement_gains(sc.poles)
+
+
+def invariant_pole(sc) -> float:
+    """p of the pair barrier's invariant set {h >= 0, h_dot + p h >= 0}, 1/s: the ECBF's
+    faster pole (erratum 14), the HOCBF's g1 (its psi_1 >= 0)."""
+    if sc.method == "hocbf":
+        return float(sc.hocbf_gains[0])
+    return float(-min(sc.poles))
+
+
 def build_safety(cfg: ScenarioConfig, team: TeamStart, disturbance_bound: float,
                  allow_unsafe_start: bool, problems):  # fmt: skip
     """The filter's metric, gains K (51) and static barriers, and what starts outside the
     invariant set of the method's barrier (refused unless allowed)."""
     sc = cfg.safety
     metric = downwash_metric(sc.downwash_scale)
-    gains = pole_placement_gains(sc.poles)
+    gains = barrier_gains(sc)
     barriers = static_barriers(sc, metric, problems)
     unsafe_start: list[tuple[str, str]] = []
     literal = sc.input_form == "literal"
@@ -46,10 +63,10 @@ def build_safety(cfg: ScenarioConfig, team: TeamStart, disturbance_bound: float,
                 len(sc.walls),
             )  # fmt: skip
     elif sc.enabled and team.positions_ok:
-        pole = float(-min(sc.poles))
+        pole = invariant_pole(sc)
         x, v = team.positions, team.velocities
-        unsafe_start = unsafe_pair_starts(x, v, metric, sc.safe_distance_m, pole)
-        unsafe_start += unsafe_barrier_starts(barriers, x, v, pole, len(sc.walls))
+        unsafe_start = unsafe_pair_starts(x, v, metric, sc.safe_distance_m, pole, sc.method)
+        unsafe_start += unsafe_barrier_starts(barriers, x, v, pole, len(sc.walls), sc.method)
     if not allow_unsafe_start:
         problems.extend(unsafe_start)
     if sc.enabled and sc.input_form == "literal" and np.any(team.alpha < cfg.team.gravity):
@@ -82,7 +99,7 @@ def check_sensing(
     a_bar = float(np.sqrt(3.0) * team.alpha.max() + disturbance_bound + team.drag.max() * v_bar)
     if sc.input_form == "literal":
         a_bar += cfg.team.gravity
-    needed = radius_needed(v_bar, a_bar, metric, sc.safe_distance_m, float(-min(sc.poles)),
+    needed = radius_needed(v_bar, a_bar, metric, sc.safe_distance_m, invariant_pole(sc),
                            control_dt)  # fmt: skip
     if sc.sensing_radius_m < needed:
         problems.append((
