@@ -130,3 +130,16 @@ def test_the_hocbf_start_set_asks_psi_1_with_its_first_gain():
     (key, reason), *_ = info.value.problems
     assert key == "team.initial_velocity" and "followers 1 and 2" in reason
     assert "HOCBF" in reason and "h_dot(0) + 1 h(0) = -0.75" in reason
+
+
+def test_potential_fields_run_without_a_qp_and_say_when_they_lose_a_margin():
+    """safety.method = "apf" (APF1)-(APF3): the paper's case keeps its margins with the box
+    held and no QP; head-on at speed (swap-6) the fields cannot brake in time, and the run
+    says so (unsafe), where the braking rows keep every pair."""
+    paper = _run("paper-ecbf", **{"safety.method": "apf"}).metrics
+    assert paper["safety_method"] == "apf" and paper["status"] == "ok"
+    assert paper["min_safety_margin_m"] > 0.0 and paper["max_input_violation"] <= 1e-9
+    assert paper["qp_infeasible_steps"] == 0 and paper["qp_modified_fraction"] > 0.0
+    swap = _run("swap-6", **{"safety.method": "apf"}).metrics
+    assert swap["status"] == "unsafe" and swap["collision_steps"] > 0
+    assert _run("swap-6").metrics["collision_steps"] == 0  # the braking rows, as shipped

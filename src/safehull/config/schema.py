@@ -262,7 +262,11 @@ class SafetyConfig(_Model):
     #: the barrier the rows are built on: the paper's ECBF (48)-(61), the classical HOCBF
     #: (the same rows from class-K gains), or the braking-distance barrier that accounts for
     #: the input box (control.braking, (B1)-(B8))
-    method: Literal["ecbf", "hocbf", "braking"] = "ecbf"
+    method: Literal["ecbf", "hocbf", "braking", "apf"] = "ecbf"
+    #: apf: k of the repulsive potential U = k/2 (1/g - 1/g0)^2 (APF1), m^4/s^2, and g0,
+    #: the gap to D_s (or to a wall's or an obstacle's keep-out) at which it starts, m
+    apf_gain: Positive = 0.5
+    apf_range_m: Positive = 2.0
     #: hocbf: g1, g2 of the linear class-K functions on h and on psi_1 = h_dot + g1 h, 1/s:
     #: the ECBF's rows with K = [g1 g2, g1 + g2], the start set psi_1(0) >= 0
     #: (control.ecbf.hocbf_gains, docs/safety-methods.md)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from safehull.control.apf import APF
 from safehull.control.barriers import WALL, closest_point
 from safehull.control.ecbf import LITERAL
 
@@ -33,7 +34,7 @@ ECBF = 0
 BRAKING = 1
 #: The law's rows for each safety.method: the classical HOCBF's are the ECBF's (its gains
 #: from its class-K functions, control.ecbf.hocbf_gains).
-SAFETY_METHODS = {"ecbf": ECBF, "hocbf": ECBF, "braking": BRAKING}
+SAFETY_METHODS = {"ecbf": ECBF, "hocbf": ECBF, "braking": BRAKING, "apf": APF}
 
 #: d - D_s below this (m) is treated as this in (B1)'s square root: the barrier is not
 #: defined inside the unsafe set, and the row there must stay finite.

@@ -20,6 +20,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from safehull.control.apf import APF, apf_push
 from safehull.control.braking import BRAKING
 from safehull.control.deadlock import turn_nominal, watch_stall
 from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
@@ -69,7 +70,8 @@ class FollowerDesign(NamedTuple):
     eso_error_bound: zeta_1; eso_settle_time: T_1.
     sensing_radius: sensed followers farther than this (in ||Lambda^-1 x_ij||) get no row.
     barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
-    method: ECBF (the paper's rows (48)-(61)) or BRAKING (control.braking, (B1)-(B6));
+    method: ECBF (the paper's rows (48)-(61), also the HOCBF's), BRAKING (control.braking,
+    (B1)-(B8)) or APF (control.apf: potential fields, no QP);
     braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
     braking_buffer: delta of (B7), m: what the braking rows keep above D_s and the walls'
     and obstacles' surfaces.
@@ -77,6 +79,8 @@ class FollowerDesign(NamedTuple):
     turn (rad) and hold (s).
     stale_rows: AS_RECEIVED, ADVANCED or ROBUST (control.staleness) for a message that is
     not this tick's.
+    apf_gain: k of (APF1), m^4/s^2; apf_range: g0, the gap at which the field starts, m
+    (method APF, control.apf).
     """
 
     gravity: np.ndarray
@@ -117,6 +121,8 @@ class FollowerDesign(NamedTuple):
     deadlock_turn: float
     deadlock_hold: float
     stale_rows: int
+    apf_gain: float
+    apf_range: float
 
 
 class FollowerScratch(NamedTuple):
@@ -221,7 +227,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
         radius2 = d.sensing_radius * d.sensing_radius
         if d.method == BRAKING:
             m = braking_pair_rows(d, x, v, h, term, own_hat, not shift, scratch, m)
-        else:
+        elif d.method != APF:
             for j in range(h.counts[SENSED]):
                 # ||Lambda^-1 x_ij||^2: the barrier (48) with D_s = 0.
                 if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
@@ -237,7 +243,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
                 )  # fmt: skip
                 m = append_pair_row(scratch, m, j, 1.0, 0.0)
         first_static = m
-        if d.barriers.shape[0] > 0:
+        if d.barriers.shape[0] > 0 and d.method != APF:
             if d.method == BRAKING:
                 m = braking_static_rows(d, x, v, term, own_hat, shift, scratch, m)
             else:
@@ -248,9 +254,14 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
             lo[k] = -d.alpha
             hi[k] = d.alpha
         turn_nominal(d, escape, y0, not shift)
-        status, slack, fallback = solve_safety_qp(
-            scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, jammed
-        )
+        if d.method == APF:  # (APF3): no QP, the pushes added and clipped to the box
+            m = apf_push(d, x, v, h, scratch.vec[8], scratch.vec[9], y)
+            for k in range(3):
+                y[k] = min(max(y0[k] + y[k], lo[k]), hi[k])
+        else:
+            status, slack, fallback = solve_safety_qp(
+                scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, jammed
+            )
         if status == RELAXED and 0 < first_static < m:
             # Pair rows are given up before walls and obstacles (docs/safety-methods.md).
             kept, pair_slack = relax_pairs_first(scratch.normals, scratch.rhs, m, first_static,

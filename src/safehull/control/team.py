@@ -125,7 +125,7 @@ def follower_design(team, i):
         team.eso_settle_time, team.sensing_radius, team.barriers, team.method,
         team.braking_fraction, team.braking_gain, team.braking_buffer, team.deadlock_resolve,
         team.deadlock_speed, team.deadlock_push, team.deadlock_after, team.deadlock_turn,
-        team.deadlock_hold, team.stale_rows,
+        team.deadlock_hold, team.stale_rows, team.apf_gain, team.apf_range,
     )  # fmt: skip
 
 

@@ -122,14 +122,18 @@ def unsafe_pair_starts(positions, velocities, metric, safe_distance, pole,
     x = positions * scale
     w = velocities * scale
     closing = 2.0 * float(np.linalg.norm(w, axis=1).max(initial=0.0))
-    radius = (closing + np.sqrt(closing**2 + (pole * safe_distance) ** 2)) / pole
+    if np.isfinite(pole):
+        radius = (closing + np.sqrt(closing**2 + (pole * safe_distance) ** 2)) / pole
+    else:  # no invariant set (potential fields): only a start inside
+        radius = safe_distance
     pairs = cKDTree(x).query_pairs(radius * (1.0 + 1e-9) + 1e-12, output_type="ndarray")
     if len(pairs) == 0:
         return []
     i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
     h, hdot = np.empty(len(i)), np.empty(len(i))
     pair_barriers(positions, velocities, i, j, metric, safe_distance, h, hdot)
-    bad = np.nonzero((h < 0.0) | (hdot + pole * h < 0.0))[0]
+    closing_too_fast = (hdot + pole * h < 0.0) if np.isfinite(pole) else np.zeros(len(h), bool)
+    bad = np.nonzero((h < 0.0) | closing_too_fast)[0]
     order = bad[np.lexsort((j[bad], i[bad]))]
     out = []
     for k in order:
@@ -186,7 +190,7 @@ def unsafe_barrier_starts(barriers, positions, velocities, pole, n_walls,
     for i in range(positions.shape[0]):
         for b in range(barriers.shape[0]):
             h, hdot = static_h_hdot(barriers[b], positions[i], velocities[i], point, point_velocity)
-            if h >= 0.0 and hdot + pole * h >= 0.0:
+            if h >= 0.0 and (not np.isfinite(pole) or hdot + pole * h >= 0.0):
                 continue
             what = f"wall {b + 1}" if b < n_walls else f"obstacle {b - n_walls + 1}"
             if h < 0.0:

@@ -63,4 +63,6 @@ def derive_team_design(scenario) -> TeamDesign:
         deadlock_turn=float(np.radians(sc.deadlock.turn_deg)),
         deadlock_hold=float(sc.deadlock.hold_s),
         stale_rows=STALE_ROWS[cfg.comms.stale_rows],
+        apf_gain=float(sc.apf_gain),
+        apf_range=float(sc.apf_range_m),
     )

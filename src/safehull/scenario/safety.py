@@ -34,10 +34,19 @@ def barrier_gains(sc) -> np.ndarray:
 
 def invariant_pole(sc) -> float:
     """p of the pair barrier's invariant set {h >= 0, h_dot + p h >= 0}, 1/s: the ECBF's
-    faster pole (erratum 14), the HOCBF's g1 (its psi_1 >= 0)."""
+    faster pole (erratum 14), the HOCBF's g1 (its psi_1 >= 0); the potential fields have
+    no invariant set (inf: only a start inside is refused)."""
     if sc.method == "hocbf":
         return float(sc.hocbf_gains[0])
+    if sc.method == "apf":
+        return float("inf")
     return float(-min(sc.poles))
+
+
+def sensing_pole(sc) -> float:
+    """p of the sensing radius's rule (neighbours.radius_needed): the invariant set's, the
+    ECBF's faster pole for the potential fields (which have none)."""
+    return float(-min(sc.poles)) if sc.method == "apf" else invariant_pole(sc)
 
 
 def build_safety(cfg: ScenarioConfig, team: TeamStart, disturbance_bound: float,
@@ -99,7 +108,7 @@ def check_sensing(
     a_bar = float(np.sqrt(3.0) * team.alpha.max() + disturbance_bound + team.drag.max() * v_bar)
     if sc.input_form == "literal":
         a_bar += cfg.team.gravity
-    needed = radius_needed(v_bar, a_bar, metric, sc.safe_distance_m, invariant_pole(sc),
+    needed = radius_needed(v_bar, a_bar, metric, sc.safe_distance_m, sensing_pole(sc),
                            control_dt)  # fmt: skip
     if sc.sensing_radius_m < needed:
         problems.append((
