@@ -143,3 +143,13 @@ def test_potential_fields_run_without_a_qp_and_say_when_they_lose_a_margin():
     swap = _run("swap-6", **{"safety.method": "apf"}).metrics
     assert swap["status"] == "unsafe" and swap["collision_steps"] > 0
     assert _run("swap-6").metrics["collision_steps"] == 0  # the braking rows, as shipped
+
+
+def test_buffered_voronoi_cells_keep_the_paper_case_and_the_swap():
+    """safety.method = "bvc" (BVC1)-(BVC2): each follower kept in its cells by the ECBF's
+    wall rows keeps every pair of the paper's case and of the head-on swap."""
+    for name in ("paper-ecbf", "swap-6"):
+        m = _run(name, **{"safety.method": "bvc"}).metrics
+        assert m["safety_method"] == "bvc" and m["status"] == "ok", name
+        assert m["collision_steps"] == 0 and m["min_safety_margin_m"] > 0.0
+        assert m["max_input_violation"] <= 1e-9

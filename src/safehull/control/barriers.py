@@ -128,6 +128,22 @@ def static_h_hdot(b, x, v, point, point_velocity):
 
 
 @nb.njit(cache=True, inline="always")
+def wall_row(n, offset, x, v, drag, gain_h, gain_hdot, term, delta_hat, row):
+    """The ECBF row of the half-space n . x <= offset (unit n; the offset already holds the
+    ellipsoid): h = offset - n . x, h_dot = -n . v, h_ddot = -n . (a + rho v + Delta):
+
+        n . (a + Delta_hat) <= K0 h + K1 h_dot - n . rho v - term
+    """
+    h = offset - (n[0] * x[0] + n[1] * x[1] + n[2] * x[2])
+    hdot = -(n[0] * v[0] + n[1] * v[1] + n[2] * v[2])
+    drag_term = n[0] * drag[0] * v[0] + n[1] * drag[1] * v[1] + n[2] * drag[2] * v[2]
+    own = n[0] * delta_hat[0] + n[1] * delta_hat[1] + n[2] * delta_hat[2]
+    for k in range(3):
+        row[k] = n[k]
+    row[3] = gain_h * h + gain_hdot * hdot - drag_term - term - own
+
+
+@nb.njit(cache=True, inline="always")
 def static_row(b, x, v, drag, gain_h, gain_hdot, term, delta_hat, zeros, point, pv, row):
     """Follower's ECBF row for barrier b: unit normal and right-hand side into ``row``.
 
@@ -136,13 +152,7 @@ def static_row(b, x, v, drag, gain_h, gain_hdot, term, delta_hat, zeros, point, 
     the commanded acceleration a = u + g_bar (shift it for the literal input form).
     """
     if int(b[0]) == WALL:
-        h = b[4] - (b[1] * x[0] + b[2] * x[1] + b[3] * x[2])
-        hdot = -(b[1] * v[0] + b[2] * v[1] + b[3] * v[2])
-        drag_term = b[1] * drag[0] * v[0] + b[2] * drag[1] * v[1] + b[3] * drag[2] * v[2]
-        own = b[1] * delta_hat[0] + b[2] * delta_hat[1] + b[3] * delta_hat[2]
-        for k in range(3):
-            row[k] = b[1 + k]
-        row[3] = gain_h * h + gain_hdot * hdot - drag_term - term - own
+        wall_row(b[1:4], b[4], x, v, drag, gain_h, gain_hdot, term, delta_hat, row)
         return
     closest_point(b, x, v, point, pv)
     # The pair row against (point, pv) with share 1 and half the pair's disturbance term:

@@ -22,6 +22,7 @@ import numpy as np
 
 from safehull.control.apf import APF, apf_push
 from safehull.control.braking import BRAKING
+from safehull.control.bvc import BVC
 from safehull.control.deadlock import turn_nominal, watch_stall
 from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from safehull.control.eso import eso_discretize, eso_update
@@ -36,6 +37,7 @@ from safehull.control.rows import (
     append_pair_row,
     braking_pair_rows,
     braking_static_rows,
+    bvc_pair_rows,
     stale_ecbf_row,
     static_rows,
 )
@@ -71,7 +73,8 @@ class FollowerDesign(NamedTuple):
     sensing_radius: sensed followers farther than this (in ||Lambda^-1 x_ij||) get no row.
     barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
     method: ECBF (the paper's rows (48)-(61), also the HOCBF's), BRAKING (control.braking,
-    (B1)-(B8)) or APF (control.apf: potential fields, no QP);
+    (B1)-(B8)), BVC (control.bvc: buffered Voronoi cells) or APF (control.apf: potential
+    fields, no QP);
     braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
     braking_buffer: delta of (B7), m: what the braking rows keep above D_s and the walls'
     and obstacles' surfaces.
@@ -227,6 +230,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
         radius2 = d.sensing_radius * d.sensing_radius
         if d.method == BRAKING:
             m = braking_pair_rows(d, x, v, h, term, own_hat, not shift, scratch, m)
+        elif d.method == BVC:
+            m = bvc_pair_rows(d, x, v, h, term, own_hat, shift, scratch, m)
         elif d.method != APF:
             for j in range(h.counts[SENSED]):
                 # ||Lambda^-1 x_ij||^2: the barrier (48) with D_s = 0.

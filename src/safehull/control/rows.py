@@ -14,8 +14,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.barriers import static_row
+from safehull.control.barriers import static_row, wall_row
 from safehull.control.braking import braking_row, braking_static_row, pair_deceleration
+from safehull.control.bvc import cell_wall
 from safehull.control.ecbf import barrier, ecbf_row
 from safehull.control.messages import SENSED
 from safehull.control.staleness import (
@@ -31,6 +32,7 @@ __all__ = [
     "append_pair_row",
     "braking_pair_rows",
     "braking_static_rows",
+    "bvc_pair_rows",
     "stale_ecbf_row",
     "static_rows",
 ]
@@ -60,6 +62,27 @@ def _append_static_row(design, shift, scratch, m):
         scratch.normals[m, k] = scratch.rows[m, k]
         lift += scratch.rows[m, k] * design.gravity[k]
     scratch.rhs[m] = scratch.rows[m, 3] - (0.0 if shift else lift)
+
+
+@nb.njit(cache=True)
+def bvc_pair_rows(design, x, v, heard, term, own_hat, shift, scratch, m):
+    """The buffered Voronoi cell rows (BVC1)-(BVC2) for the sensed followers within the
+    sensing radius, from row m on; returns the new row count."""
+    d, h = design, heard
+    radius2 = d.sensing_radius * d.sensing_radius
+    normal = scratch.vec[10]
+    for j in range(h.counts[SENSED]):
+        if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
+            continue
+        offset = cell_wall(x, h.sensed_x[j], d.metric, d.safe_distance, normal)
+        if not np.isfinite(offset):
+            continue  # coinciding: no face (the state is unsafe anyway)
+        wall_row(normal, offset, x, v, d.drag, d.gain_h, d.gain_hdot, term, own_hat,
+                 scratch.rows[m])  # fmt: skip
+        _append_static_row(d, shift, scratch, m)
+        scratch.source[m] = j
+        m += 1
+    return m
 
 
 @nb.njit(cache=True)
