@@ -20,7 +20,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from safehull.control.barriers import WALL, closest_point
+from safehull.control.barriers import WALL, closest_point, static_margin
+from safehull.control.ecbf import barrier
 from safehull.control.messages import SENSED
 
 APF = 2
@@ -39,12 +40,10 @@ def repulsion(gap, range_gap, gain):
 
 
 @nb.njit(cache=True, inline="always")
-def _push_from_point(x, point, metric, keep_out, gain, range_gap, out):
-    """Add (APF2) against a point at ``keep_out`` (the gap's zero) in ``metric`` to out;
-    returns whether it pushed."""
-    d2 = 0.0
-    for k in range(3):
-        d2 += metric[k] * (x[k] - point[k]) ** 2
+def _push_from_point(x, point, metric, d2, keep_out, gain, range_gap, out):
+    """Add (APF2) against a point at ``keep_out`` (the gap's zero) in ``metric``, at the
+    squared distance ``d2`` = ||Lambda^-1 (x - point)||^2, to out; returns whether it
+    pushed."""
     d = np.sqrt(d2)
     if d == 0.0:
         return False
@@ -66,25 +65,25 @@ def apf_push(design, x, v, heard, point, point_velocity, out):
     count = 0
     radius2 = d.sensing_radius * d.sensing_radius
     for j in range(h.counts[SENSED]):
-        d2 = 0.0
-        for k in range(3):
-            d2 += d.metric[k] * (x[k] - h.sensed_x[j, k]) ** 2
+        d2 = barrier(x, h.sensed_x[j], d.metric, 0.0)  # ||Lambda^-1 x_ij||^2
         if d2 > radius2:
             continue
-        if _push_from_point(x, h.sensed_x[j], d.metric, d.safe_distance, d.apf_gain,
+        if _push_from_point(x, h.sensed_x[j], d.metric, d2, d.safe_distance, d.apf_gain,
                             d.apf_range, out):  # fmt: skip
             count += 1
     for b in range(d.barriers.shape[0]):
         row = d.barriers[b]
         if int(row[0]) == WALL:
-            gap = row[4] - (row[1] * x[0] + row[2] * x[1] + row[3] * x[2])
-            push = repulsion(gap, d.apf_range, d.apf_gain)
+            push = repulsion(static_margin(row, x, point, point_velocity), d.apf_range,
+                             d.apf_gain)  # fmt: skip
             if push != 0.0:
                 for k in range(3):
                     out[k] -= push * row[1 + k]
                 count += 1
             continue
         closest_point(row, x, v, point, point_velocity)
-        if _push_from_point(x, point, row[8:11], row[7], d.apf_gain, d.apf_range, out):
+        metric = row[8:11]
+        if _push_from_point(x, point, metric, barrier(x, point, metric, 0.0), row[7],
+                            d.apf_gain, d.apf_range, out):  # fmt: skip
             count += 1
     return count

@@ -54,14 +54,26 @@ def append_pair_row(scratch, m, j, norm, margin):
 
 
 @nb.njit(cache=True, inline="always")
-def _append_static_row(design, shift, scratch, m):
+def _append_static_row(design, shift, scratch, m, source):
     """Row m from scratch.rows[m] (on a = u + g_bar) into the QP's normals and rhs, on the
-    variable y of the input form (the literal form's variable is u)."""
+    variable y of the input form (the literal form's variable is u), from ``source`` (a
+    sensed slot j >= 0, or -1 - b for wall / obstacle b); returns m + 1."""
     lift = 0.0
     for k in range(3):
         scratch.normals[m, k] = scratch.rows[m, k]
         lift += scratch.rows[m, k] * design.gravity[k]
     scratch.rhs[m] = scratch.rows[m, 3] - (0.0 if shift else lift)
+    scratch.source[m] = source
+    return m + 1
+
+
+@nb.njit(cache=True, inline="always")
+def _message_errors(design, heard, j, literal):
+    """(e_x, e_v) of sensed follower j's message for its age (control.staleness)."""
+    d, h = design, heard
+    g = np.sqrt(d.gravity[0] ** 2 + d.gravity[1] ** 2 + d.gravity[2] ** 2) if literal else 0.0
+    return message_error_bounds(h.sensed_alpha[j], h.sensed_drag[j], h.sensed_v[j],
+                                h.sensed_age[j], d.disturbance_bound, g)  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -79,9 +91,7 @@ def bvc_pair_rows(design, x, v, heard, term, own_hat, shift, scratch, m):
             continue  # coinciding: no face (the state is unsafe anyway)
         wall_row(normal, offset, x, v, d.drag, d.gain_h, d.gain_hdot, term, own_hat,
                  scratch.rows[m])  # fmt: skip
-        _append_static_row(d, shift, scratch, m)
-        scratch.source[m] = j
-        m += 1
+        m = _append_static_row(d, shift, scratch, m, j)
     return m
 
 
@@ -96,9 +106,7 @@ def static_rows(design, x, v, term, own_hat, shift, scratch, m):
             d.barriers[b], x, v, d.drag, d.gain_h, d.gain_hdot, term, own_hat, scratch.zeros,
             point, point_velocity, scratch.rows[m],
         )  # fmt: skip
-        _append_static_row(d, shift, scratch, m)
-        scratch.source[m] = -1 - b
-        m += 1
+        m = _append_static_row(d, shift, scratch, m, -1 - b)
     return m
 
 
@@ -110,9 +118,7 @@ def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
     for b in range(d.barriers.shape[0]):
         braking_static_row(d.barriers[b], x, v, d, term, own_hat, scratch.zeros, point,
                            point_velocity, scratch.rows[m])  # fmt: skip
-        _append_static_row(d, shift, scratch, m)
-        scratch.source[m] = -1 - b
-        m += 1
+        m = _append_static_row(d, shift, scratch, m, -1 - b)
     return m
 
 
@@ -126,15 +132,13 @@ def stale_ecbf_row(design, x, v, heard, j, share, term, own_hat, literal, scratc
     age = h.sensed_age[j]
     x_j = scratch.vec[10]
     advance_message(h.sensed_x[j], h.sensed_v[j], age, x_j)
-    g = np.sqrt(d.gravity[0] ** 2 + d.gravity[1] ** 2 + d.gravity[2] ** 2) if literal else 0.0
-    e_x, e_v = message_error_bounds(h.sensed_alpha[j], h.sensed_drag[j], h.sensed_v[j], age,
-                                    d.disturbance_bound, g)  # fmt: skip
     norm = ecbf_row(
         x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.safe_distance,
         d.gain_h, d.gain_hdot, share, term, own_hat, scratch.rows[m],
     )  # fmt: skip
     margin = 0.0
     if d.stale_rows == ROBUST:
+        e_x, e_v = _message_errors(d, h, j, literal)
         margin = stale_pair_margin(
             x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric, d.gain_h,
             d.gain_hdot, share, term, own_hat, d.alpha, e_x, e_v,
@@ -168,10 +172,7 @@ def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
         )  # fmt: skip
         margin = 0.0
         if stale and d.stale_rows == ROBUST:  # (B8): the margin for what the age can hide
-            g = np.sqrt(d.gravity[0] ** 2 + d.gravity[1] ** 2 + d.gravity[2] ** 2) * literal
-            e_x, e_v = message_error_bounds(h.sensed_alpha[j], h.sensed_drag[j],
-                                            h.sensed_v[j], h.sensed_age[j],
-                                            d.disturbance_bound, g)  # fmt: skip
+            e_x, e_v = _message_errors(d, h, j, literal)
             margin = stale_braking_margin(
                 x, v, x_j, h.sensed_v[j], d.drag, h.sensed_drag[j], d.metric,
                 d.safe_distance + d.braking_buffer, beta_i, beta_j, d.braking_gain, term,
