@@ -183,6 +183,10 @@ def simulate(
 
         run = run_peer(scenario, progress=progress, on_compile=on_compile)
         stream = False
+    elif scenario.safety_enabled and scenario.safety_method == "centralized":
+        from safehull.sim.central import run_central  # the team's QP: one log in memory
+
+        run = run_central(scenario, progress=progress, on_compile=on_compile)
     elif not stream:
         run = run_engine(scenario, progress=progress, on_compile=on_compile)
     else:

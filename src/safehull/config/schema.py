@@ -262,8 +262,9 @@ class SafetyConfig(_Model):
     #: the barrier the rows are built on: the paper's ECBF (48)-(61), the classical HOCBF
     #: (the same rows from class-K gains), the braking-distance barrier that accounts for
     #: the input box (control.braking, (B1)-(B8)), or the baselines: artificial potential
-    #: fields (control.apf) and buffered Voronoi cells (control.bvc)
-    method: Literal["ecbf", "hocbf", "braking", "apf", "bvc"] = "ecbf"
+    #: fields (control.apf) and buffered Voronoi cells (control.bvc); or the paper's pair
+    #: rows kept whole in one QP for the team (control.central: the simulator, ideal links)
+    method: Literal["ecbf", "hocbf", "braking", "apf", "bvc", "centralized"] = "ecbf"
     #: apf: k of the repulsive potential U = k/2 (1/g - 1/g0)^2 (APF1), m^4/s^2, and g0,
     #: the gap to D_s (or to a wall's or an obstacle's keep-out) at which it starts, m
     apf_gain: Positive = 0.5

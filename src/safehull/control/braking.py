@@ -29,13 +29,22 @@ import numpy as np
 from safehull.control.apf import APF
 from safehull.control.barriers import WALL, closest_point
 from safehull.control.bvc import BVC
+from safehull.control.central import CENTRAL
 from safehull.control.ecbf import LITERAL
 
 ECBF = 0
 BRAKING = 1
 #: The law's rows for each safety.method: the classical HOCBF's are the ECBF's (its gains
-#: from its class-K functions, control.ecbf.hocbf_gains).
-SAFETY_METHODS = {"ecbf": ECBF, "hocbf": ECBF, "braking": BRAKING, "apf": APF, "bvc": BVC}
+#: from its class-K functions, control.ecbf.hocbf_gains); the centralized filter's are the
+#: team QP's (control.central).
+SAFETY_METHODS = {
+    "ecbf": ECBF,
+    "hocbf": ECBF,
+    "braking": BRAKING,
+    "apf": APF,
+    "bvc": BVC,
+    "centralized": CENTRAL,
+}
 
 #: d - D_s below this (m) is treated as this in (B1)'s square root: the barrier is not
 #: defined inside the unsafe set, and the row there must stay finite.

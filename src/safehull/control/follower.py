@@ -23,6 +23,7 @@ import numpy as np
 from safehull.control.apf import APF, apf_push
 from safehull.control.braking import BRAKING
 from safehull.control.bvc import BVC
+from safehull.control.central import CENTRAL
 from safehull.control.deadlock import turn_nominal, watch_stall
 from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier, ecbf_row
 from safehull.control.eso import eso_discretize, eso_update
@@ -73,8 +74,9 @@ class FollowerDesign(NamedTuple):
     sensing_radius: sensed followers farther than this (in ||Lambda^-1 x_ij||) get no row.
     barriers (K, STATIC_WIDTH): walls and obstacles (control.barriers), one row each.
     method: ECBF (the paper's rows (48)-(61), also the HOCBF's), BRAKING (control.braking,
-    (B1)-(B8)), BVC (control.bvc: buffered Voronoi cells) or APF (control.apf: potential
-    fields, no QP);
+    (B1)-(B8)), BVC (control.bvc: buffered Voronoi cells), APF (control.apf: potential
+    fields, no QP) or CENTRAL (control.central: the team's QP filters the command; the
+    law's own QP keeps only the box);
     braking_fraction: f of (B3); braking_gain: kappa of (B2), 1/s.
     braking_buffer: delta of (B7), m: what the braking rows keep above D_s and the walls'
     and obstacles' surfaces.
@@ -232,7 +234,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
             m = braking_pair_rows(d, x, v, h, term, own_hat, not shift, scratch, m)
         elif d.method == BVC:
             m = bvc_pair_rows(d, x, v, h, term, own_hat, shift, scratch, m)
-        elif d.method != APF:
+        elif d.method != APF and d.method != CENTRAL:  # the team's QP has the pair rows
             for j in range(h.counts[SENSED]):
                 # ||Lambda^-1 x_ij||^2: the barrier (48) with D_s = 0.
                 if barrier(x, h.sensed_x[j], d.metric, 0.0) > radius2:
@@ -248,7 +250,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
                 )  # fmt: skip
                 m = append_pair_row(scratch, m, j, 1.0, 0.0)
         first_static = m
-        if d.barriers.shape[0] > 0 and d.method != APF:
+        if d.barriers.shape[0] > 0 and d.method != APF and d.method != CENTRAL:
             if d.method == BRAKING:
                 m = braking_static_rows(d, x, v, term, own_hat, shift, scratch, m)
             else:
@@ -273,7 +275,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
                                                  lo, hi, y0, y, scratch.qp)  # fmt: skip
             if kept:
                 slack = pair_slack
-        watch_stall(d, escape, v, y0, y, not shift, dt)
+        if d.method != CENTRAL:  # the team's QP filters: watched where its answer is known
+            watch_stall(d, escape, v, y0, y, not shift, dt)
         for k in range(3):
             offset = d.gravity[k] if shift else 0.0
             u_out[k] = y[k] - offset

@@ -19,9 +19,12 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from safehull.control.central import central_pair_row
+from safehull.control.ecbf import ACCELERATION, ESTIMATE, barrier
 from safehull.control.follower import FollowerDesign, compiled_follower_law
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 from safehull.control.qp import RELAXED
+from safehull.control.rows import static_rows
 
 #: The FollowerDesign fields that differ per follower: the team holds them as arrays
 #: with one row per follower (the others are shared).
@@ -250,3 +253,82 @@ def team_tick(
         if not record_outcome(report, i, outcome, u[i]):
             bad += 1
     return bad
+
+
+class TeamRows(NamedTuple):
+    """One period's team QP (C1)-(C2) of control.central, as :func:`team_rows` fills it."""
+
+    pair: np.ndarray  # (P, 2) int64: followers i < j of each pair row
+    pair_rows: np.ndarray  # (P, 4): unit normal on y_i - y_j, right-hand side
+    owner: np.ndarray  # (S,) int64: the follower of each wall / obstacle row
+    static_rows: np.ndarray  # (S, 4): unit normal on y_owner, right-hand side
+    counts: np.ndarray  # (3,) int64: pair rows, static rows filled; pairs past capacity
+    nominal: np.ndarray  # (N, 3): each follower's y0 (its law's nominal, the box's variable)
+    bound: np.ndarray  # (N,): alpha_i, the box |y_ik| <= alpha_i
+
+
+def make_team_rows(n: int, pair_capacity: int, n_barriers: int) -> TeamRows:
+    """Empty :class:`TeamRows` for n followers, at most ``pair_capacity`` pair rows (the
+    sensing candidates' count bounds it) and every follower's ``n_barriers`` rows."""
+    pairs = max(1, pair_capacity)
+    statics = max(1, n * n_barriers)
+    return TeamRows(
+        pair=np.zeros((pairs, 2), dtype=np.int64),
+        pair_rows=np.zeros((pairs, 4)),
+        owner=np.zeros(statics, dtype=np.int64),
+        static_rows=np.zeros((statics, 4)),
+        counts=np.zeros(3, dtype=np.int64),
+        nominal=np.zeros((n, 3)),
+        bound=np.zeros(n),
+    )
+
+
+@nb.njit(cache=True)
+def team_rows(t, team, x, v, eso, sensed_ptr, sensed_index, scratch, rows):
+    """The safety rows (C2) of the team QP for the sample at t, from the broadcast x, v
+    (N, 3) and the followers' ESO states (N, 3, 3) before this tick's update: each pair of
+    sensing candidates once (i < j; the lists are symmetric), its right-hand side +inf
+    (no row) while the two are outside the sensing radius, so that the QP's pattern
+    changes only with the candidate lists; then each follower's wall and obstacle rows
+    (control.barriers, as its own QP's). Fills ``rows`` but for the nominal commands (the
+    followers' laws give them)."""
+    d = team
+    shift = d.input_form == ACCELERATION
+    use_estimate = d.margin_mode == ESTIMATE and t >= d.eso_settle_time
+    term = d.eso_error_bound if use_estimate else d.disturbance_bound
+    radius2 = d.sensing_radius * d.sensing_radius
+    difference = scratch.vec[10]
+    own_hat = scratch.vec[2]
+    p = 0
+    dropped = 0
+    for i in range(x.shape[0]):
+        rows.bound[i] = d.alpha[i]
+        for e in range(sensed_ptr[i], sensed_ptr[i + 1]):
+            j = sensed_index[e]
+            if j <= i:
+                continue
+            if p >= rows.pair.shape[0]:
+                dropped += 1
+                continue
+            for k in range(3):
+                difference[k] = eso[i, k, 2] - eso[j, k, 2] if use_estimate else 0.0
+            central_pair_row(x[i], v[i], x[j], v[j], d.drag[i], d.drag[j], d.metric,
+                             d.safe_distance, d.gain_h, d.gain_hdot, term, term, difference,
+                             rows.pair_rows[p])  # fmt: skip
+            if barrier(x[i], x[j], d.metric, 0.0) > radius2:
+                rows.pair_rows[p, 3] = np.inf
+            rows.pair[p, 0], rows.pair[p, 1] = i, j
+            p += 1
+    s = 0
+    if d.barriers.shape[0] > 0:
+        for i in range(x.shape[0]):
+            for k in range(3):
+                own_hat[k] = eso[i, k, 2] if use_estimate else 0.0
+            m = static_rows(follower_design(d, i), x[i], v[i], term, own_hat, shift, scratch, 0)
+            for r in range(m):
+                rows.owner[s] = i
+                for k in range(3):
+                    rows.static_rows[s, k] = scratch.normals[r, k]
+                rows.static_rows[s, 3] = scratch.rhs[r]
+                s += 1
+    rows.counts[0], rows.counts[1], rows.counts[2] = p, s, dropped

@@ -104,6 +104,7 @@ START_RULE = {
     "ecbf": "the ECBF (Lemma 2.5, docs/design.md erratum 14)",
     "hocbf": "the HOCBF (its start set psi_1(0) = h_dot(0) + g1 h(0) >= 0)",
     "bvc": "the cells' ECBF wall rows (the pair's Lemma 2.5 start, erratum 14)",
+    "centralized": "the team's ECBF (Lemma 2.5, docs/design.md erratum 14)",
     "apf": "the potential fields",  # never asked: they have no invariant set
 }
 

@@ -212,7 +212,8 @@ class Scenario:
 
     @property
     def safety_method(self) -> str:
-        """The barrier of the filter's rows: "ecbf" (the paper's), "hocbf" or "braking"."""
+        """The filter: "ecbf" (the paper's), "hocbf", "braking", "apf", "bvc" or
+        "centralized" (config.schema.SafetyConfig.method)."""
         return self.config.safety.method
 
     @property

@@ -90,7 +90,24 @@ def build_safety(cfg: ScenarioConfig, team: TeamStart, disturbance_bound: float,
                 ),
             )
         )
+    if sc.enabled and sc.method == "centralized":
+        problems.extend(centralized_problems(cfg))
     return metric, gains, barriers, unsafe_start
+
+
+def centralized_problems(cfg: ScenarioConfig) -> list[tuple[str, str]]:
+    """Where the centralized filter (control.central) cannot run: one computer holds every
+    follower's state of this period, so no delayed or lost links; its driver
+    (sim.central) steps the simulator's own plants, not RotorPy's lock-step."""
+    out = []
+    cc = cfg.comms
+    if cc.delay_s or cc.jitter_s or cc.loss:
+        out.append(("safety.method", "centralized needs ideal links (comms.delay_s, "
+                    "jitter_s and loss 0): one computer holds every follower's state"))  # fmt: skip
+    if cfg.plant == "rotorpy":
+        out.append(("safety.method", "centralized runs on the simulator's plants "
+                    "(translational, rigid_body), not plant = \"rotorpy\""))  # fmt: skip
+    return out
 
 
 def check_sensing(

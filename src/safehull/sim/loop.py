@@ -40,6 +40,27 @@ from safehull.sim.recorder import (
 
 
 @nb.njit(cache=True, inline="always")
+def broadcast(t, sample, world, team, state):
+    """The start of control sample ``sample`` at time t: the leaders now, the broadcast (the
+    measured state, :func:`safehull.sim.comms.measure`) and, with a sensing radius, the
+    sensing lists (who is within the radius now: a superset, Verlet lists)."""
+    ps, ctrl, bus, rec = state
+    leaders_at(world.leaders, t, bus.leader_p, bus.leader_q, bus.leader_r)
+    measure(world.comms, sample, ps.x, ps.v, ctrl.vhat, bus.x, bus.v, bus.vhat)
+    if team.grid:
+        radius = team.design.sensing_radius
+        needed = refresh_candidates(
+            bus.x, team.design.metric, radius, SKIN * radius, team.grid_anchor,
+            team.grid_state, team.sensed_ptr, team.sensed_index, team.grid_cells,
+            team.grid_keys, team.grid_order, team.grid_sorted,
+        )  # fmt: skip
+        if needed > team.sensed_index.shape[0]:
+            rec.counters[C_SENSING_OVERFLOW] += 1
+        if fastest_speed(bus.v) > team.max_speed:
+            rec.counters[C_SENSING_SPEED] += 1
+
+
+@nb.njit(cache=True, inline="always")
 def control_period(t, sample, clock, plant, world, team, state):
     """Control sample ``sample`` at time t: the leaders now, the broadcast (the measured
     state, :func:`safehull.sim.comms.measure`), the sensing lists, every follower's law on
@@ -54,19 +75,7 @@ def control_period(t, sample, clock, plant, world, team, state):
     """
     ps, ctrl, bus, rec = state
     comms = world.comms
-    leaders_at(world.leaders, t, bus.leader_p, bus.leader_q, bus.leader_r)
-    measure(comms, sample, ps.x, ps.v, ctrl.vhat, bus.x, bus.v, bus.vhat)
-    if team.grid:  # the sensors: who is within the radius now (a superset: Verlet lists)
-        radius = team.design.sensing_radius
-        needed = refresh_candidates(
-            bus.x, team.design.metric, radius, SKIN * radius, team.grid_anchor,
-            team.grid_state, team.sensed_ptr, team.sensed_index, team.grid_cells,
-            team.grid_keys, team.grid_order, team.grid_sorted,
-        )  # fmt: skip
-        if needed > team.sensed_index.shape[0]:
-            rec.counters[C_SENSING_OVERFLOW] += 1
-        if fastest_speed(bus.v) > team.max_speed:
-            rec.counters[C_SENSING_SPEED] += 1
+    broadcast(t, sample, world, team, state)
     design = team.design
     for i in range(bus.x.shape[0]):
         if comms.active:
@@ -171,7 +180,7 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
         t = k * dt
         if not peer and k % RESYNC_STEPS == 0:
             oscillator_reset(world.frequency, world.phase, osc, t)
-        if k % clock.control_every == 0:
+        if k % clock.control_every == 0 and not clock.external_control:
             if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
                 return NONFINITE, k
         step_metrics(k, t, clock, team, state, log)

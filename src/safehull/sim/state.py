@@ -85,6 +85,9 @@ class Clock(NamedTuple):
     control_dt: float  # control period, s
     log_every: int  # plant steps per log sample
     log_base: int  # the sample that row 0 of the log holds (a streamed log's chunk), else 0
+    #: the control periods are run by the caller (sim.central: the team's QP between the
+    #: laws and the plant); the loop only steps the plant, the metrics and the log
+    external_control: bool = False
 
 
 class World(NamedTuple):

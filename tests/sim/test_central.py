@@ -1,0 +1,50 @@
+"""The centralized filter's driver (sim.central): the laws, the team's QP between them and
+the plant, the plant steps of each period in the compiled loop.
+
+- With no pair row (no pair ever within the sensing radius) the team's QP answers the
+  box's projection of the nominal commands exactly, as each follower's own QP does: the
+  run then equals the compiled loop's bit for bit (the periods cut the same way, the
+  observers, the log, the attitude map, the outcome counts).
+- Head-on (swap-6) the team's QP keeps every pair (h >= 0 throughout) and its stalls are
+  watched on its own answer (detected, resolved).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import safehull
+from safehull.control.team_qp import TeamQP
+from safehull.sim.central import run_central
+
+
+@pytest.mark.parametrize("name", ["paper-ecbf", "paper-ecbf-rigid"])
+def test_with_no_pair_row_the_driver_is_the_compiled_loop(name):
+    overrides = {"time.horizon_s": 3.0, "safety.safe_distance_m": 0.05,
+                 "safety.sensing_radius_m": 0.1}  # fmt: skip
+    loop = safehull.simulate(safehull.load_scenario(name, overrides))
+    central = safehull.simulate(
+        safehull.load_scenario(name, {**overrides, "safety.method": "centralized"})
+    )
+    # only the box binds (the opening transient saturates it)
+    assert central.metrics["qp_modified_fraction"] == loop.metrics["qp_modified_fraction"] > 0
+    keys = ["t", "x", "v", "u", "u_nominal", "vhat_desired", "delta_hat", "pair_margin"]
+    keys += ["attitude", "thrust"] if name.endswith("rigid") else []
+    for key in keys:
+        np.testing.assert_array_equal(central[key], loop[key], err_msg=key)
+
+
+def test_head_on_the_team_qp_keeps_every_pair_and_watches_its_stalls():
+    scenario = safehull.load_scenario("swap-6", {"safety.method": "centralized"})
+    qp = TeamQP(scenario.n_followers)
+    run = run_central(scenario, team_qp=qp)
+    result = safehull.simulate(scenario)
+    m = result.metrics
+    assert m["status"] == "ok" and m["collision_steps"] == 0
+    assert m["min_safety_margin_m"] > 0.0 and np.nanmin(result["pair_margin"]) > 0.0
+    assert m["qp_infeasible_steps"] == 0 and m["max_input_violation"] == 0.0
+    assert m["deadlocks_detected"] > 0 and m["deadlocks_left"] == 0  # a symmetric jam, turned
+    # six followers all sensing each other: one pattern, set up once, updated after
+    assert qp.stats["setups"] == 1 and qp.stats["updates"] > 0 and qp.stats["failed"] == 0
+    assert run.code == 0 and len(qp.solve_times) == scenario.steps // scenario.control_every + 1
