@@ -32,8 +32,9 @@ from safehull.sim.infeasibility import make_event_table, note_outcome
 from safehull.station import mavlink as ml
 
 
-class RateTooLowError(ValueError):
-    """The station's rate is too slow for the ESO's bandwidth (omega * dt bound)."""
+class LawNotFlyableError(ValueError):
+    """The station cannot run this scenario's law: its rate is too slow for the ESO's
+    bandwidth (omega * dt bound), or the filter is the simulator's team QP."""
 
 
 class InfeasibleTable(NamedTuple):
@@ -77,10 +78,17 @@ class StationController:
 
     def __init__(self, scenario, rate_hz: float, own, per_vehicle: bool, hover_thrust, tilt):
         sc = scenario
+        if sc.safety_enabled and sc.safety_method == "centralized":
+            # The followers' own laws keep only the box there: flown without the team's
+            # QP, nothing would keep the pairs apart.
+            raise LawNotFlyableError(
+                "safety.method = centralized runs in the simulator only (the station runs "
+                "each follower's own filter): fly the scenario with another safety.method"
+            )
         # The same bound the scenario checks for its own control period.
         omega_dt = float(sc.eso_bandwidth.max()) / rate_hz
         if omega_dt > MAX_ESO_OMEGA_DT:
-            raise RateTooLowError(
+            raise LawNotFlyableError(
                 f"rate_hz = {rate_hz}: the ESO's bandwidth needs omega * dt <= "
                 f"{MAX_ESO_OMEGA_DT} (got {omega_dt:.3g}); raise rate_hz"
             )

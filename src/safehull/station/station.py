@@ -35,7 +35,7 @@ from safehull._numba_cache import first_compilation, has_cached_function
 from safehull.station import mavlink as ml
 from safehull.station import peers as pr
 from safehull.station import protocol
-from safehull.station.controller import RateTooLowError, StationController
+from safehull.station.controller import LawNotFlyableError, StationController
 from safehull.station.failsafes import StationError, check_arena, own_vehicle_verdict, peer_verdict
 from safehull.station.link import VehicleLinks
 from safehull.station.per_vehicle import PeerSide
@@ -86,7 +86,7 @@ class GroundStation:
                 scenario, vehicles.rate_hz, self.own, self.per_vehicle,
                 [v.hover_thrust for v in vehicles.vehicle], tilt,
             )  # fmt: skip
-        except RateTooLowError as exc:
+        except LawNotFlyableError as exc:
             raise StationError(str(exc)) from None
 
     def warm_up(self) -> None:
