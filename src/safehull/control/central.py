@@ -22,7 +22,7 @@ may still be feasible. When it is not, the pair rows give up the least uniform a
 those cannot be kept either do they relax too.
 
 The rows are built from the bus (:func:`safehull.control.team.team_rows`), the QP is
-solved by OSQP (:mod:`safehull.control.team_qp`); the simulator's driver is
+solved by Clarabel (:mod:`safehull.control.team_qp`); the simulator's driver is
 :mod:`safehull.sim.central`. A follower's own law still runs its observers and its nominal
 command; only the filter is the team's.
 """

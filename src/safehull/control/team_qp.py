@@ -1,15 +1,16 @@
-"""The team's QP (C1)-(C3) of :mod:`safehull.control.central`, solved by OSQP.
+"""The team's QP (C1)-(C3) of :mod:`safehull.control.central`, solved by Clarabel.
 
-OSQP (Stellato et al. 2020, ADMM on the sparse KKT system) was chosen by measurement
-(benchmarks/bench_central.py): on the team QPs of a crowd it is warm-started from the last
-period's solution and duals, re-uses its factorization's structure while the pair list
-stays the same (``update``), and its polishing step returns the active set's exact
-solution; Clarabel (interior point) solves the same QPs cold every period. Every answer
-is checked here, not trusted: a solution counts as OPTIMAL only if every row and the box
-hold within ``tolerance``; otherwise (or where OSQP finds the rows infeasible) the least
-uniform violation s* of the pair rows is found by an LP (HiGHS), with the walls, obstacles
-and boxes kept where they can be, and the QP is solved again with the pair rows moved
-out by s* (C3).
+Clarabel (Goulart & Chen 2024, an interior-point method on the sparse KKT system; CVXPY's
+default) was chosen by measurement against OSQP (ADMM, warm-started, its pattern kept and
+updated, polished), on the team QPs of the jammed lattice (benchmarks/bench_central.py):
+at N = 100 Clarabel solves each period's QP cold in a median 5.9 ms with no row violated,
+OSQP warm needed 4.3 ms at the median but 444 ms at the p99 (over 1 000 ADMM iterations a
+period where many rows bind) and cold 28 ms, and left rows violated by 1e-4 at 1e-7
+tolerances. Every answer is checked here, not trusted: a solution counts as OPTIMAL only
+if every row and the box hold within ``tolerance``; otherwise (or where the rows are
+infeasible) the least uniform violation s* of the pair rows is found by an LP (HiGHS),
+with the walls, obstacles and boxes kept where they can be, and the QP is solved again
+with the pair rows moved out by s* (C3).
 """
 
 from __future__ import annotations
@@ -22,11 +23,15 @@ from scipy import sparse
 
 from safehull.control.qp import FAILED, OPTIMAL, RELAXED
 
+
+def _solved_statuses():
+    import clarabel
+
+    return (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+
+
 #: A row counts as met within this times (1 + the largest |y0| or bound), m/s^2.
 TOLERANCE = 1e-6
-
-_SETTINGS = dict(verbose=False, eps_abs=1e-7, eps_rel=1e-7, polishing=True, max_iter=20000,
-                 warm_starting=True)  # fmt: skip
 
 
 class TeamSolution(NamedTuple):
@@ -39,22 +44,20 @@ class TeamSolution(NamedTuple):
 
 
 class TeamQP:
-    """OSQP on (C1)-(C2) for n followers, warm-started from one period to the next.
+    """Clarabel on (C1)-(C2) for n followers.
 
-    The QP's pattern is the pair list (every pair of sensing candidates, rows out of the
-    radius with an infinite right-hand side) and the wall rows' owners: while it stays,
-    each period only updates OSQP's values. ``stats`` counts setups, updates, relaxed and
-    failed periods and OSQP's iterations; ``solve_times`` holds each period's time in
-    :meth:`solve`, s.
+    The QP's pattern (where each row's entries sit) is kept while the pair list (every
+    pair of sensing candidates) and the wall rows' owners stay. Rows out of the radius (an
+    infinite right-hand side) are left out of what the solver sees; each period is solved
+    cold (an interior-point method gains little from a warm start). ``stats`` counts the solves, relaxed and failed periods,
+    the pattern's builds and the solver's iterations; ``solve_times`` holds each period's
+    time in :meth:`solve`, s.
     """
 
     def __init__(self, n: int):
         self.n = n
-        self._solver = None
         self._pattern: _Pattern | None = None
-        self._x = None
-        self._y = None
-        self.stats = {"setups": 0, "updates": 0, "relaxed": 0, "iterations": 0, "failed": 0}
+        self.stats = {"solves": 0, "patterns": 0, "relaxed": 0, "iterations": 0, "failed": 0}
         self.solve_times: list[float] = []
 
     def solve(self, rows) -> TeamSolution:
@@ -92,7 +95,7 @@ class TeamQP:
                                   static_rows[:, :3].ravel()])  # fmt: skip
         if self._pattern is None or not self._pattern.matches(pair, owner):
             self._pattern = _Pattern(n, pair, owner)
-            self._solver = None
+            self.stats["patterns"] += 1
         pattern = self._pattern
         scale = 1.0 + max(float(np.abs(y0).max()), float(bound.max()))
         tol = TOLERANCE * scale
@@ -100,7 +103,7 @@ class TeamQP:
             # The box's projection meets every row: it is the optimum (and the solver,
             # asked, would only approximate it).
             return TeamSolution(clipped.reshape(n, 3), status, slack, count)
-        y = self._osqp(pattern, normals, b, y0, bound)
+        y = self._qp(pattern, normals, b, y0, bound)
         if y is not None and _violation(pattern, normals, b, y) <= tol:
             return TeamSolution(y.reshape(n, 3), status, slack, count)
         # (C3): the least uniform violation of the pair rows (then of every row).
@@ -110,7 +113,7 @@ class TeamQP:
         s_star, pairs_only = _minimal_violation(A[kept], b[kept], int(active[:p].sum()), bound)
         lifted = b.copy()
         lifted[: p if pairs_only else p + s] += s_star + tol
-        y = self._osqp(pattern, normals, lifted, y0, bound)
+        y = self._qp(pattern, normals, lifted, y0, bound)
         if y is None:  # not even the lifted rows: the box's projection, marked failed
             self.stats["failed"] += 1
             status[:] = FAILED
@@ -123,72 +126,66 @@ class TeamQP:
         slack[gave_up] = s_star
         return TeamSolution(y.reshape(n, 3), status, slack, count)
 
-    def _osqp(self, pattern, normals, b, y0, bound):
-        """OSQP on min ||y - y0||^2 / 2, rows <= b, |y| <= bound; None where it did not
-        solve. The pattern's solver is set up once and updated after."""
-        import osqp
+    def _qp(self, pattern, normals, b, y0, bound):
+        """Clarabel on min ||y - y0||^2 / 2, rows <= b (the finite ones), |y| <= bound;
+        None where it did not solve."""
+        import clarabel
 
-        values = pattern.values(normals)
-        lower = np.concatenate([np.full(b.size, -np.inf), -bound])
-        upper = np.concatenate([b, bound])
-        if self._solver is None:
-            self._solver = osqp.OSQP()
-            K = pattern.csc(values)
-            self._solver.setup(_identity(y0.size), -y0, K, lower, upper, **_SETTINGS)
-            self.stats["setups"] += 1
-            if self._x is not None and self._x.size == y0.size:
-                self._solver.warm_start(x=self._x)
-        else:
-            self._solver.update(q=-y0, l=lower, u=upper, Ax=values)
-            self.stats["updates"] += 1
-        result = self._solver.solve(raise_error=False)
-        self.stats["iterations"] += int(result.info.iter)
-        if result.info.status_val not in (1, 2) or not np.isfinite(result.x).all():
-            return None  # 1 solved, 2 solved inaccurately: both checked by the caller
-        self._x = result.x.copy()
-        return np.clip(result.x, -bound, bound)
+        G, h = pattern.inequalities(normals, b, bound)
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        # The defaults (1e-8) leave the answer ~1e-5 from the optimum on a team QP with
+        # bound boxes (measured against a dense active-set solver): tighter, a few more
+        # iterations.
+        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-11
+        solver = clarabel.DefaultSolver(_identity(y0.size), -y0, G, h,
+                                        [clarabel.NonnegativeConeT(h.size)], settings)  # fmt: skip
+        solution = solver.solve()
+        self.stats["solves"] += 1
+        self.stats["iterations"] += int(solution.iterations)
+        x = np.asarray(solution.x)
+        if solution.status not in _solved_statuses() or not np.isfinite(x).all():
+            return None  # solved or almost: both checked by the caller
+        return np.clip(x, -bound, bound)
 
 
 class _Pattern:
-    """The sparsity of (C2) with the box for one pair list and wall-row owners: the
-    matrix in OSQP's CSC form and where each row's normal entry lands in it."""
+    """Where the entries of (C2)'s rows sit on y (3N) for one pair list and wall-row
+    owners: a pair row's normal on y_i and its negative on y_j, a wall row's on y_owner
+    (the order of the normals :meth:`TeamQP._solve` lays out)."""
 
     def __init__(self, n, pair, owner):
         self.pair, self.owner = pair.copy(), owner.copy()
         p, s = pair.shape[0], owner.shape[0]
         k = np.arange(3)
-        rows = np.concatenate([np.repeat(np.arange(p), 6), np.repeat(p + np.arange(s), 3),
-                               p + s + np.arange(3 * n)])  # fmt: skip
-        cols = np.concatenate([
+        self.rows = np.concatenate([np.repeat(np.arange(p), 6), np.repeat(p + np.arange(s), 3)])
+        self.cols = np.concatenate([
             np.hstack([3 * pair[:, :1] + k, 3 * pair[:, 1:] + k]).ravel(),
             (3 * owner[:, None] + k).ravel(),
-            np.arange(3 * n),
         ])  # fmt: skip
-        self.shape = (p + s + 3 * n, 3 * n)
-        order = np.lexsort((rows, cols))  # CSC: by column, then row
-        self.order = order
-        self.indices = rows[order].astype(np.int32)
-        self.indptr = np.searchsorted(cols[order], np.arange(3 * n + 1)).astype(np.int32)
-        self.rows, self.cols, self.n_rows = rows, cols, p + s
-        self.box = np.ones(3 * n)
+        self.n_rows, self.dim = p + s, 3 * n
 
     def matches(self, pair, owner) -> bool:
         return np.array_equal(self.pair, pair) and np.array_equal(self.owner, owner)
 
-    def values(self, normals):
-        """The matrix's values in CSC order, from the rows' entries (pair rows: the normal
-        on y_i, its negative on y_j; wall rows: the normal on y_owner) and the box's ones."""
-        return np.concatenate([normals, self.box])[self.order]
-
-    def csc(self, values):
-        return sparse.csc_matrix((values, self.indices, self.indptr), shape=self.shape)
+    def inequalities(self, normals, b, bound):
+        """G y <= h for the solver (CSC): the rows with a finite right-hand side, then the
+        box as y <= bound and -y <= bound."""
+        finite = np.isfinite(b)
+        kept = int(finite.sum())
+        renumber = np.cumsum(finite) - 1
+        keep = finite[self.rows]
+        dim = self.dim
+        box = np.arange(dim)
+        r = np.concatenate([renumber[self.rows[keep]], kept + box, kept + dim + box])
+        c = np.concatenate([self.cols[keep], box, box])
+        d = np.concatenate([normals[keep], np.ones(dim), -np.ones(dim)])
+        G = sparse.csc_matrix((d, (r, c)), shape=(kept + 2 * dim, dim))
+        return G, np.concatenate([b[finite], bound, bound])
 
     def matrix(self, normals):
         """The rows alone (no box) as a CSR matrix on y."""
-        m = self.n_rows
-        keep = self.rows < m
-        return sparse.csr_array((normals, (self.rows[keep], self.cols[keep])),
-                                shape=(m, self.shape[1]))  # fmt: skip
+        return sparse.csr_array((normals, (self.rows, self.cols)), shape=(self.n_rows, self.dim))
 
 
 def _identity(size):
@@ -199,10 +196,8 @@ def _identity(size):
 
 def _violation(pattern, normals, b, y) -> float:
     """The largest excess of a row over its right-hand side at y (0 if none)."""
-    m = pattern.n_rows
-    keep = pattern.rows < m
-    values = np.zeros(m)
-    np.add.at(values, pattern.rows[keep], normals * y[pattern.cols[keep]])
+    values = np.zeros(pattern.n_rows)
+    np.add.at(values, pattern.rows, normals * y[pattern.cols])
     excess = values - b
     return float(max(0.0, excess[np.isfinite(b)].max(initial=0.0)))
 

@@ -45,6 +45,9 @@ def test_head_on_the_team_qp_keeps_every_pair_and_watches_its_stalls():
     assert m["min_safety_margin_m"] > 0.0 and np.nanmin(result["pair_margin"]) > 0.0
     assert m["qp_infeasible_steps"] == 0 and m["max_input_violation"] == 0.0
     assert m["deadlocks_detected"] > 0 and m["deadlocks_left"] == 0  # a symmetric jam, turned
-    # six followers all sensing each other: one pattern, set up once, updated after
-    assert qp.stats["setups"] == 1 and qp.stats["updates"] > 0 and qp.stats["failed"] == 0
-    assert run.code == 0 and len(qp.solve_times) == scenario.steps // scenario.control_every + 1
+    # six followers all sensing each other: one pattern; a solver only where the box's
+    # projection of the nominal commands breaks a row
+    periods = scenario.steps // scenario.control_every + 1
+    assert qp.stats["patterns"] == 1 and qp.stats["failed"] == qp.stats["relaxed"] == 0
+    assert 0 < qp.stats["solves"] < periods
+    assert run.code == 0 and len(qp.solve_times) == periods
