@@ -49,9 +49,9 @@ class TeamQP:
     The QP's pattern (where each row's entries sit) is kept while the pair list (every
     pair of sensing candidates) and the wall rows' owners stay. Rows out of the radius (an
     infinite right-hand side) are left out of what the solver sees; each period is solved
-    cold (an interior-point method gains little from a warm start). ``stats`` counts the solves, relaxed and failed periods,
-    the pattern's builds and the solver's iterations; ``solve_times`` holds each period's
-    time in :meth:`solve`, s.
+    cold (an interior-point method gains little from a warm start). ``stats`` counts the
+    solves, relaxed and failed periods, the pattern's builds and the solver's iterations;
+    ``solve_times`` holds each period's time in :meth:`solve`, s.
     """
 
     def __init__(self, n: int):
