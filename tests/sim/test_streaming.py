@@ -18,7 +18,7 @@ from safehull.sim import drive
 from safehull.sim.drive import run_engine
 
 #: Everything but the run's own timings must be equal.
-TIMINGS = {"wall_time_s", "compile_time_s", "realtime_factor"}
+TIMINGS = {"wall_time_s", "compile_time_s", "realtime_factor", "time_per_follower_period_us"}
 
 
 def _same_result(a, b) -> None:

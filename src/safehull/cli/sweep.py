@@ -13,6 +13,12 @@ from safehull.output import (
 
 
 def cmd_sweep(args) -> int:
+    stem = Path(args.spec).stem
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{safe_run_name(stem)}"
+    return _sweep(args, out, stem)
+
+
+def _sweep(args, out: Path, stem: str) -> int:
     try:
         import pyarrow  # noqa: F401
 
@@ -24,8 +30,6 @@ def cmd_sweep(args) -> int:
 
     if args.workers is not None and args.workers < 0:
         raise UsageError("--workers must be >= 0 (0: run here, one after the other)")
-    stem = Path(args.spec).stem
-    out = Path(args.out) if args.out else Path("runs") / f"sweep-{safe_run_name(stem)}"
     counts = run_sweep(args.spec, out, args.workers, args.scheduler,
                        progress=None if args.quiet else print_progress)  # fmt: skip
     if args.json:
@@ -42,8 +46,55 @@ def cmd_sweep(args) -> int:
     return EXIT_OK if counts["rows"] == counts["runs"] else EXIT_DIVERGED
 
 
+#: What ``compare-methods`` runs by default: the shipped spec's scenarios
+#: (sweeps/methods.toml), every safety.method, the HOCBF with gains [2, 1].
+COMPARED_SCENARIOS = ("paper-ecbf", "corridor-walls", "obstacle-field", "swap-6",
+                      "crowd-pillars", "packed-swarm")  # fmt: skip
+COMPARED_METRICS = ("status", "min_safety_margin_m", "min_obstacle_margin_m",
+                    "min_wall_margin_m", "collision_steps", "qp_infeasible_steps",
+                    "deadlocks_left", "containment_error_final_max_m", "max_input_violation",
+                    "time_per_follower_period_us")  # fmt: skip
+
+
+def cmd_compare_methods(args) -> int:
+    """Every safety.method on the same scenarios (a sweep over ``safety.method``), then
+    the table, the figure and the page."""
+    import tomli_w
+
+    from safehull.atomic import write_text_atomic
+    from safehull.cli.common import parse_overrides
+    from safehull.control.braking import SAFETY_METHODS
+    from safehull.views.methods_page import write_methods_page
+
+    methods = args.methods or list(SAFETY_METHODS)
+    unknown = [m for m in methods if m not in SAFETY_METHODS]
+    if unknown:
+        raise UsageError(f"--methods: unknown {', '.join(unknown)} (one of "
+                         f"{', '.join(SAFETY_METHODS)})")  # fmt: skip
+    fixed = {"safety.hocbf_gains": [2.0, 1.0]} | parse_overrides(args.set)
+    spec = {"scenario": list(args.scenarios or COMPARED_SCENARIOS), "set": fixed,
+            "metrics": list(COMPARED_METRICS), "grid": {"safety.method": methods}}  # fmt: skip
+    out = Path(args.out) if args.out else Path("runs") / "compare-methods"
+    out.mkdir(parents=True, exist_ok=True)
+    text = ("# Made by safehull compare-methods; `safehull sweep` on this file runs it again.\n"
+            + tomli_w.dumps(spec))  # fmt: skip
+    spec_path = out / "compare-methods.toml"
+    write_text_atomic(spec_path, text)
+    args.spec = str(spec_path)
+    code = _sweep(args, out, "compare-methods")
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(out / "metrics.parquet").to_pylist()
+    order = ([Path(s).stem for s in spec["scenario"]], methods)
+    paths = write_methods_page(rows, out, text, order)
+    if not args.json and not args.quiet:
+        print((out / "methods.md").read_text(encoding="utf-8"))
+        print(f"  written to {out}/ ({', '.join(p.name for p in paths)}, metrics.parquet)")
+    return code
+
+
 def add_sweep_command(sub) -> None:
-    """The sub-commands ``sweep``."""
+    """The sub-commands ``sweep`` and ``compare-methods``."""
     sw = sub.add_parser("sweep", help="many runs over varied scenario keys (Dask, Parquet)")
     sw.add_argument("spec", help="SPEC.toml: the scenario, the grid and/or random draws")
     sw.add_argument("--out", help="the sweep's folder (default runs/sweep-<spec>); resumes")
@@ -53,3 +104,17 @@ def add_sweep_command(sub) -> None:
     sw.add_argument("--quiet", action="store_true")
     sw.add_argument("--json", action="store_true")
     sw.set_defaults(func=cmd_sweep)
+    cm = sub.add_parser("compare-methods", help="every safety.method on the same scenarios: "
+                        "a table, a figure and a page (a sweep over safety.method)")  # fmt: skip
+    cm.add_argument("scenarios", nargs="*", help="scenario names or TOML paths (default: the "
+                    f"six of sweeps/methods.toml: {', '.join(COMPARED_SCENARIOS)})")  # fmt: skip
+    cm.add_argument("--methods", nargs="+", help="the methods (default: every safety.method)")
+    cm.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override of every run (default safety.hocbf_gains=[2,1])")  # fmt: skip
+    cm.add_argument("--out", help="the folder (default runs/compare-methods); resumes")
+    cm.add_argument("--workers", type=int, help="Dask worker processes (default: the cores; "
+                    "0: here, serially)")  # fmt: skip
+    cm.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    cm.add_argument("--quiet", action="store_true")
+    cm.add_argument("--json", action="store_true")
+    cm.set_defaults(func=cmd_compare_methods)

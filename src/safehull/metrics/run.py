@@ -228,6 +228,12 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     out["wall_time_s"] = run.wall_time_s
     out["compile_time_s"] = run.compile_time_s
     out["realtime_factor"] = simulated / run.wall_time_s if run.wall_time_s > 0 else None
+    # What a filter costs beside another on the same run (a mean: the compiled loop keeps
+    # no per-tick clock; the plant's and observers' share is the same for every method).
+    periods = run.steps_done // scenario.control_every + 1 if run.steps_done else 0
+    out["time_per_follower_period_us"] = (
+        1e6 * run.wall_time_s / (periods * scenario.n_followers) if periods else None
+    )
     out.update(deadlock_metrics(run.state.controller.escape))
     stalled = [i - 1 for i in out["stalled_at_end"]]
     unreachable = []
