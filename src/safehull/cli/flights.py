@@ -55,7 +55,7 @@ def cmd_fly(args) -> int:
     scenario = load_scenario(args.scenario, parse_overrides(args.set))
     if scenario.safety_enabled and scenario.safety_method == "centralized":
         raise UsageError("safety.method = centralized runs in the simulator only (the "
-                         "station runs each follower's own filter): use another method")  # fmt: skip
+                         "station runs each follower's own filter): use another one")  # fmt: skip
     if args.demo and scenario.vehicle is None:
         raise UsageError(
             "--demo flies simulated rigid-body vehicles: the scenario needs plant = "
