@@ -125,6 +125,7 @@ def test_hostile_scenario_files_write_nothing(tmp_path_factory, capsys, key, val
     [
         ({"team.n_followers": 10_000}, "team.n_followers", "pairs"),
         ({"team.n_followers": 300}, "team.initial_position", "needs 300 positions"),
+        ({"team.initial_position": []}, "team.initial_position", "needs 3 positions"),
         ({"time.horizon_s": 1e9}, "time.dt_s", "budget"),
         ({"time.dt_s": 1e-12}, "time.dt_s", "budget"),
         ({"time.dt_s": 5e-324}, "time.dt_s", "magnitudes"),

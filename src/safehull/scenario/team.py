@@ -46,7 +46,8 @@ def team_start(cfg: ScenarioConfig, problems) -> TeamStart:
     """The followers' initial state and per-follower constants."""
     n = cfg.team.n_followers
     formation = cfg.team.formation
-    if (cfg.team.initial_position is None) == (formation is None):
+    given = (cfg.team.initial_position is None) != (formation is None)
+    if not given:
         problems.append(("team.initial_position", "give initial_position or formation (one)"))
         positions = np.zeros((0, 3))
     elif formation is not None:
@@ -55,7 +56,7 @@ def team_start(cfg: ScenarioConfig, problems) -> TeamStart:
     else:
         positions = np.asarray(cfg.team.initial_position, float)
     positions_ok = positions.shape == (n, 3)
-    if not positions_ok and len(positions):
+    if not positions_ok and given:  # an empty list too: the engine would get no state
         problems.append(
             (
                 "team.initial_position",
