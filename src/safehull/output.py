@@ -45,10 +45,32 @@ def save_run(
             save_figures,  # matplotlib is loaded only when figures are drawn
         )
 
-        writers.append(save_figures)
+        writers.append(_best_effort(save_figures, "figures"))
     if figures if report is None else report:
-        writers.append(_write_report)
+        writers.append(_best_effort(_write_report, REPORT_FILE))
     return result.save(directory, replace=replace, writers=writers)
+
+
+def _best_effort(write, what: str):
+    """A view's writer that cannot lose the run: the data are written first; a view that
+    cannot be drawn (a diverged run's overflowing samples, a degenerate axis) is skipped
+    with one line on stderr saying which and why, and the libraries' warnings about such
+    data stay inside it (they mean the same)."""
+    import sys
+    import warnings
+
+    import numpy as np
+
+    def best_effort(result, folder):
+        try:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore")
+                write(result, folder)
+        except Exception as exc:  # noqa: BLE001 - any failure of a view skips only it
+            sys.stderr.write(f"warning: {what} not drawn ({type(exc).__name__}: {exc}); "
+                             "the run's data are written\n")  # fmt: skip
+
+    return best_effort
 
 
 def _write_report(result: Result, folder: Path) -> None:

@@ -225,3 +225,19 @@ def test_broken_pipe_is_quiet():
     )
     assert proc.stdout.strip() == "paper-ecbf: valid"
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
+
+
+def test_a_diverging_run_with_figures_keeps_its_samples(tmp_path, capsys):
+    """Gains that blow the run up in 0.07 s: the figures cannot be drawn (overflowing
+    samples); the data up to the divergence are written anyway, a view skipped says so in
+    one line, no library warning reaches the terminal, and the exit is the divergence's."""
+    out = tmp_path / "run"
+    code = main(["run", "paper-nominal", "--set", "nominal.k3=1e5", "--set", "nominal.k4=1e5",
+                 "--set", "time.horizon_s=10", "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 3
+    assert (out / "result.h5").exists() and (out / "metrics.json").exists()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "diverged" and metrics["steps"] > 0
+    assert "not drawn" in err and "internal error" not in err
+    assert "Warning" not in err and "Traceback" not in err

@@ -226,6 +226,37 @@ def test_a_result_of_the_per_pair_log_format_is_refused_with_the_way_out(tmp_pat
         load_result(run)
 
 
+def test_links_and_damaged_object_headers_are_refused_as_unreadable(tmp_path, capsys):
+    """A result file holds no link (an external link to a missing file read as KeyError,
+    an internal error), and a byte flipped in a dataset's object header (h5py: KeyError,
+    'bad object header version number') is a ResultFileError: exit 2 through compare."""
+    import shutil
+
+    good = tmp_path / "good"
+    assert main(["run", "paper-ecbf", "--out", str(good), *QUICK]) == 0
+    linked, damaged = tmp_path / "linked", tmp_path / "damaged"
+    shutil.copytree(good, linked)
+    with h5py.File(linked / "result.h5", "a") as f:
+        del f["x"]
+        f["x"] = h5py.ExternalLink("missing.h5", "/x")
+    with pytest.raises(ResultFileError, match="'x' is a link"):
+        load_result(linked)
+    shutil.copytree(good, damaged)
+    with h5py.File(damaged / "result.h5", "r") as f:
+        header = h5py.h5o.get_info(f["x"].id).addr
+    data = bytearray((damaged / "result.h5").read_bytes())
+    assert data[header] in (1, 2)  # the object header's version byte
+    data[header] = 0x7F
+    (damaged / "result.h5").write_bytes(bytes(data))
+    with pytest.raises(ResultFileError, match="not a readable HDF5 result"):
+        load_result(damaged)
+    capsys.readouterr()
+    for run in (linked, damaged):
+        assert main(["compare", str(good), str(run), "--out", str(tmp_path / run.name)]) == 2
+        err = capsys.readouterr().err
+        assert "cannot read a run" in err and "internal error" not in err
+
+
 def test_load_is_lazy(tmp_path):
     out = tmp_path / "run"
     safehull.simulate(safehull.load_scenario("paper-ecbf", {"time.horizon_s": 0.5})).save(out)

@@ -117,7 +117,7 @@ class LazyArrays(Mapping):
                     if f[name].attrs.get("MATLAB_class") == "logical":
                         data = data.astype(bool)
                     self._cache[name] = data
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, RuntimeError, KeyError) as exc:
                 why = f"{self._path}: dataset '{name}' unreadable ({exc})"
                 raise ResultFileError(why) from None
         return self._cache[name]
@@ -159,12 +159,17 @@ def load_result(directory: str | Path) -> Result:
                 raise ResultFileError(f"{path}: malformed header (metrics, params)")
             shapes = {}
             for key in f:
+                # A result file holds no link: an external or soft one would read another
+                # file (or nothing) when the arrays are read.
+                if not isinstance(f.get(key, getlink=True), h5py.HardLink):
+                    raise ResultFileError(f"{path}: '{key}' is a link, not a dataset")
                 if not isinstance(f[key], h5py.Dataset):
                     raise ResultFileError(f"{path}: '{key}' is not a dataset")
                 shapes[key] = (tuple(f[key].shape), f[key].dtype.itemsize)
     except ResultFileError:
         raise
-    except (OSError, ValueError, RuntimeError) as exc:
+    except (OSError, ValueError, RuntimeError, KeyError) as exc:  # h5py: KeyError on a
+        # damaged object header as on a missing name
         raise ResultFileError(f"{path}: not a readable HDF5 result ({exc})") from None
     _check_shapes(path, shapes, params)
     arrays = LazyArrays(path, {k: v[0] for k, v in shapes.items() if k not in LABELS})
