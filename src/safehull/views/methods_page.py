@@ -35,6 +35,12 @@ def _static_margin(row):
     return min(values) if values else None
 
 
+def metres(value: float) -> str:
+    """A margin in m with its sign: three decimals, two significant digits below 1 cm (a
+    sub-millimetre loss must not read as -0.000)."""
+    return f"{value:+.3f}" if abs(value) >= 0.01 or value == 0.0 else f"{value:+.2g}"
+
+
 def safety_cell(row) -> str:
     """``+0.405 / 0 / 0, ok``: the smallest pair margin (m, bold when lost), collision
     steps, deadlocks left, the status; a wall or obstacle margin when it was lost."""
@@ -43,13 +49,13 @@ def safety_cell(row) -> str:
     if row["status"] in ("invalid", "error"):
         return f"{row['status']}: {row.get('error') or ''}"[:120]
     margin = row.get("min_safety_margin_m")
-    text = "–" if margin is None else f"{margin:+.3f}"
+    text = "–" if margin is None else metres(margin)
     if margin is not None and margin < 0.0:
         text = f"**{text}**"
     text += f" / {row.get('collision_steps', 0)} / {row.get('deadlocks_left', 0)}"
     static = _static_margin(row)
     if static is not None and static < 0.0:
-        text += f" (a wall or obstacle {static:+.4f})"
+        text += f" (a wall or obstacle {metres(static)})"
     return f"{text}, {row['status']}"
 
 
