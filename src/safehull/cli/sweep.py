@@ -98,11 +98,7 @@ def add_sweep_command(sub) -> None:
     sw = sub.add_parser("sweep", help="many runs over varied scenario keys (Dask, Parquet)")
     sw.add_argument("spec", help="SPEC.toml: the scenario, the grid and/or random draws")
     sw.add_argument("--out", help="the sweep's folder (default runs/sweep-<spec>); resumes")
-    sw.add_argument("--workers", type=int, help="Dask worker processes (default: the cores; "
-                    "0: here, serially)")  # fmt: skip
-    sw.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    sw.add_argument("--quiet", action="store_true")
-    sw.add_argument("--json", action="store_true")
+    _add_run_options(sw)
     sw.set_defaults(func=cmd_sweep)
     cm = sub.add_parser("compare-methods", help="every safety.method on the same scenarios: "
                         "a table, a figure and a page (a sweep over safety.method)")  # fmt: skip
@@ -112,9 +108,14 @@ def add_sweep_command(sub) -> None:
     cm.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="an override of every run (default safety.hocbf_gains=[2,1])")  # fmt: skip
     cm.add_argument("--out", help="the folder (default runs/compare-methods); resumes")
-    cm.add_argument("--workers", type=int, help="Dask worker processes (default: the cores; "
-                    "0: here, serially)")  # fmt: skip
-    cm.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    cm.add_argument("--quiet", action="store_true")
-    cm.add_argument("--json", action="store_true")
+    _add_run_options(cm)
     cm.set_defaults(func=cmd_compare_methods)
+
+
+def _add_run_options(parser) -> None:
+    """Where and how a sweep's runs go: Dask workers or a scheduler, and the output."""
+    parser.add_argument("--workers", type=int, help="Dask worker processes (default: the "
+                        "cores; 0: here, serially)")  # fmt: skip
+    parser.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--json", action="store_true")
