@@ -86,3 +86,24 @@ def test_obstacle_surfaces_lie_on_the_obstacles():
                                    "radius_m": 0.7}, (-1.0, 4.0))  # fmt: skip
     np.testing.assert_allclose(np.hypot(xs - 1, ys - 2), 0.7)
     assert zs.min() == -1.0 and zs.max() == 4.0
+
+
+def test_a_planar_team_is_drawn_without_a_singular_axis():
+    """Every follower and leader at one height: the 3-D view gets a height of its own
+    instead of matplotlib's singular-limits warning (which reached the terminal)."""
+    import warnings
+
+    from safehull.results.result import Result
+
+    t = np.linspace(0.0, 1.0, 5)
+    x = np.zeros((5, 3, 3))
+    x[:, :, 0] = t[:, None] + np.arange(3)
+    leaders = np.zeros((5, 4, 3))
+    leaders[:, :, :2] = [[-1, -1], [4, -1], [4, 1], [-1, 1]]
+    arrays = {"t": t, "x": x, "leader_p": leaders}
+    result = Result("planar", "", arrays, {}, {"n_followers": 3, "n_leaders": 4})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = plot_views(result)
+    low, high = fig.axes[2].get_zlim()
+    assert high - low >= 1.0 - 1e-9

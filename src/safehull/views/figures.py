@@ -159,6 +159,8 @@ def plot_views(result: Result):
         ax.scatter(*x[s].T, c=colors, s=8 if n <= LEGEND_FOLLOWERS else 2, depthshade=False)
     lo = np.minimum(x.reshape(-1, 3).min(axis=0), p.reshape(-1, 3).min(axis=0))
     hi = np.maximum(x.reshape(-1, 3).max(axis=0), p.reshape(-1, 3).max(axis=0))
+    flat = hi - lo < 1e-6  # a planar team: an axis of zero extent (a singular projection)
+    lo, hi = np.where(flat, lo - 0.5, lo), np.where(flat, hi + 0.5, hi)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
