@@ -241,3 +241,32 @@ def test_a_diverging_run_with_figures_keeps_its_samples(tmp_path, capsys):
     assert metrics["status"] == "diverged" and metrics["steps"] > 0
     assert "not drawn" in err and "internal error" not in err
     assert "Warning" not in err and "Traceback" not in err
+
+
+def test_a_union_key_is_one_line_and_an_unknown_key_names_its_nearest():
+    """pydantic reports a union once per member, with its type tags in the location
+    ('safety.alpha.constrained-float'): one line per key, no tag; a typo names the key it
+    most likely meant, inside the maneuver's union too."""
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper-ecbf", {"safety.alpha": -1})
+    assert [k for k, _ in info.value.problems] == ["safety.alpha"]
+    assert "greater than 0" in info.value.problems[0][1] and "list" in info.value.problems[0][1]
+    for key, near in (("safety.alfa", "alpha"), ("tiem.horizon_s", "time"),
+                      ("leaders.maneuver[0].strat", "start"),
+                      ("safety.deadlock.resolv", "resolve")):  # fmt: skip
+        with pytest.raises(ScenarioError) as info:
+            load_scenario("paper-ecbf", {key: 1})
+        assert f"did you mean '{near}'?" in str(info.value), info.value
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper-ecbf", {"safety.zzzz": 1})
+    assert "did you mean" not in str(info.value)
+
+
+def test_small_numbers_a_script_writes_are_accepted():
+    """cos(pi/2) r = 6e-17 is an ordinary value (it was refused as outside the magnitudes);
+    a subnormal still is."""
+    start = [[0.0, 0.0, -6.35e-17], [2.0, 0.0, 0.0], [0.0, 2.0, 1e-40]]
+    scenario = load_scenario("paper-ecbf", {"team.initial_position": start})
+    assert scenario.initial_position[0, 2] == -6.35e-17
+    with pytest.raises(ScenarioError, match="magnitudes"):
+        load_scenario("paper-ecbf", {"time.dt_s": 5e-324})

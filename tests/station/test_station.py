@@ -133,6 +133,10 @@ def test_fly_refuses_bad_input_with_exit_2(tmp_path, capsys):
     assert main(["fly", "paper-ecbf", "--demo"]) == 2  # no rigid body to simulate
     assert "rigid_body" in capsys.readouterr().err
     assert main(["fly", "experiment", "--out", str(tmp_path / "r2")]) == 2
+    # a VEHICLES.toml that is not there: one line, exit 2, no run folder
+    assert main(["fly", "experiment", "--vehicles", str(tmp_path / "none.toml"), "--out",
+                 str(tmp_path / "r4")]) == 2  # fmt: skip
+    assert "cannot read" in capsys.readouterr().err and not (tmp_path / "r4").exists()
     # the team's QP is the simulator's: the followers' own laws keep only the box
     assert main(["fly", "experiment", "--vehicles", str(path), "--set",
                  "safety.method=centralized", "--out", str(tmp_path / "r3")]) == 2  # fmt: skip

@@ -20,7 +20,9 @@ MAX_SHOWN_CHARS = 80
 
 #: Magnitudes a float of the scenario may have (or be exactly 0): beyond them squares,
 #: products and reciprocals in the formulas leave float64's range or lose all precision.
-FLOAT_RANGE = (1e-15, 1e15)
+#: Small values are ordinary (a script's cos(pi/2) r is 6e-17): only those whose squared
+#: reciprocals would overflow (subnormals and the like) are refused.
+FLOAT_RANGE = (1e-100, 1e15)
 
 
 #: Integers beyond 2**53 are not carried exactly by float64.
@@ -46,12 +48,20 @@ class ScenarioError(ValueError):
         super().__init__("\n".join(lines))
 
 
+#: Type tags pydantic puts into the location of a union member's error (not keys).
+_TYPE_TAGS = ("float", "int", "str", "bool", "none")
+
+
+def _is_type_tag(part: str) -> bool:
+    return part in _TYPE_TAGS or "[" in part or "-" in part
+
+
 def _format_loc(loc: tuple) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in (
+        elif _is_type_tag(part) or part in (
             "move",
             "velocity_ramp",
             "weave",
@@ -70,12 +80,43 @@ def _format_loc(loc: tuple) -> str:
     return out or "(top level)"
 
 
-def pydantic_problems(err: ValidationError) -> list[tuple[str, str]]:
+def _known_keys(model, loc: tuple) -> list[str]:
+    """The field names of the model at ``loc``'s parent (walking nested models, lists and
+    unions of models); [] where it is not a model."""
+    import typing
+
+    from pydantic import BaseModel
+
+    def models(annotation):
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            return [annotation]
+        return [m for arg in typing.get_args(annotation) for m in models(arg)]
+
+    current = [model]
+    for part in loc[:-1]:
+        if isinstance(part, int) or _is_type_tag(str(part)):
+            continue
+        fields = [m.model_fields[part] for m in current if part in m.model_fields]
+        if fields:  # else a union member's tag (a maneuver's kind): the members stay
+            current = [m for f in fields for m in models(f.annotation)]
+    return sorted({name for m in current for name in m.model_fields})
+
+
+def pydantic_problems(err: ValidationError, model=None) -> list[tuple[str, str]]:
+    """One (key, reason) per key of a pydantic error; with the validated ``model`` class an
+    unknown key names its nearest known one."""
+    import difflib
+
     problems: dict[str, str] = {}
     for item in err.errors():
         key = _format_loc(tuple(item["loc"]))
         if item["type"] == "extra_forbidden":
             reason = "unknown key"
+            if model is not None:
+                loc = tuple(item["loc"])
+                near = difflib.get_close_matches(str(loc[-1]), _known_keys(model, loc), 1, 0.6)
+                if near:
+                    reason += f" (did you mean '{near[0]}'?)"
         elif item["type"] == "missing":
             reason = "required key is missing"
         else:
@@ -89,8 +130,11 @@ def pydantic_problems(err: ValidationError) -> list[tuple[str, str]]:
             if isinstance(value, float) and not math.isfinite(value):
                 shown = str(value)
             reason = item["msg"] + (f" (got {shown})" if shown is not None else "")
-        # Unions report once per member; keep the first reason per key.
-        problems.setdefault(key, reason)
+        # Unions report once per member: one line per key, its members' reasons joined.
+        if key not in problems:
+            problems[key] = reason
+        elif reason not in problems[key]:
+            problems[key] += f"; or: {reason}"
     return list(problems.items())
 
 

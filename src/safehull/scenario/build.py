@@ -145,7 +145,7 @@ def parse_scenario(
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([("(file)", f"invalid TOML: {shorten(exc, 200)}")], source) from None
     except ValidationError as exc:
-        raise ScenarioError(pydantic_problems(exc), source) from None
+        raise ScenarioError(pydantic_problems(exc, ScenarioConfig), source) from None
     except RecursionError:
         raise ScenarioError([("(file)", "arrays or tables nested too deeply")], source) from None
     problems = range_problems(config.model_dump())

@@ -72,8 +72,8 @@ def fly(
         )
         vehicles = parse_vehicles(text, scenario.n_followers, "demo vehicles")
     else:
+        vehicles = load_vehicles(vehicles_path, scenario.n_followers)  # checked, then copied
         text = Path(vehicles_path).read_text(encoding="utf-8")
-        vehicles = load_vehicles(vehicles_path, scenario.n_followers)
     if per_vehicle:
         # compile the per-follower tick here, once, before the processes load it
         warm = GroundStation(scenario, vehicles, own=[0], clock=time.monotonic)

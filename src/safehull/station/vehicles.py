@@ -94,7 +94,7 @@ def parse_vehicles(text: str, n_followers: int, source: str = "vehicles") -> Veh
     try:
         cfg = VehiclesConfig.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(pydantic_problems(exc), source) from None
+        raise ScenarioError(pydantic_problems(exc, VehiclesConfig), source) from None
     problems: list[tuple[str, str]] = []
     followers = [v.follower for v in cfg.vehicle]
     for k, link in enumerate(cfg.vehicle):
