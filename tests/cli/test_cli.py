@@ -115,3 +115,17 @@ def test_list_validate_schema(capsys):
 def test_bad_override_is_an_input_error(capsys):
     assert main(["run", "paper-ecbf", "--set", "nonsense"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_a_large_teams_summary_gives_extremes_not_every_follower():
+    """swarm-1000's summary printed two lines of ~9 900 characters (a number per
+    follower): a list longer than eight is its smallest and largest, with who."""
+    from safehull.cli.common import fmt, numbered
+
+    values = [0.5] * 1000
+    values[16], values[2], values[40] = 2.0, 0.01, float("nan")
+    text = fmt(values, "m")
+    assert text == "min 0.01 (follower 3), max 2 (follower 17) of 1000 m"
+    assert fmt([0.1, 0.2], "m") == "0.1, 0.2 m"  # a small team: every follower
+    assert numbered(list(range(1, 33))).endswith(", ... (32 in all)")
+    assert numbered([1, 2]) == "1, 2"

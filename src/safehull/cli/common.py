@@ -59,14 +59,39 @@ class Progress:
             sys.stderr.write("\n")
 
 
+#: A per-follower list longer than this is summarized (its smallest and largest, and who).
+LIST_SHOWN = 8
+
+
 def fmt(value, unit: str = "", digits: int = 3) -> str:
     if value is None:
         return "-"
+    if isinstance(value, list) and len(value) > LIST_SHOWN:
+        return _extremes(value, digits) + (f" {unit}" if unit else "")
     if isinstance(value, list):
         return ", ".join(fmt(v, "", digits) for v in value) + (f" {unit}" if unit else "")
     if isinstance(value, float):
         return f"{value:.{digits}g}" + (f" {unit}" if unit else "")
     return f"{value}" + (f" {unit}" if unit else "")
+
+
+def _extremes(values: list, digits: int) -> str:
+    """'min 0.01 (follower 3), max 0.2 (follower 17) of 1000': a large team's list."""
+    import math
+
+    known = [(v, i + 1) for i, v in enumerate(values)
+             if isinstance(v, int | float) and math.isfinite(v)]  # fmt: skip
+    if not known:
+        return f"- (none of {len(values)} finite)"
+    (low, who_low), (high, who_high) = min(known), max(known)
+    return (f"min {fmt(low, '', digits)} (follower {who_low}), max {fmt(high, '', digits)} "
+            f"(follower {who_high}) of {len(values)}")  # fmt: skip
+
+
+def numbered(items: list, shown: int = 12) -> str:
+    """'1, 2, 6, ... (32)': a list of follower numbers, the first ``shown`` of them."""
+    head = ", ".join(map(str, items[:shown]))
+    return head if len(items) <= shown else f"{head}, ... ({len(items)} in all)"
 
 
 def print_table(rows: list[tuple[str, str]], stream=None) -> None:

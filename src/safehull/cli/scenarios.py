@@ -19,6 +19,7 @@ from safehull.cli.common import (
     Progress,
     fmt,
     infeasible_rows,
+    numbered,
     parse_overrides,
     print_table,
 )
@@ -36,9 +37,9 @@ def _deadlock_rows(m: dict) -> list[tuple[str, str]]:
         return []
     left = m.get("stalled_at_end") or []
     unreachable = m.get("unreachable_goal_at_end") or []
-    end = f"; stalled at the end: {', '.join(map(str, left))}" if left else "; none left"
+    end = f"; stalled at the end: {numbered(left)}" if left else "; none left"
     if unreachable:
-        end += (f" (goal out of reach: {', '.join(map(str, unreachable))}: x_d inside a wall's"
+        end += (f" (goal out of reach: {numbered(unreachable)}: x_d inside a wall's"
                 " or obstacle's keep-out, or next to a follower whose is)")  # fmt: skip
     return [("deadlocks", f"{m['deadlocks_detected']} detected, "
                           f"{m['stalled_time_s']:.1f} follower-s stalled{end}")]  # fmt: skip
