@@ -137,3 +137,8 @@ def test_the_demo_replays_a_simulated_run_to_every_vehicle(capsys):
     for row in report["followers"].values():
         assert row["received"] == row["sent"] >= 150
         assert row["max_position_error_m"] < 1e-5 and row["max_attitude_error"] < 1e-5
+    # --duration holds for the demo too (it was ignored: the whole run was replayed)
+    assert main(["mocap", "--demo", "--set", "time.horizon_s=2", "--duration", "0.5",
+                 "--json"]) == 0  # fmt: skip
+    report = json.loads(capsys.readouterr().out)
+    assert all(0 < row["sent"] <= 51 for row in report["followers"].values()), report

@@ -217,7 +217,7 @@ def mocap_demo_command(args) -> int:
     scenario = load_scenario(args.scenario, parse_overrides(args.set))
     if scenario.vehicle is None:
         raise UsageError("--demo replays to simulated rigid-body vehicles: use e.g. 'experiment'")
-    rows = mocap_demo(scenario, args.scenario, args.set, args.message, args.rate_hz)
+    rows = mocap_demo(scenario, args.scenario, args.set, args.message, args.rate_hz, args.duration)
     ok = all(
         r["received"] == r["sent"] > 0
         and r["max_position_error_m"] < 1e-5

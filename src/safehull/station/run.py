@@ -251,11 +251,13 @@ def run_follower(scenario, vehicles_path, follower, log_out, peer_faults, on_eve
             "abort_reason": station.abort_reason}  # fmt: skip
 
 
-def mocap_demo(scenario, scenario_arg, overrides, message="vision", rate_hz=100.0) -> dict:
+def mocap_demo(scenario, scenario_arg, overrides, message="vision", rate_hz=100.0,
+               duration_s: float | None = None) -> dict:  # fmt: skip
     """``safehull mocap --demo``: the simulator's run of ``scenario`` replayed as motion
-    capture to one simulated vehicle per follower on loopback; each vehicle keeps what it
-    receives, which is compared with the run. Returns, per follower, poses sent, received
-    and the largest position (m) and attitude (Frobenius) difference."""
+    capture to one simulated vehicle per follower on loopback (for ``duration_s`` at most);
+    each vehicle keeps what it receives, which is compared with the run. Returns, per
+    follower, poses sent, received and the largest position (m) and attitude (Frobenius)
+    difference."""
     import numpy as np
 
     from safehull.run import simulate
@@ -273,7 +275,7 @@ def mocap_demo(scenario, scenario_arg, overrides, message="vision", rate_hz=100.
             procs = start_simulated_vehicles(
                 scenario_arg, overrides, ports, each=[["--vision-log", str(p)] for p in logs]
             )
-            sent = forward(source, vehicles, message, rate_hz)
+            sent = forward(source, vehicles, message, rate_hz, duration_s)
             time.sleep(0.2)
         finally:
             stop(procs)
