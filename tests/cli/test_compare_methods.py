@@ -28,6 +28,8 @@ def test_the_methods_table_is_the_parquet_rows_and_the_spec_runs_again(tmp_path,
     line = next(t for t in table.splitlines() if t.startswith("| `swap-6`"))
     assert line.removesuffix(" |").split(" | ")[1:4] == [safety_cell(by_method[m]) for m in methods]
     assert safety_cell(by_method["apf"]).startswith("**-")  # a lost margin stands out
+    tail = by_method["ecbf"]["containment_error_rms_tail_max_m"]
+    assert tail >= 0.0 and f"| `swap-6` | {tail:.3g} / " in table  # the containment table
     page = (out / "methods.html").read_text(encoding="utf-8")
     assert "Which filter, when" in page and "data:image/png;base64," in page
     assert (out / "methods_margin.png").stat().st_size > 5_000

@@ -52,7 +52,8 @@ COMPARED_SCENARIOS = ("paper-ecbf", "corridor-walls", "obstacle-field", "swap-6"
                       "crowd-pillars", "packed-swarm")  # fmt: skip
 COMPARED_METRICS = ("status", "min_safety_margin_m", "min_obstacle_margin_m",
                     "min_wall_margin_m", "collision_steps", "qp_infeasible_steps",
-                    "deadlocks_left", "containment_error_final_max_m", "max_input_violation",
+                    "deadlocks_left", "containment_error_final_max_m",
+                    "containment_error_rms_tail_max_m", "max_input_violation",
                     "time_per_follower_period_us")  # fmt: skip
 
 

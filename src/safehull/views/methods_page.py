@@ -64,10 +64,21 @@ def time_cell(row) -> str:
     return "–" if value is None else f"{value:.2f}"
 
 
+def containment_cell(row) -> str:
+    """The containment error's RMS over the last 10 % of the run, of the worst follower,
+    and its final value (m)."""
+    if row is None or row.get("containment_error_rms_tail_max_m") is None:
+        return "–"
+    final = row.get("containment_error_final_max_m")
+    text = f"{row['containment_error_rms_tail_max_m']:.3g}"
+    return text + (f" / {final:.3g}" if final is not None else "")
+
+
 def methods_markdown(rows, order=None) -> str:
-    """The two tables: safety (min pair margin m / collision steps / deadlocks left,
-    status) and the engine time per follower and control period (µs, a mean); rows and
-    columns in ``order`` (see :func:`methods_grid`)."""
+    """The three tables: safety (min pair margin m / collision steps / deadlocks left,
+    status), containment (tail RMS / final, the worst follower's, m) and the engine time per
+    follower and control period (µs, a mean); rows and columns in ``order`` (see
+    :func:`methods_grid`)."""
     scenarios, methods, cells = methods_grid(rows, order)
     head = "| scenario | " + " | ".join(f"`{m}`" for m in methods) + " |\n"
     rule = "|---" * (len(methods) + 1) + "|\n"
@@ -76,6 +87,11 @@ def methods_markdown(rows, order=None) -> str:
     for s in scenarios:
         out.append(f"| `{s}` | " + " | ".join(safety_cell(cells.get((s, m))) for m in methods)
                    + " |\n")  # fmt: skip
+    out += ["\nContainment error of the worst follower, RMS over the last 10 % / final (m)\n\n",
+            head, rule]  # fmt: skip
+    for s in scenarios:
+        out.append(f"| `{s}` | " + " | ".join(containment_cell(cells.get((s, m)))
+                                              for m in methods) + " |\n")  # fmt: skip
     out += ["\nEngine time per follower and control period (µs, a mean over the run)\n\n",
             head, rule]  # fmt: skip
     for s in scenarios:
