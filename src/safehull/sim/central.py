@@ -13,6 +13,7 @@ import numba as nb
 
 from safehull.control.deadlock import watch_stall
 from safehull.control.ecbf import ACCELERATION
+from safehull.control.qp import RELAXED
 from safehull.control.team import (
     follower_design,
     follower_tick,
@@ -22,7 +23,7 @@ from safehull.control.team import (
 )
 from safehull.control.team_qp import TeamQP
 from safehull.sim.assemble import copy_state, setup
-from safehull.sim.counters import INTERRUPTED, NONFINITE, OK
+from safehull.sim.counters import C_INFEASIBLE_PERIODS, INTERRUPTED, NONFINITE, OK
 from safehull.sim.loop import broadcast, run_steps
 from safehull.sim.plant_types import command_attitude
 from safehull.sim.recorder import empty_log, record_tick, truncate_log
@@ -78,6 +79,12 @@ def central_commit(t, dt, plant, team, state, rows, y, status, slack, count):
                 modified = True
         record_outcome(ctrl.report, i, (status[i], modified, slack[i], count[i], False),
                        ctrl.u[i])  # fmt: skip
+        # Each infeasible period counted (not explained: the event table explains a
+        # follower's own rows, sim.infeasibility).
+        relaxed = status[i] == RELAXED
+        if relaxed and not rec.in_period[i]:
+            rec.counters[C_INFEASIBLE_PERIODS] += 1
+        rec.in_period[i] = relaxed
     finite = record_tick(t, design, ctrl.report, ctrl.u, rec)
     command_attitude(plant, ctrl, rec.counters)
     return finite
