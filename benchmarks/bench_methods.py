@@ -37,8 +37,7 @@ def main() -> None:
             periods = sc.steps * sc.dt / sc.control_dt
             per = engine_time(sc, args.repeats) / (sc.n_followers * periods) * 1e9
             base = base or per
-            print(f"  {name:16s} {method:8s} {per:9.0f} ns   {per / base:5.2f} x ecbf",
-                  flush=True)
+            print(f"  {name:16s} {method:8s} {per:9.0f} ns   {per / base:5.2f} x ecbf", flush=True)
 
 
 if __name__ == "__main__":
