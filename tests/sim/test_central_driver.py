@@ -51,3 +51,21 @@ def test_head_on_the_team_qp_keeps_every_pair_and_watches_its_stalls():
     assert qp.stats["patterns"] == 1 and qp.stats["failed"] == qp.stats["relaxed"] == 0
     assert 0 < qp.stats["solves"] < periods
     assert run.code == 0 and len(qp.solve_times) == periods
+
+
+def test_an_infeasible_team_qp_is_counted_per_period_and_follower():
+    """Two followers 0.6 m outside D_s closing at 4 m/s with a 2 m/s^2 box (an unsafe start,
+    allowed): the team's QP cannot hold the pair; both give the pair rows up (RELAXED), each
+    follower's run of relaxed ticks is one infeasible period (counted; not explained), the
+    third follower, far away, never relaxes."""
+    start = [[0.0, 0.0, 10.0], [2.6, 0.0, 10.0], [-6.0, 0.0, 10.0]]
+    closing = [[2.0, 0.0, 0.0], [-2.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    overrides = {"time.horizon_s": 3.0, "safety.alpha": 2.0, "safety.method": "centralized",
+                 "team.initial_position": start, "team.initial_velocity": closing}  # fmt: skip
+    result = safehull.simulate(safehull.load_scenario("paper-ecbf", overrides,
+                                                      allow_unsafe_start=True))  # fmt: skip
+    m = result.metrics
+    relaxed = np.asarray(result["qp_infeasible"], bool)
+    assert m["status"] == "unsafe" and m["qp_infeasible_steps"] > 0
+    assert relaxed[:, :2].any(axis=0).all() and not relaxed[:, 2].any()
+    assert m["infeasible_periods"] == 2 and m["infeasible_events_unlisted"] == 2
