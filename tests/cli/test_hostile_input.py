@@ -241,6 +241,15 @@ def test_a_diverging_run_with_figures_keeps_its_samples(tmp_path, capsys):
     assert metrics["status"] == "diverged" and metrics["steps"] > 0
     assert "not drawn" in err and "internal error" not in err
     assert "Warning" not in err and "Traceback" not in err
+    # its report, asked for on its own, is drawn from the overflowing samples without a
+    # library warning reaching the terminal
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert main(["report", str(out), "--out", str(tmp_path / "page.html")]) == 0
+    assert not [w for w in seen if issubclass(w.category, RuntimeWarning)], seen
+    assert (tmp_path / "page.html").stat().st_size > 10_000
 
 
 def test_a_union_key_is_one_line_and_an_unknown_key_names_its_nearest():

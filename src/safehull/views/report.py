@@ -348,7 +348,10 @@ def report_html(results: Sequence[Result], labels: Sequence[str] | None = None) 
 
 def write_report(results: Sequence[Result], out: str | Path,
                  labels: Sequence[str] | None = None) -> Path:  # fmt: skip
-    """Write the report page atomically to ``out``; returns its path."""
+    """Write the report page atomically to ``out``; returns its path. A diverged run's
+    overflowing samples are drawn as they are: numpy's warnings about them stay here."""
     out = Path(out)
-    write_text_atomic(out, report_html(results, labels))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        page = report_html(results, labels)
+    write_text_atomic(out, page)
     return out
