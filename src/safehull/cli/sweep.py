@@ -15,10 +15,11 @@ from safehull.output import (
 def cmd_sweep(args) -> int:
     stem = Path(args.spec).stem
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{safe_run_name(stem)}"
-    return _sweep(args, out, stem)
+    return _sweep(args, args.spec, out, stem)
 
 
-def _sweep(args, out: Path, stem: str) -> int:
+def _sweep(args, spec: str, out: Path, stem: str) -> int:
+    """Run the sweep ``spec`` into ``out`` with the options of ``args``; print its counts."""
     try:
         import pyarrow  # noqa: F401
 
@@ -30,7 +31,7 @@ def _sweep(args, out: Path, stem: str) -> int:
 
     if args.workers is not None and args.workers < 0:
         raise UsageError("--workers must be >= 0 (0: run here, one after the other)")
-    counts = run_sweep(args.spec, out, args.workers, args.scheduler,
+    counts = run_sweep(spec, out, args.workers, args.scheduler,
                        progress=None if args.quiet else print_progress)  # fmt: skip
     if args.json:
         sys.stdout.write(strict_json({"out": str(out)} | counts, indent=2) + "\n")
@@ -81,8 +82,7 @@ def cmd_compare_methods(args) -> int:
             + tomli_w.dumps(spec))  # fmt: skip
     spec_path = out / "compare-methods.toml"
     write_text_atomic(spec_path, text)
-    args.spec = str(spec_path)
-    code = _sweep(args, out, "compare-methods")
+    code = _sweep(args, str(spec_path), out, "compare-methods")
     import pyarrow.parquet as pq
 
     rows = pq.read_table(out / "metrics.parquet").to_pylist()

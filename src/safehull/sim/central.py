@@ -118,7 +118,7 @@ def run_central(scenario, progress: Callable[[float], None] | None = None,
     compile_time = time.perf_counter() - t0
     qp = team_qp if team_qp is not None else TeamQP(n)
     every, steps = clock.control_every, clock.steps
-    code, k_reached, wall = OK, 0, 0.0
+    code, k_reached = OK, 0
     report = max(1, (steps // every) // 50)
     t0 = time.perf_counter()
     try:
