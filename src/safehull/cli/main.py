@@ -27,10 +27,11 @@ from safehull.cli.common import (
     Terminated,
     UsageError,
 )
-from safehull.cli.flights import add_flight_commands, add_vehicle_commands
+from safehull.cli.flights import add_flight_commands
 from safehull.cli.results import add_result_commands
 from safehull.cli.scenarios import add_scenario_commands
 from safehull.cli.sweep import add_sweep_command
+from safehull.cli.vehicles import add_vehicle_commands
 from safehull.output import (
     RunFolderError,
 )

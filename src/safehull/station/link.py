@@ -1,8 +1,11 @@
 """The MAVLink side of the vehicles one station process flies: their links and ids, what
 is known of each (:class:`VehicleTrack`, from HEARTBEAT, LOCAL_POSITION_NED,
-ATTITUDE_QUATERNION or ODOMETRY, COMMAND_ACK, STATUSTEXT), the GCS heartbeat and the link
-round trip (TIMESYNC), and every message the station sends a vehicle, encoded once here:
-position holds, acceleration or attitude setpoints, COMMAND_LONG, land and loiter.
+ATTITUDE_QUATERNION or ODOMETRY, EXTENDED_SYS_STATE, COMMAND_ACK, STATUSTEXT), the GCS
+heartbeat and the link round trip (TIMESYNC), and every message the station sends a
+vehicle, encoded once here: position holds, acceleration or attitude setpoints,
+COMMAND_LONG, stream rates, land and loiter. A vehicle's TIMESYNC and PING requests are
+answered, as a ground station answers PX4's; every other message PX4 streams (ATTITUDE,
+SYS_STATUS, BATTERY_STATUS, HIGHRES_IMU, ...) is read and dropped.
 
 Frames: the station is ENU; NED/FRD exist only inside the encoders of
 :mod:`safehull.station.mavlink`. A state that jumps by more than ``jump_limit_m`` from the
@@ -37,6 +40,10 @@ class VehicleTrack:
     lost: bool = False
     jumps: int = 0
     odometry_refused: int = 0
+    #: MAV_LANDED_STATE from EXTENDED_SYS_STATE (None: the vehicle sends none)
+    landed_state: int | None = None
+    #: the state messages heard from it (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, ODOMETRY)
+    state_sources: set = field(default_factory=set)
 
 
 class VehicleLinks:
@@ -106,10 +113,12 @@ class VehicleLinks:
                 self.event(i + 1, f"mode now {ml.px4_mode_name(msg.custom_mode)}")
             track.custom_mode = msg.custom_mode
         elif kind == "LOCAL_POSITION_NED":
+            track.state_sources.add(kind)
             x = ml.ned_to_enu([msg.x, msg.y, msg.z])
             v = ml.ned_to_enu([msg.vx, msg.vy, msg.vz])
             self._accept_state(i, track, now, x, v)
         elif kind == "ATTITUDE_QUATERNION":
+            track.state_sources.add(kind)
             track.R = ml.attitude_from_setpoint([msg.q1, msg.q2, msg.q3, msg.q4])
             track.attitude_at = now
         elif kind == "ODOMETRY":
@@ -119,15 +128,25 @@ class VehicleLinks:
                     self.event(
                         i + 1,
                         f"ODOMETRY in frames {msg.frame_id}/{msg.child_frame_id}"
-                        " refused (expected LOCAL_NED, LOCAL_NED or BODY_FRD)",
+                        " refused (expected a pose in LOCAL_NED or LOCAL_FRD)",
                     )
                 track.odometry_refused += 1
                 return
+            track.state_sources.add(kind)
             self._accept_state(i, track, now, *state)
+        elif kind == "EXTENDED_SYS_STATE":
+            track.landed_state = msg.landed_state
         elif kind == "TIMESYNC":
+            if msg.tc1 == 0:  # the vehicle's own request (PX4 sends them): answer it
+                self.links[i].mav.timesync_send(time.monotonic_ns(), msg.ts1)
+                return
             sent = self._timesync_sent.pop(msg.ts1, None)
-            if msg.tc1 != 0 and sent is not None and self.measuring:
+            if sent is not None and self.measuring:
                 self.round_trips.append(time.monotonic_ns() - sent)
+        elif kind == "PING":
+            if msg.target_system == 0 and msg.target_component == 0:  # a request: answer
+                self.links[i].mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                            msg.get_srcComponent())  # fmt: skip
         elif kind == "COMMAND_ACK":
             track.acks[msg.command] = (msg.result, now)
         elif kind == "STATUSTEXT":
@@ -182,6 +201,15 @@ class VehicleLinks:
     def command_long(self, i: int, command: int, params, confirmation: int = 0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.links[i].mav.command_long_send(self.system_ids[i], 1, command, confirmation, *p)
+
+    def request_rates(self, i: int, rate_hz: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for the state messages heard from vehicle i, at
+        ``rate_hz`` (PX4 streams LOCAL_POSITION_NED at 30 Hz by default); best effort: a
+        vehicle that refuses keeps its own rate."""
+        interval_us = 1e6 / rate_hz
+        for name in sorted(self.tracks[i].state_sources):
+            msg_id = getattr(ml.mav, f"MAVLINK_MSG_ID_{name}")
+            self.command_long(i, ml.mav.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
 
     def land(self, i: int) -> None:
         self.command_long(i, ml.mav.MAV_CMD_NAV_LAND, ())

@@ -43,6 +43,7 @@ except ImportError:  # pragma: no cover - reported by require_pymavlink
 MAIN_MODE_POSCTL = 3
 MAIN_MODE_AUTO = 4
 MAIN_MODE_OFFBOARD = 6
+SUB_MODE_AUTO_TAKEOFF = 2
 SUB_MODE_AUTO_LOITER = 3
 SUB_MODE_AUTO_LAND = 6
 
@@ -67,7 +68,8 @@ def px4_mode_name(custom_mode: int) -> str:
     """A readable name of a PX4 custom mode (e.g. 'AUTO.LOITER')."""
     main, sub = px4_mode_of(custom_mode)
     names = {MAIN_MODE_POSCTL: "POSCTL", MAIN_MODE_AUTO: "AUTO", MAIN_MODE_OFFBOARD: "OFFBOARD"}
-    subs = {SUB_MODE_AUTO_LOITER: "LOITER", SUB_MODE_AUTO_LAND: "LAND"}
+    subs = {SUB_MODE_AUTO_LOITER: "LOITER", SUB_MODE_AUTO_LAND: "LAND",
+            SUB_MODE_AUTO_TAKEOFF: "TAKEOFF"}  # fmt: skip
     name = names.get(main, f"main {main}")
     return f"{name}.{subs.get(sub, sub)}" if main == MAIN_MODE_AUTO else name
 
@@ -113,15 +115,21 @@ def state_from_messages(position_ned, velocity_ned, q_wxyz):
 #: MAV_FRAME values ODOMETRY uses (MAVLink common).
 FRAME_LOCAL_NED = 1
 FRAME_BODY_FRD = 12
+FRAME_MOCAP_NED = 14
+FRAME_VISION_NED = 16
+FRAME_LOCAL_FRD = 20
+#: Pose frames taken as NED: LOCAL_NED, the motion-capture and vision NED frames, and
+#: LOCAL_FRD (MAVSDK's mocap frame), taken as aligned with north: the lab's motion capture
+#: is aligned to the vehicle's heading reference (PX4 would otherwise estimate the offset).
+POSE_FRAMES = (FRAME_LOCAL_NED, FRAME_MOCAP_NED, FRAME_VISION_NED, FRAME_LOCAL_FRD)
+#: Velocity frames: the pose's own (world) frames, or the body's FRD.
+VELOCITY_FRAMES = (*POSE_FRAMES, FRAME_BODY_FRD)
 
 
 def state_from_odometry(msg):
-    """(x, v, R) in ENU / FLU from an ODOMETRY message, or None if its frames are not
-    LOCAL_NED pose with LOCAL_NED or BODY_FRD velocity."""
-    if msg.frame_id != FRAME_LOCAL_NED or msg.child_frame_id not in (
-        FRAME_LOCAL_NED,
-        FRAME_BODY_FRD,
-    ):
+    """(x, v, R) in ENU / FLU from an ODOMETRY message, or None if its pose frame is not
+    one of :data:`POSE_FRAMES` or its velocity frame not one of :data:`VELOCITY_FRAMES`."""
+    if msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES:
         return None
     R_ned = matrix_from_quat_wxyz(np.asarray(msg.q, float))
     v_ned = np.array([msg.vx, msg.vy, msg.vz], float)
@@ -142,6 +150,12 @@ def odometry_fields(x_enu, v_enu, R_enu, body_velocity: bool = True):
         velocity = attitude_enu_flu_to_ned_frd(R_enu).T @ velocity
     child = FRAME_BODY_FRD if body_velocity else FRAME_LOCAL_NED
     return (*map(float, position), [float(c) for c in q], *map(float, velocity), child)
+
+
+def euler_frd_ned(R_enu: np.ndarray) -> tuple[float, float, float]:
+    """ATTITUDE's (roll, pitch, yaw), rad: ZYX Euler angles of the body FRD in NED for an
+    attitude R (body FLU to ENU)."""
+    return _euler_zyx(attitude_enu_flu_to_ned_frd(R_enu))
 
 
 def _euler_zyx(R: np.ndarray) -> tuple[float, float, float]:

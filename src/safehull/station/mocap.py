@@ -153,15 +153,15 @@ class ResultReplay(_Samples):
 def pose_messages(message: str, sample_s: float, x_enu, R_enu):
     """The MAVLink message carrying one pose (``message``: "vision" or "odometry")."""
     usec = int(round(sample_s * 1e6))
+    nan = float("nan")
+    unknown = [nan] + [0.0] * 20  # MAVLink's "covariance unknown": NaN first
     if message == "vision":
         fields = ml.vision_fields(x_enu, R_enu)
-        return ml.mav.MAVLink_vision_position_estimate_message(usec, *fields)
+        return ml.mav.MAVLink_vision_position_estimate_message(usec, *fields, unknown, 0)
     x, y, z, q, *_ = ml.odometry_fields(x_enu, np.zeros(3), R_enu, body_velocity=False)
-    nan = float("nan")
-    unknown = [nan] + [0.0] * 20
     return ml.mav.MAVLink_odometry_message(
         usec, ml.FRAME_LOCAL_NED, ml.FRAME_BODY_FRD, x, y, z, q, nan, nan, nan, nan, nan, nan,
-        unknown, unknown, 0, 0, 0,
+        unknown, unknown, 0, ml.mav.MAV_ESTIMATOR_TYPE_MOCAP, 100,
     )  # fmt: skip
 
 

@@ -50,6 +50,8 @@ def wait_for_vehicles(links, own, vehicles, pump: Pump, aborted: Callable[[], bo
         pump()
         if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at) for t in tracks):
             links.event(None, "all vehicles heard")
+            for i in own:
+                links.request_rates(i, vehicles.state_rate_hz)
             return None
         time.sleep(0.02)
     missing = [i + 1 for i in own if not np.isfinite(links.tracks[i].position_at)]
@@ -98,14 +100,23 @@ def take_off(links, own, start: np.ndarray, vehicles, pump: Pump, aborted: Calla
 
 def land_all(links, own, vehicles, listen: Pump) -> None:
     """LAND to every own vehicle heard, then wait (``listen``: read and heartbeat, no
-    setpoints) until every vehicle heard in the last 3 s is disarmed."""
+    setpoints) until every vehicle heard in the last 3 s is disarmed; one whose
+    EXTENDED_SYS_STATE says it is on the ground is disarmed at once."""
     for i in own:
         if links.tracks[i].armed or np.isfinite(links.tracks[i].heartbeat_at):
             links.land(i)
     links.event(None, "landing every vehicle")
     end = links.now() + vehicles.land_timeout_s
+    touched = set()
     while links.now() < end:
         listen()
+        for i in own:  # on the ground by its own land detector: disarm it now, as a GCS
+            track = links.tracks[i]  # would (PX4 would by itself after COM_DISARM_LAND)
+            on_ground = track.landed_state == ml.mav.MAV_LANDED_STATE_ON_GROUND
+            if on_ground and track.armed and i not in touched:
+                touched.add(i)
+                links.event(i + 1, "landed")
+                links.command_long(i, ml.mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
         alive = [links.tracks[i] for i in own]
         alive = [t for t in alive if links.now() - t.heartbeat_at < 3.0]
         if not any(t.armed for t in alive):

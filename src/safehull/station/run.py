@@ -307,14 +307,17 @@ def run_vehicle_sim(
     hover_thrust: float = 0.5,
     start_on_ground: bool = False,
     signing_key_hex: str | None = None,
-    state_rate_hz: float = 50.0,
+    state_rate_hz: float | None = None,
     state_messages: str = "local_position",
     vision_log: str | None = None,
     kill_state_at_s: float | None = None,
+    streams: str = "px4",
+    remote_port: int | None = None,
+    px4=None,
 ) -> None:
     """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``; with
     ``vision_log``, the motion-capture poses it received are written there (.npz: t, x,
-    R, ENU / FLU) when it stops."""
+    R, ENU / FLU) when it stops. ``px4``: its Px4Params (None: PX4's defaults)."""
     import numpy as np
 
     from safehull.station.faults import LinkFaults
@@ -340,6 +343,9 @@ def run_vehicle_sim(
         state_rate_hz=state_rate_hz,
         state_messages=state_messages,
         kill_state_at_s=kill_state_at_s,
+        streams=streams,
+        remote_port=remote_port,
+        px4=px4,
     )
     v = vehicle  # load the compiled model before saying ready
     fly_steps(0, 0.001, 1, v.body, v.R_d, v.thrust, v.vp, v.gravity, v.drag, v.work)
