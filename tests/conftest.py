@@ -40,6 +40,12 @@ EARLY_FLIGHTS = (
     "test_signed_links_refuse_a_vehicle_with_another_key",
     "test_forwarded_poses_arrive_as_recorded",
 )
+#: Whole modules of such flights: one simulated vehicle driven by MAVSDK.
+EARLY_FLIGHT_MODULES = ("test_px4_conformance.py",)
+
+
+def _early(item) -> bool:
+    return item.originalname in EARLY_FLIGHTS or item.path.name in EARLY_FLIGHT_MODULES
 
 
 def pytest_collection_modifyitems(config, items):
@@ -47,8 +53,7 @@ def pytest_collection_modifyitems(config, items):
         group = _group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: (GROUPS.index(_group(item)),
-                                 item.originalname not in EARLY_FLIGHTS))  # fmt: skip
+    items.sort(key=lambda item: (GROUPS.index(_group(item)), not _early(item)))
 
 
 #: Flights judged by their timing under load (p99 jitter with ten vehicle processes).

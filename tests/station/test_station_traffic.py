@@ -74,6 +74,15 @@ def test_a_flood_of_px4_traffic_and_unknown_messages_leaves_the_state_exact():
         assert {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY"} <= track.state_sources
         assert sent == 40 * len(ONBOARD_RATES_HZ)
         assert not [e for e in events if "refused" in e or "jump" in e]
+        # what the station then asks: its state at its rate, the rest it never reads off
+        links.configure_streams(0, 50.0, quiet=True)
+        streams = vehicle.streams
+        _pump_until(vehicle, lambda: streams.interval_us("ATTITUDE") == -1, receive=True)
+        assert streams.interval_us("LOCAL_POSITION_NED") == 20_000
+        assert streams.interval_us("ATTITUDE_QUATERNION") == 20_000
+        assert streams.interval_us("ODOMETRY") == -1  # LOCAL_POSITION_NED carries the state
+        assert streams.interval_us("HIGHRES_IMU") == -1
+        assert streams.interval_us("SYS_STATUS") == 200_000  # kept: PX4's 5 Hz
     finally:
         vehicle.close()
         links.close()
@@ -111,10 +120,13 @@ def test_odometry_in_local_frd_and_the_vehicles_requests_are_answered():
         links.close()
 
 
-def _pump_until(vehicle, condition, timeout_s=5.0):
+def _pump_until(vehicle, condition, timeout_s=5.0, receive=False):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end and not condition():
-        vehicle.link.recv_match(blocking=False)
+        if receive:  # as its loop does: read, and carry out what it was told
+            vehicle._receive(vehicle.now())
+        else:
+            vehicle.link.recv_match(blocking=False)
         time.sleep(0.005)
     assert condition()
 

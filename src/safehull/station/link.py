@@ -23,6 +23,10 @@ import numpy as np
 
 from safehull.station import mavlink as ml
 
+#: The streams of PX4's onboard link the station never reads, the costliest first.
+UNREAD_STREAMS = ("ATTITUDE", "HIGHRES_IMU", "ALTITUDE", "VFR_HUD", "ATTITUDE_TARGET",
+                  "POSITION_TARGET_LOCAL_NED")  # fmt: skip
+
 
 @dataclass
 class VehicleTrack:
@@ -202,12 +206,20 @@ class VehicleLinks:
         p = list(params) + [0.0] * (7 - len(params))
         self.links[i].mav.command_long_send(self.system_ids[i], 1, command, confirmation, *p)
 
-    def request_rates(self, i: int, rate_hz: float) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for the state messages heard from vehicle i, at
-        ``rate_hz`` (PX4 streams LOCAL_POSITION_NED at 30 Hz by default); best effort: a
-        vehicle that refuses keeps its own rate."""
-        interval_us = 1e6 / rate_hz
-        for name in sorted(self.tracks[i].state_sources):
+    def configure_streams(self, i: int, rate_hz: float, quiet: bool) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL to vehicle i: its state messages (those heard from
+        it) at ``rate_hz`` (PX4 streams LOCAL_POSITION_NED at 30 Hz on its onboard link
+        unless asked) and, if ``quiet``, the high-rate streams the station does not read
+        (:data:`UNREAD_STREAMS`, and ODOMETRY beside LOCAL_POSITION_NED) off. Best effort:
+        a vehicle that refuses keeps its own rates, which the station reads and drops."""
+        sources = self.tracks[i].state_sources
+        if "LOCAL_POSITION_NED" in sources:
+            sources = sources - {"ODOMETRY"}
+        settings = [(name, 1e6 / rate_hz) for name in sorted(sources)]
+        if quiet:
+            unread = UNREAD_STREAMS + (("ODOMETRY",) if "ODOMETRY" not in sources else ())
+            settings += [(name, -1.0) for name in unread]
+        for name, interval_us in settings:
             msg_id = getattr(ml.mav, f"MAVLINK_MSG_ID_{name}")
             self.command_long(i, ml.mav.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
 

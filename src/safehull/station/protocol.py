@@ -51,7 +51,7 @@ def wait_for_vehicles(links, own, vehicles, pump: Pump, aborted: Callable[[], bo
         if all(np.isfinite(t.heartbeat_at) and np.isfinite(t.position_at) for t in tracks):
             links.event(None, "all vehicles heard")
             for i in own:
-                links.request_rates(i, vehicles.state_rate_hz)
+                links.configure_streams(i, vehicles.state_rate_hz, vehicles.quiet_streams)
             return None
         time.sleep(0.02)
     missing = [i + 1 for i in own if not np.isfinite(links.tracks[i].position_at)]

@@ -4,6 +4,7 @@
     setpoint = "attitude"             # or "acceleration" (SET_POSITION_TARGET_LOCAL_NED)
     stale_after_s = 0.2               # a vehicle's state (or a peer's message) older: lost
     state_rate_hz = 50                # asked of each vehicle's state messages
+    quiet_streams = true              # and the streams it does not read stopped
     lost_action = "land"              # or "hold" (AUTO.LOITER) for a vehicle gone stale
     start_lead_s = 1.0                # per-vehicle: the start, this long after all are ready
     lost_margin_m = 0.5               # a lost vehicle is an obstacle of radius D_s/2 + this
@@ -61,6 +62,9 @@ class VehiclesConfig(_Model):
     #: the rate asked of each vehicle's state messages (SET_MESSAGE_INTERVAL; PX4 streams
     #: LOCAL_POSITION_NED at 30 Hz on its onboard link unless asked)
     state_rate_hz: Annotated[float, Field(ge=10.0, le=250.0)] = 50.0
+    #: ask each vehicle to stop the high-rate streams the station does not read (ATTITUDE
+    #: at 100 Hz, HIGHRES_IMU, ...): PX4 applies it to the station's own link only
+    quiet_streams: bool = True
     lost_margin_m: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
     jump_limit_m: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
     heartbeat_timeout_s: Annotated[float, Field(gt=0.0, le=120.0)] = 10.0
