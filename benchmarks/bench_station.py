@@ -10,8 +10,12 @@ state each tick used. Targets: compute p99 <= 200 us for 3 vehicles, jitter p99
 With ``--side-by-side`` the same flight is flown twice in the same run, by the central
 station and by per-vehicle follower processes (``safehull follower``), and compared.
 
+With ``--loaded`` the same flight is flown twice in the same run, idle and beside a synthetic
+load of one busy process per core (an operator's laptop is rarely idle), and the timing rows
+of both are printed side by side (targets loaded: compute p99 <= 1 ms, jitter p99 <= 2 ms).
+
     python benchmarks/bench_station.py [--horizon 42] [--setpoint attitude|acceleration]
-        [--state-rate-hz 250] [--side-by-side]
+        [--state-rate-hz 250] [--side-by-side | --loaded]
 """
 
 from __future__ import annotations
@@ -59,7 +63,11 @@ def main() -> None:
     parser.add_argument("--setpoint", default="attitude", choices=["attitude", "acceleration"])
     parser.add_argument("--state-rate-hz", type=float, default=50.0)
     parser.add_argument("--side-by-side", action="store_true")
+    parser.add_argument("--loaded", action="store_true",
+                        help="fly idle, then beside one busy process per core")  # fmt: skip
     args = parser.parse_args()
+    if args.loaded:
+        return loaded_and_idle(args)
     overrides = [f"time.horizon_s={args.horizon}"]
     scenario = safehull.load_scenario(args.scenario, {"time.horizon_s": args.horizon})
     alone = isolated_tick_cost(scenario)
@@ -130,6 +138,60 @@ def main() -> None:
         print(f"  peer message age at use p99 (per-vehicle): "
               f"{p['peer_delay_p99_s'] * 1e3:.2f} ms")  # fmt: skip
         print(f"  the two flights' positions differ by max {gap[0]:.3f} m, rms {gap[1]:.3f} m")
+
+
+def busy_processes(count: int) -> list:
+    """``count`` processes spinning on a core each (a synthetic load)."""
+    import subprocess
+    import sys
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+
+
+def loaded_and_idle(args) -> None:
+    """The same flight idle and beside one busy process per core, in the same run."""
+    import os
+
+    overrides = [f"time.horizon_s={args.horizon}"]
+    scenario = safehull.load_scenario(args.scenario, {"time.horizon_s": args.horizon})
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = {"idle": {}, "loaded": {}, "loaded, SCHED_FIFO": {"realtime_priority": 50}}
+        for label, settings in runs.items():
+            load = busy_processes(os.cpu_count() or 1) if label != "idle" else []
+            try:
+                rows[label] = fly(
+                    scenario, args.scenario, overrides, None, True, Path(tmp) / label,
+                    setpoint=args.setpoint, station_settings=settings,
+                    vehicle_args=["--state-rate-hz", str(args.state_rate_hz)],
+                )  # fmt: skip
+            finally:
+                for proc in load:
+                    proc.kill()
+                    proc.wait()
+    n = os.cpu_count()
+    print(f"{args.scenario}, {args.horizon:.0f} s, {scenario.n_followers} simulated vehicles, "
+          f"idle | beside {n} busy processes ({n} cores) | the same, the station at "
+          f"SCHED_FIFO 50; one run")  # fmt: skip
+    table = [
+        ("status", "status", "{}", 1),
+        ("compute per tick median, us", "tick_compute_median_s", "{:.0f}", 1e6),
+        ("compute per tick p99, us", "tick_compute_p99_s", "{:.0f}", 1e6),
+        ("tick jitter p99, ms", "tick_jitter_p99_s", "{:.2f}", 1e3),
+        ("deadline misses", "deadline_misses", "{}", 1),
+        ("link round trip median, ms", "link_round_trip_median_s", "{:.2f}", 1e3),
+        ("link round trip p99, ms", "link_round_trip_p99_s", "{:.2f}", 1e3),
+        ("state age p99, ms", "state_age_p99_s", "{:.2f}", 1e3),
+        ("min safety margin, m", "min_safety_margin_m", "{:.3f}", 1),
+        ("against the simulator max, m", "simulation_difference_max_m", "{:.3f}", 1),
+    ]
+    for label, key, fmt, scale in table:
+        cells = []
+        for run in rows:
+            value = rows[run].get(key)
+            scaled = value * scale if isinstance(value, float) else value
+            cells.append(fmt.format(scaled) if value is not None else "-")
+        print(f"  {label:<30} " + " | ".join(f"{c:>10}" for c in cells))
 
 
 def _flight_gap(a: Path, b: Path) -> tuple[float, float]:

@@ -12,8 +12,6 @@ discovery, the telemetry it reports), never by fixed sleeps.
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 import time
 from contextlib import contextmanager
 
@@ -29,7 +27,7 @@ from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetr
 from safehull.geometry import ned_to_enu
 from safehull.scenario.build import load_scenario
 from safehull.station import mavlink as ml
-from safehull.station.launch import free_udp_ports
+from safehull.station.launch import free_udp_ports, start_simulated_vehicles, stop
 from safehull.station.px4_commands import PX4_VERSION
 
 pytestmark = pytest.mark.flight
@@ -52,13 +50,11 @@ def px4_vehicle(*extra: str, on_ground: bool = True):
     """One vehicle-sim (follower 1 of 'experiment') and a MAVSDK client connected to it:
     yields (system, plugins by name, the vehicle process)."""
     vehicle_port, client_port = free_udp_ports(2)
-    cmd = [sys.executable, "-m", "safehull", "vehicle-sim", "experiment", "--follower", "1",
-           "--port", str(vehicle_port), "--remote-port", str(client_port), "--duration", "90",
-           *(["--start-on-ground"] if on_ground else []), *extra]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    extra = ["--remote-port", str(client_port), *(["--start-on-ground"] if on_ground else []),
+             *extra]  # fmt: skip
+    (proc,) = start_simulated_vehicles("experiment", [], [vehicle_port], None, 90.0, extra)
     mavsdk = plugins = None
     try:
-        assert "ready" in proc.stdout.readline(), proc.stderr.read()
         mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         mavsdk.add_any_connection(f"udpin://127.0.0.1:{client_port}")
         system = mavsdk.first_autopilot(30.0)
@@ -76,8 +72,7 @@ def px4_vehicle(*extra: str, on_ground: bool = True):
             plugin.destroy()
         if mavsdk is not None:
             mavsdk.destroy()
-        proc.terminate()
-        proc.wait(timeout=20)
+        stop([proc])
 
 
 def test_mavsdk_finds_a_px4_vehicle_with_its_version_health_and_state():

@@ -42,6 +42,7 @@ def fly(
     vehicle_args: list[str] = (),
     kill_state: dict[int, float] | None = None,
     lost_action: str = "land",
+    station_settings: dict | None = None,
 ) -> dict:
     """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
     and write the record to ``out``; returns the flight summary.
@@ -51,7 +52,8 @@ def fly(
     what each sends); ``kill_follower_at`` {follower: T} kills that process T s into its
     flight (its vehicle's own failsafe then lands it). ``vehicle_args``: more arguments of
     every ``--demo`` vehicle (``safehull vehicle-sim``); ``kill_state`` {follower: T}: that
-    vehicle stops streaming its state at T s (its link stays up); ``lost_action``: of the
+    vehicle stops streaming its state at T s (its link stays up); ``lost_action`` and
+    ``station_settings`` (more top-level keys, e.g. ``{"realtime_priority": 50}``): of the
     demo's VEHICLES.toml."""
     from safehull.station.station import GroundStation
 
@@ -61,6 +63,10 @@ def fly(
         key = secrets.token_hex(32) if signing else None
         peer_ports = free_udp_ports(scenario.n_followers) if per_vehicle else None
         text = demo_vehicles(ports, setpoint, key, peer_ports, lost_action)
+        if station_settings:
+            import tomli_w
+
+            text = tomli_w.dumps(station_settings) + text
         each = [
             ["--kill-state-at", str(kill_state[i + 1])] if kill_state and i + 1 in kill_state
             else [] for i in range(scenario.n_followers)

@@ -46,6 +46,7 @@ from safehull.station.record import (
     flight_result,
     flight_summary,
 )
+from safehull.station.timing import mission_timing
 
 
 class GroundStation:
@@ -256,13 +257,18 @@ class GroundStation:
         start = self._agree_start() if self.per_vehicle else self.now()
         if start is None:
             return
-        ctl, log = self.controller, self.log
+        ctl = self.controller
         self.phase = pr.FLYING
         self.links.measuring = True  # round trips from now on
         if self.peers is not None:
             self.peers.link.recording = True
         ctl.start_observers(np.array([t.x for t in self.tracks]),
                             np.array([t.v for t in self.tracks]))  # fmt: skip
+        with mission_timing(self.cfg, lambda text: self.event(None, text)):
+            self._fly_mission(start, horizon, period)
+
+    def _fly_mission(self, start: float, horizon: float, period: float) -> None:
+        ctl, log = self.controller, self.log
         self.event(None, "mission start")
         last = None
         next_tick = start

@@ -5,6 +5,9 @@
     stale_after_s = 0.2               # a vehicle's state (or a peer's message) older: lost
     state_rate_hz = 50                # asked of each vehicle's state messages
     quiet_streams = true              # and the streams it does not read stopped
+    gc_frozen = true                  # no garbage collection while the mission flies
+    # realtime_priority = 50          # SCHED_FIFO while it flies, where permitted
+    # cpu_affinity = [1]              # the cores the station runs on
     lost_action = "land"              # or "hold" (AUTO.LOITER) for a vehicle gone stale
     start_lead_s = 1.0                # per-vehicle: the start, this long after all are ready
     lost_margin_m = 0.5               # a lost vehicle is an obstacle of radius D_s/2 + this
@@ -65,6 +68,14 @@ class VehiclesConfig(_Model):
     #: ask each vehicle to stop the high-rate streams the station does not read (ATTITUDE
     #: at 100 Hz, HIGHRES_IMU, ...): PX4 applies it to the station's own link only
     quiet_streams: bool = True
+    #: the mission's timing: Python's garbage collector frozen while it flies (the tick
+    #: allocates nothing that needs it; a collection is a pause of milliseconds)
+    gc_frozen: bool = True
+    #: SCHED_FIFO at this priority (1-99) while it flies, if permitted (root, CAP_SYS_NICE
+    #: or an rtprio limit); refused: an event, and it flies at normal priority
+    realtime_priority: Annotated[int, Field(ge=1, le=99)] | None = None
+    #: the cores the station may run on (os.sched_setaffinity), e.g. [1]
+    cpu_affinity: list[Annotated[int, Field(ge=0)]] | None = None
     lost_margin_m: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
     jump_limit_m: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
     heartbeat_timeout_s: Annotated[float, Field(gt=0.0, le=120.0)] = 10.0
