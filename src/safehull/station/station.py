@@ -254,7 +254,7 @@ class GroundStation:
     def _mission(self) -> None:
         horizon = self.scenario.horizon
         period = 1.0 / self.cfg.rate_hz
-        start = self._agree_start() if self.per_vehicle else self.now()
+        start = self._agree_start() if self.per_vehicle else -np.inf  # -inf: at once
         if start is None:
             return
         ctl = self.controller
@@ -268,7 +268,11 @@ class GroundStation:
             self._fly_mission(start, horizon, period)
 
     def _fly_mission(self, start: float, horizon: float, period: float) -> None:
+        """The ticks, from ``start`` (station time; -inf: now, once the timing is held, so
+        that the collection before the mission does not make its first ticks late)."""
         ctl, log = self.controller, self.log
+        if start == -np.inf:  # (an agreed start stays as agreed, the clock of every process)
+            start = self.now()
         self.event(None, "mission start")
         last = None
         next_tick = start
