@@ -137,3 +137,58 @@ def _poll_until(links, condition, timeout_s=5.0):
         links.poll()
         time.sleep(0.005)
     assert condition()
+
+
+def test_setpoints_older_than_the_limit_are_refused_on_the_senders_clock():
+    """The vehicle ages each setpoint by its stamp against the sender's clock (offset from
+    the TIMESYNC answers to its own requests): 50 ms old is taken, 150 ms refused and
+    counted; a sender not synced, or stamping on another clock, is not judged."""
+    from safehull.scenario.build import load_scenario
+
+    (port,) = free_udp_ports(1)
+    vehicle = _vehicle(port, load_scenario("experiment").vehicle)
+    try:
+        vehicle.max_setpoint_age_s = 0.1
+        station_clock_ns = 7_000_000_000  # the station's clock: 7 s ahead of the vehicle's
+        sent = time.monotonic_ns() - 2_000_000
+        vehicle._sync(255, sent + 1_000_000 + station_clock_ns, sent)
+
+        def setpoint(age_ms, sender=255):
+            stamp = (time.monotonic_ns() + station_clock_ns) / 1e6 - age_ms
+            msg = mav.MAVLink_set_attitude_target_message(
+                int(stamp) & 0xFFFFFFFF, 1, 1, ml.ATTITUDE_IGNORE_RATES, [1, 0, 0, 0], 0, 0, 0,
+                0.5)  # fmt: skip
+            msg._header = mav.MAVLink_header(msg.id, srcSystem=sender, srcComponent=190)
+            return msg
+
+        assert not vehicle._stale(setpoint(50.0))
+        assert 45.0 < vehicle.setpoint_age_ms < 56.0
+        assert vehicle._stale(setpoint(150.0)) and vehicle.stale_setpoints == 1
+        assert not vehicle._stale(setpoint(150.0, sender=42))  # never synced: not judged
+        assert not vehicle._stale(setpoint(1e6))  # another clock: not judged
+        assert vehicle.stale_setpoints == 1
+    finally:
+        vehicle.close()
+
+
+def test_the_ages_the_vehicles_report_are_the_flights_record():
+    from safehull.station.record import FlightLog
+
+    (port,) = free_udp_ports(1)
+    log = FlightLog()
+    vehicles = parse_vehicles(demo_vehicles([port]), 1)
+    links = VehicleLinks(vehicles, [0], 1, _Clock(), lambda who, text: None, [], log)
+    vehicle_side = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1,
+                                              source_component=1, dialect="common")  # fmt: skip
+    try:
+        links.heartbeats()
+        assert vehicle_side.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
+        links.measuring = True
+        for age_ms in (3.0, 4.0, float("nan")):
+            vehicle_side.mav.named_value_float_send(1, b"SP_AGE", age_ms)
+        vehicle_side.mav.named_value_float_send(1, b"SP_STALE", 2.0)
+        _poll_until(links, lambda: log.setpoints_stale.get(1) == 2)
+        np.testing.assert_allclose(log.setpoint_age, [0.003, 0.004])  # NaN: none yet
+    finally:
+        vehicle_side.close()
+        links.close()

@@ -142,7 +142,8 @@ def cmd_vehicle_sim(args) -> int:
             args.offboard_loss_action,
             args.disarm_land_s,
             args.disarm_preflight_s,
-        ),  # fmt: skip
+        ),
+        max_setpoint_age_s=None if args.max_setpoint_age_ms < 0 else args.max_setpoint_age_ms / 1e3,
     )
     return EXIT_OK
 
@@ -195,6 +196,8 @@ def add_vehicle_commands(sub) -> None:
     vs.add_argument("--offboard-loss-action", choices=["land", "hold"], default="land",
                     help="COM_OBL_RC_ACT")  # fmt: skip
     vs.add_argument("--disarm-land-s", type=float, default=2.0, help="COM_DISARM_LAND (<0 never)")
+    vs.add_argument("--max-setpoint-age-ms", type=float, default=100.0,
+                    help="refuse setpoints older at arrival (< 0: never)")  # fmt: skip
     vs.add_argument("--disarm-preflight-s", type=float, default=10.0,
                     help="COM_DISARM_PRFLT, s (<0 never)")  # fmt: skip
     vs.add_argument("--vision-log", help="write the mocap poses it receives here (.npz)")

@@ -58,7 +58,8 @@ class VehicleLinks:
     ``round_trips`` the list TIMESYNC round trips (ns) are appended to while ``measuring``.
     """
 
-    def __init__(self, vehicles, own, n: int, now: Callable[[], float], event, round_trips):
+    def __init__(self, vehicles, own, n: int, now: Callable[[], float], event, round_trips,
+                 log=None):  # fmt: skip
         key = bytes.fromhex(vehicles.signing_key_hex) if vehicles.signing_key_hex else None
         self.signing_key = key
         self.links = {
@@ -70,6 +71,7 @@ class VehicleLinks:
         self.jump_limit = float(vehicles.jump_limit_m)
         self.now, self.event = now, event
         self.round_trips = round_trips
+        self.log = log  # a FlightLog: the setpoint ages the vehicles report go there
         self.measuring = False
         self.holds: list | None = None  # ENU targets of the position holds, when holding
         self._next_heartbeat = 0.0
@@ -141,12 +143,19 @@ class VehicleLinks:
         elif kind == "EXTENDED_SYS_STATE":
             track.landed_state = msg.landed_state
         elif kind == "TIMESYNC":
-            if msg.tc1 == 0:  # the vehicle's own request (PX4 sends them): answer it
-                self.links[i].mav.timesync_send(time.monotonic_ns(), msg.ts1)
+            if msg.tc1 == 0:  # the vehicle's own request (PX4 sends them): answer it with
+                # the clock the setpoints are stamped with, so the vehicle can age them
+                self.links[i].mav.timesync_send(int(now * 1e9), msg.ts1)
                 return
             sent = self._timesync_sent.pop(msg.ts1, None)
             if sent is not None and self.measuring:
                 self.round_trips.append(time.monotonic_ns() - sent)
+        elif kind == "NAMED_VALUE_FLOAT" and self.log is not None:
+            name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else ""
+            if name == "SP_AGE" and self.measuring and np.isfinite(msg.value):
+                self.log.setpoint_age.append(float(msg.value) * 1e-3)
+            elif name == "SP_STALE":
+                self.log.setpoints_stale[i + 1] = int(msg.value)
         elif kind == "PING":
             if msg.target_system == 0 and msg.target_component == 0:  # a request: answer
                 self.links[i].mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(),

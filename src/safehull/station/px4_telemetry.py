@@ -46,6 +46,7 @@ ONBOARD_RATES_HZ = {
     "SYSTEM_TIME": 1.0,
     "VFR_HUD": 10.0,
     "VIBRATION": 0.5,
+    "NAMED_VALUE_FLOAT": 10.0,
 }
 
 #: The state messages alone (``streams = "state"``): what the station needs, no more.
@@ -261,6 +262,16 @@ def vibration(v, t):
     return ml.mav.MAVLink_vibration_message(_usec(t), 0.01, 0.01, 0.01, 0, 0, 0)
 
 
+def named_value_float(v, t):
+    """NAMED_VALUE_FLOAT (PX4's debug values, 10 Hz on the onboard link), carrying the
+    simulator's own word on setpoint freshness, in turn: SP_AGE, the newest setpoint's age
+    at arrival (ms; NaN before any), and SP_STALE, the setpoints refused as too old."""
+    v.report_stale = not v.report_stale
+    name, value = (b"SP_STALE", v.stale_setpoints) if v.report_stale else (
+        b"SP_AGE", v.setpoint_age_ms)  # fmt: skip
+    return ml.mav.MAVLink_named_value_float_message(_boot_ms(t), name, float(value))
+
+
 BUILDERS = {
     "SYS_STATUS": sys_status,
     "BATTERY_STATUS": battery_status,
@@ -280,6 +291,7 @@ BUILDERS = {
     "TIMESYNC": timesync,
     "PING": ping,
     "VIBRATION": vibration,
+    "NAMED_VALUE_FLOAT": named_value_float,
 }
 
 

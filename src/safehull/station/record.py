@@ -39,6 +39,11 @@ class FlightLog:
     status: list = field(default_factory=list)  # (N,) QP status; NOT_FLOWN when lost
     state_age: list = field(default_factory=list)  # (N,) age of the state each tick used, s
     round_trip: list = field(default_factory=list)  # TIMESYNC round trips, ns
+    #: each setpoint's age at its vehicle (s), as the vehicles report it (NAMED_VALUE_FLOAT
+    #: SP_AGE, from the stamps of the setpoints they received)
+    setpoint_age: list = field(default_factory=list)
+    #: follower (1-based) -> setpoints its vehicle refused as too old (SP_STALE)
+    setpoints_stale: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -105,6 +110,10 @@ def flight_summary(record: FlightRecord, reference=None) -> dict:
     rtt = np.array(record.log.round_trip, dtype=float) * 1e-9
     out["link_round_trip_median_s"] = float(np.median(rtt)) if rtt.size else None
     out["link_round_trip_p99_s"] = float(np.percentile(rtt, 99)) if rtt.size else None
+    sp_age = np.array(record.log.setpoint_age, dtype=float)
+    out["setpoint_age_median_s"] = float(np.median(sp_age)) if sp_age.size else None
+    out["setpoint_age_p99_s"] = float(np.percentile(sp_age, 99)) if sp_age.size else None
+    out["setpoints_refused_stale"] = int(sum(record.log.setpoints_stale.values()))
     age = np.array(record.log.state_age, dtype=float).reshape(-1)
     age = age[np.isfinite(age)]
     out["state_age_median_s"] = float(np.median(age)) if age.size else None
@@ -217,6 +226,8 @@ def save_follower_log(record: FlightRecord, follower: int, t0_wall_s: float, pee
         "peer_delay_p99_s": float(np.percentile(delays, 99)) if delays.size else None,
         "events": [list(e) for e in log.events],
         "round_trip_ns": [int(r) for r in log.round_trip],
+        "setpoint_age_s": [float(a) for a in log.setpoint_age],
+        "setpoints_stale": {str(k): int(v) for k, v in log.setpoints_stale.items()},
         "infeasibility": record.infeasibility,
     }
     from safehull.atomic import write_bytes_atomic
@@ -282,6 +293,9 @@ def merge_follower_logs(scenario, cfg, logs: dict, failures: dict | None = None)
         signal_ = signal_ if signal_ is not None else meta["signal"]
         merged.dt += a["dt"].tolist()
         merged.round_trip += meta["round_trip_ns"]
+        merged.setpoint_age += meta.get("setpoint_age_s", [])
+        for k, count in meta.get("setpoints_stale", {}).items():
+            merged.setpoints_stale[int(k)] = count
         merged.state_age += a["state_age"].tolist()
         merged.compute += a["compute"].tolist()
         processes.append(

@@ -320,6 +320,7 @@ def run_vehicle_sim(
     streams: str = "px4",
     remote_port: int | None = None,
     px4=None,
+    max_setpoint_age_s: float | None = 0.1,
 ) -> None:
     """One simulated vehicle for follower ``follower`` (1-based) of ``scenario``; with
     ``vision_log``, the motion-capture poses it received are written there (.npz: t, x,
@@ -352,6 +353,7 @@ def run_vehicle_sim(
         streams=streams,
         remote_port=remote_port,
         px4=px4,
+        max_setpoint_age_s=max_setpoint_age_s,
     )
     v = vehicle  # load the compiled model before saying ready
     fly_steps(0, 0.001, 1, v.body, v.R_d, v.thrust, v.vp, v.gravity, v.drag, v.work)

@@ -68,7 +68,7 @@ class GroundStation:
         self.log = FlightLog()
         self.on_event = on_event  # called with (t, follower or None, text) as it happens
         self.links = VehicleLinks(vehicles, self.own, n, self.now, self.event,
-                                  self.log.round_trip)  # fmt: skip
+                                  self.log.round_trip, self.log)  # fmt: skip
         self.tracks = self.links.tracks
         self.peers = None
         if self.per_vehicle:

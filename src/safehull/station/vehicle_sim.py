@@ -97,6 +97,11 @@ class SimulatedVehicle:
     kill_state_at_s : s after the first entry into OFFBOARD, no state messages (None: never)
     remote_port : where it sends before anyone has spoken to it (None: nowhere)
     px4 : Px4Params
+    max_setpoint_age_s : a setpoint older than this at arrival is refused (None: none is);
+        its age is the stamp (``time_boot_ms``) against the sender's clock, estimated from
+        the TIMESYNC answers to the vehicle's own requests (PX4 does that estimate, but takes
+        a setpoint on arrival: this check is safehull's); a sender whose clock is not synced
+        yet, or whose stamps are on another clock (off by more than 10 s), is not checked
     """
 
     def __init__(
@@ -118,6 +123,7 @@ class SimulatedVehicle:
         streams="px4",
         remote_port=None,
         px4=None,
+        max_setpoint_age_s=0.1,
     ):
         self.link = ml.open_link(endpoint, system_id, 1, signing_key)
         if remote_port is not None:  # PX4's -o: its partner before anyone has spoken
@@ -157,6 +163,11 @@ class SimulatedVehicle:
         self.flight_uuid = uuid.uuid4().int & 0xFFFFFFFFFFFFFFFF
         self.ping_seq = 0
         self.target = None  # ("attitude", R_d, thrust) | ("acceleration", a) | ("position", p)
+        self.max_setpoint_age_s = max_setpoint_age_s
+        self.clock_sync: dict[int, list] = {}  # sender -> recent (round trip, offset), ns
+        self.setpoint_age_ms = float("nan")  # of the newest setpoint taken
+        self.stale_setpoints = 0
+        self.report_stale = False  # NAMED_VALUE_FLOAT alternates SP_AGE and SP_STALE
         self.events: list[tuple[float, str]] = []
         self.t0 = None
         self.inbox = DelayLine(self.faults, self.rng, epoch=None)  # incoming, delayed
@@ -208,6 +219,8 @@ class SimulatedVehicle:
         if kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.send(ml.mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+            else:  # an answer to its own request: the sender's clock against its own
+                self._sync(msg.get_srcSystem(), msg.tc1, msg.ts1)
         elif kind == "PING":
             if msg.target_system == 0 and msg.target_component == 0:  # a request
                 self.send(ml.mav.MAVLink_ping_message(
@@ -219,6 +232,8 @@ class SimulatedVehicle:
             state = ml.state_from_odometry(msg)
             if state is not None:
                 self.vision.append((msg.time_usec * 1e-6, state[0], state[2]))
+        elif kind.startswith("SET_") and msg.target_system == self.system_id and self._stale(msg):
+            return
         elif kind == "SET_ATTITUDE_TARGET" and msg.target_system == self.system_id:
             R_d = ml.attitude_from_setpoint(msg.q)
             force = ml.thrust_from_setpoint(msg.thrust, self.hover_force, self.hover_thrust)
@@ -237,6 +252,32 @@ class SimulatedVehicle:
 
     def throttle(self) -> float:
         return float(np.clip(self.thrust / self.hover_force * self.hover_thrust, 0.0, 1.0))
+
+    def _sync(self, sender: int, their_ns: int, our_sent_ns: int) -> None:
+        """One TIMESYNC answer: the round trip and the sender's clock offset (ns), the ten
+        newest kept; the offset used is the one of the shortest round trip among them."""
+        now = time.monotonic_ns()
+        rtt = now - our_sent_ns
+        if 0 < rtt < 1_000_000_000:
+            samples = self.clock_sync.setdefault(sender, [])
+            samples.append((rtt, their_ns - (our_sent_ns + now) // 2))
+            del samples[:-10]
+
+    def _stale(self, msg) -> bool:
+        """Whether a setpoint is older than ``max_setpoint_age_s`` (and so refused)."""
+        samples = self.clock_sync.get(msg.get_srcSystem())
+        if self.max_setpoint_age_s is None or not samples:
+            return False
+        offset = min(samples)[1]
+        their_ms = (time.monotonic_ns() + offset) / 1e6
+        age_ms = their_ms - msg.time_boot_ms
+        if abs(age_ms) > 10_000:  # stamps on another clock: not comparable
+            return False
+        if age_ms > self.max_setpoint_age_s * 1e3:
+            self.stale_setpoints += 1
+            return True
+        self.setpoint_age_ms = max(age_ms, 0.0)
+        return False
 
     def position_target(self) -> np.ndarray:
         if self.cmd.mode == OFFBOARD and self.target is not None and self.target[0] == "position":
