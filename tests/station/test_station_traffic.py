@@ -151,7 +151,7 @@ def test_setpoints_older_than_the_limit_are_refused_on_the_senders_clock():
         vehicle.max_setpoint_age_s = 0.1
         station_clock_ns = 7_000_000_000  # the station's clock: 7 s ahead of the vehicle's
         sent = time.monotonic_ns() - 2_000_000
-        vehicle._sync(255, sent + 1_000_000 + station_clock_ns, sent)
+        vehicle.clocks.answer(255, sent + 1_000_000 + station_clock_ns, sent)
 
         def setpoint(age_ms, sender=255):
             stamp = (time.monotonic_ns() + station_clock_ns) / 1e6 - age_ms

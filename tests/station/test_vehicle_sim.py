@@ -171,3 +171,22 @@ def test_every_command_is_answered_the_way_px4_answers_it():
     assert _command(v, mav.MAV_CMD_DO_FLIGHTTERMINATION, 1.0) == mav.MAV_RESULT_UNSUPPORTED
     assert _command(v, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0) == ok
     assert v.sent[-1].get_type() == "AUTOPILOT_VERSION"
+
+
+def test_sender_clock_offset_from_the_shortest_round_trip():
+    from safehull.station.freshness import SenderClocks
+
+    clocks = SenderClocks(keep=3)
+    ahead = 5_000_000_000  # the sender's clock, 5 s ahead
+    # answers with 2 ms and 10 ms round trips; the long one queued 8 ms on the way back
+    clocks.answer(9, 1_000_000 + ahead + 1_000_000, 1_000_000, now_ns=3_000_000)
+    clocks.answer(9, 20_000_000 + ahead + 1_000_000, 20_000_000, now_ns=30_000_000)
+    stamp_ms = (100_000_000 + ahead) / 1e6 - 40.0  # stamped 40 ms before "now" over there
+    assert clocks.age_ms(9, stamp_ms, now_ns=100_000_000) == pytest.approx(40.0, abs=1e-6)
+    assert clocks.age_ms(8, stamp_ms, now_ns=100_000_000) is None  # never synced
+    assert clocks.age_ms(9, 1e9, now_ns=100_000_000) is None  # another clock
+    for k in range(3):  # the short sample ages out of the ten (here three) newest: the
+        # offset is then a 10 ms round trip's, 1 ms short (4 ms out, 6 ms back)
+        clocks.answer(9, 40_000_000 + ahead + 4_000_000 + k, 40_000_000, now_ns=50_000_000)
+    assert len(clocks.samples[9]) == 3
+    assert clocks.age_ms(9, stamp_ms, now_ns=100_000_000) == pytest.approx(39.0, abs=1e-5)

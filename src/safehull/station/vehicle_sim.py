@@ -36,6 +36,7 @@ first entry into OFFBOARD, its flight's start as the vehicle knows it.
 
 from __future__ import annotations
 
+import select
 import time
 import uuid
 from dataclasses import dataclass
@@ -46,6 +47,7 @@ from safehull.control.attitude import collective_thrust, desired_attitude
 from safehull.plant.rigid_body import hover_rotor_speed
 from safehull.station import mavlink as ml
 from safehull.station.faults import DelayLine, LinkFaults
+from safehull.station.freshness import SenderClocks
 from safehull.station.px4_commander import LAND, OFFBOARD, TAKEOFF, Commander, Px4Params
 from safehull.station.px4_commands import handle_command
 from safehull.station.px4_telemetry import BUILDERS, ONBOARD_RATES_HZ, STATE_ONLY, StreamSchedule
@@ -164,7 +166,7 @@ class SimulatedVehicle:
         self.ping_seq = 0
         self.target = None  # ("attitude", R_d, thrust) | ("acceleration", a) | ("position", p)
         self.max_setpoint_age_s = max_setpoint_age_s
-        self.clock_sync: dict[int, list] = {}  # sender -> recent (round trip, offset), ns
+        self.clocks = SenderClocks()  # the senders' clocks, from TIMESYNC answers
         self.setpoint_age_ms = float("nan")  # of the newest setpoint taken
         self.stale_setpoints = 0
         self.report_stale = False  # NAMED_VALUE_FLOAT alternates SP_AGE and SP_STALE
@@ -220,7 +222,7 @@ class SimulatedVehicle:
             if msg.tc1 == 0:
                 self.send(ml.mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
             else:  # an answer to its own request: the sender's clock against its own
-                self._sync(msg.get_srcSystem(), msg.tc1, msg.ts1)
+                self.clocks.answer(msg.get_srcSystem(), msg.tc1, msg.ts1)
         elif kind == "PING":
             if msg.target_system == 0 and msg.target_component == 0:  # a request
                 self.send(ml.mav.MAVLink_ping_message(
@@ -253,25 +255,10 @@ class SimulatedVehicle:
     def throttle(self) -> float:
         return float(np.clip(self.thrust / self.hover_force * self.hover_thrust, 0.0, 1.0))
 
-    def _sync(self, sender: int, their_ns: int, our_sent_ns: int) -> None:
-        """One TIMESYNC answer: the round trip and the sender's clock offset (ns), the ten
-        newest kept; the offset used is the one of the shortest round trip among them."""
-        now = time.monotonic_ns()
-        rtt = now - our_sent_ns
-        if 0 < rtt < 1_000_000_000:
-            samples = self.clock_sync.setdefault(sender, [])
-            samples.append((rtt, their_ns - (our_sent_ns + now) // 2))
-            del samples[:-10]
-
     def _stale(self, msg) -> bool:
         """Whether a setpoint is older than ``max_setpoint_age_s`` (and so refused)."""
-        samples = self.clock_sync.get(msg.get_srcSystem())
-        if self.max_setpoint_age_s is None or not samples:
-            return False
-        offset = min(samples)[1]
-        their_ms = (time.monotonic_ns() + offset) / 1e6
-        age_ms = their_ms - msg.time_boot_ms
-        if abs(age_ms) > 10_000:  # stamps on another clock: not comparable
+        age_ms = self.clocks.age_ms(msg.get_srcSystem(), msg.time_boot_ms)
+        if self.max_setpoint_age_s is None or age_ms is None:
             return False
         if age_ms > self.max_setpoint_age_s * 1e3:
             self.stale_setpoints += 1
@@ -342,7 +329,10 @@ class SimulatedVehicle:
 
     # --- the real-time loop ---------------------------------------------------------
     def run(self, duration_s: float = np.inf, dt: float = 0.001, tick_s: float = 0.002) -> None:
-        """Fly in real time until ``duration_s`` (or for ever)."""
+        """Fly in real time until ``duration_s`` (or for ever): every ``tick_s``, and at once
+        when a message arrives (an answer, a command or a setpoint waits for no tick, as on
+        PX4, whose MAVLink receiver is its own thread)."""
+        sockets = [self.link.port] if hasattr(self.link.port, "fileno") else []
         self.t0 = time.monotonic()
         sim_t = 0.0
         next_heartbeat = 0.0
@@ -367,6 +357,16 @@ class SimulatedVehicle:
                 next_heartbeat = max(next_heartbeat + 1.0, t)
             self._send_streams(t)
             self._flush(t)
+            self._wait(sockets, tick_s)
+
+    @staticmethod
+    def _wait(sockets, tick_s: float) -> None:
+        try:
+            if sockets:
+                select.select(sockets, [], [], tick_s)
+            else:
+                time.sleep(tick_s)
+        except (OSError, ValueError):  # a closed socket: sleep out the tick
             time.sleep(tick_s)
 
     def close(self) -> None:
