@@ -10,9 +10,11 @@ state each tick used. Targets: compute p99 <= 200 us for 3 vehicles, jitter p99
 With ``--side-by-side`` the same flight is flown twice in the same run, by the central
 station and by per-vehicle follower processes (``safehull follower``), and compared.
 
-With ``--loaded`` the same flight is flown twice in the same run, idle and beside a synthetic
-load of one busy process per core (an operator's laptop is rarely idle), and the timing rows
-of both are printed side by side (targets loaded: compute p99 <= 1 ms, jitter p99 <= 2 ms).
+With ``--loaded`` the same flight is flown four times in the same run: idle; idle with every
+PX4 stream kept (the station's tick under a real vehicle's whole traffic); beside a synthetic
+load of one busy process per core (an operator's laptop is rarely idle); and the same with
+the station at SCHED_FIFO. The timing rows are printed side by side (targets loaded: compute
+p99 <= 1 ms, jitter p99 <= 2 ms; idle: round trip p99 <= 5 ms).
 
     python benchmarks/bench_station.py [--horizon 42] [--setpoint attitude|acceleration]
         [--state-rate-hz 250] [--side-by-side | --loaded]
@@ -156,9 +158,14 @@ def loaded_and_idle(args) -> None:
     scenario = safehull.load_scenario(args.scenario, {"time.horizon_s": args.horizon})
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        runs = {"idle": {}, "loaded": {}, "loaded, SCHED_FIFO": {"realtime_priority": 50}}
+        runs = {
+            "idle": {},
+            "idle, all streams": {"quiet_streams": False},  # every PX4 stream kept
+            "loaded": {},
+            "loaded, SCHED_FIFO": {"realtime_priority": 50},
+        }
         for label, settings in runs.items():
-            load = busy_processes(os.cpu_count() or 1) if label != "idle" else []
+            load = busy_processes(os.cpu_count() or 1) if label.startswith("loaded") else []
             try:
                 rows[label] = fly(
                     scenario, args.scenario, overrides, None, True, Path(tmp) / label,
@@ -171,8 +178,8 @@ def loaded_and_idle(args) -> None:
                     proc.wait()
     n = os.cpu_count()
     print(f"{args.scenario}, {args.horizon:.0f} s, {scenario.n_followers} simulated vehicles, "
-          f"idle | beside {n} busy processes ({n} cores) | the same, the station at "
-          f"SCHED_FIFO 50; one run")  # fmt: skip
+          f"one run: idle | idle, every PX4 stream kept (quiet_streams = false) | beside {n} "
+          f"busy processes ({n} cores) | the same, the station at SCHED_FIFO 50")  # fmt: skip
     table = [
         ("status", "status", "{}", 1),
         ("compute per tick median, us", "tick_compute_median_s", "{:.0f}", 1e6),

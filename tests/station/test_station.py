@@ -301,8 +301,11 @@ def test_ten_vehicles_on_loopback(tmp_path, monkeypatch):
     monkeypatch.setattr(station_run, "demo_vehicles",
                         lambda *a, **k: "stale_after_s = 3.0\n" + demo(*a, **k))  # fmt: skip
     out = tmp_path / "flight"
+    # The ten simulated vehicles stream their state alone: ten vehicle simulators on the
+    # station's own two cores are the simulator's cost, not what a fleet puts on a station
+    # (whose handling of PX4's whole traffic is test_station_traffic.py's).
     code = main(["fly", "experiment-10", "--demo", "--set", "time.horizon_s=6", "--out",
-                 str(out), "--json"])  # fmt: skip
+                 str(out), "--vehicle-streams", "state", "--json"])  # fmt: skip
     assert code == 0
     flight = json.loads((out / "flight.json").read_text())
     assert flight["status"] == "ok" and flight["lost_followers"] == []

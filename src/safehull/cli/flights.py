@@ -79,9 +79,11 @@ def cmd_fly(args) -> int:
     demo_only = args.start_on_ground or args.signing or args.kill_link_at is not None
     demo_only = demo_only or args.kill_state_at is not None or args.lost_action != "land"
     demo_only = demo_only or args.state_messages != "local_position" or args.state_rate_hz != 50
+    demo_only = demo_only or args.vehicle_streams != "px4"
     if demo_only and not args.demo:
         raise UsageError("--start-on-ground, --signing, --kill-link-at, --kill-state-at, "
-                         "--lost-action, --state-messages and --state-rate-hz are for --demo "
+                         "--lost-action, --state-messages, --state-rate-hz and "
+                         "--vehicle-streams are for --demo "
                          "(with --vehicles, lost_action is in VEHICLES.toml)")  # fmt: skip
     if not 20.0 <= args.state_rate_hz <= 1000.0:
         raise UsageError("--state-rate-hz must be in [20, 1000]")
@@ -96,7 +98,8 @@ def cmd_fly(args) -> int:
             on_event=None if args.quiet else print_event, per_vehicle=args.per_vehicle,
             peer_faults=peer_faults, kill_follower_at=kill_process,
             vehicle_args=["--state-messages", args.state_messages, "--state-rate-hz",
-                          str(args.state_rate_hz)], kill_state=kill_state,
+                          str(args.state_rate_hz), "--streams", args.vehicle_streams],
+            kill_state=kill_state,
             lost_action=args.lost_action,
         )  # fmt: skip
     except StationError as exc:
@@ -213,6 +216,9 @@ def add_flight_commands(sub) -> None:
     )
     fly.add_argument("--state-rate-hz", type=float, default=50.0,
                      help="--demo: how often the vehicles stream their state")  # fmt: skip
+    fly.add_argument("--vehicle-streams", choices=["px4", "state"], default="px4",
+                     help="--demo: PX4's onboard streams, or the state alone (many vehicles "
+                          "simulated on the station's own cores)")  # fmt: skip
     fly.add_argument("--quiet", action="store_true", help="no event log on stderr")
     fly.add_argument(
         "--start-on-ground", action="store_true", help="--demo: vehicles start below the start"

@@ -252,9 +252,15 @@ class GroundStation:
         return start
 
     def _mission(self) -> None:
+        # The timing is held before the start is agreed: the collection it begins with
+        # takes tens of ms, which would otherwise make each process's first ticks late.
+        with mission_timing(self.cfg, lambda text: self.event(None, text)):
+            self._start_mission()
+
+    def _start_mission(self) -> None:
         horizon = self.scenario.horizon
         period = 1.0 / self.cfg.rate_hz
-        start = self._agree_start() if self.per_vehicle else -np.inf  # -inf: at once
+        start = self._agree_start() if self.per_vehicle else self.now()
         if start is None:
             return
         ctl = self.controller
@@ -264,15 +270,11 @@ class GroundStation:
             self.peers.link.recording = True
         ctl.start_observers(np.array([t.x for t in self.tracks]),
                             np.array([t.v for t in self.tracks]))  # fmt: skip
-        with mission_timing(self.cfg, lambda text: self.event(None, text)):
-            self._fly_mission(start, horizon, period)
+        self._fly_mission(start, horizon, period)
 
     def _fly_mission(self, start: float, horizon: float, period: float) -> None:
-        """The ticks, from ``start`` (station time; -inf: now, once the timing is held, so
-        that the collection before the mission does not make its first ticks late)."""
+        """The ticks, from ``start`` (station time)."""
         ctl, log = self.controller, self.log
-        if start == -np.inf:  # (an agreed start stays as agreed, the clock of every process)
-            start = self.now()
         self.event(None, "mission start")
         last = None
         next_tick = start
