@@ -49,3 +49,27 @@ def test_a_bad_setting_is_refused_by_key():
         _cfg(realtime_priority=100)
     with pytest.raises(ScenarioError, match="cpu_affinity"):
         _cfg(cpu_affinity=[-1])
+
+
+def test_a_vehicle_that_left_offboard_during_the_mission_is_lost():
+    """Its own failsafe (or a pilot) took it: its heartbeat, heard after the switch was
+    acknowledged, names another mode. Before the mission, or a heartbeat from before the
+    switch, says nothing."""
+    from safehull.station import mavlink as ml
+    from safehull.station.failsafes import own_vehicle_verdict
+    from safehull.station.link import VehicleTrack
+
+    cfg = _cfg()
+    track = VehicleTrack()
+    track.x[:] = 0.0
+    track.position_at = track.heartbeat_at = 10.0
+    track.offboard_at = 5.0
+    track.custom_mode = ml.px4_custom_mode(ml.MAIN_MODE_OFFBOARD)
+    assert own_vehicle_verdict(track, 10.05, cfg, flying=True) is None
+    track.custom_mode = ml.px4_custom_mode(ml.MAIN_MODE_AUTO, ml.SUB_MODE_AUTO_LAND)
+    verdict = own_vehicle_verdict(track, 10.05, cfg, flying=True)
+    assert verdict is not None and "left OFFBOARD (now AUTO.LAND)" == verdict.reason
+    assert own_vehicle_verdict(track, 10.05, cfg, flying=False) is None
+    track.heartbeat_at = 5.2  # within 0.5 s of the ack: perhaps sent before the switch
+    track.position_at = 10.0
+    assert own_vehicle_verdict(track, 10.05, cfg, flying=True) is None

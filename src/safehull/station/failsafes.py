@@ -5,7 +5,8 @@ the station knows (tracks, the clock, VEHICLES.toml); the station carries them o
   leave the arena is refused before anything is armed.
 - An own vehicle whose state is older than ``stale_after_s`` (or whose link died) is lost:
   commanded to land (or, with ``lost_action = "hold"``, to loiter); so is one outside the
-  arena by more than ``arena_margin_m``.
+  arena by more than ``arena_margin_m``, and one that left OFFBOARD during the mission (its
+  heartbeat says another mode: its own failsafe, or a pilot, took it).
 - In per-vehicle mode, a peer not heard for ``stale_after_s``, or one that announces it
   is landing, is lost.
 
@@ -20,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from safehull.leaders import evaluate_leaders
+from safehull.station import mavlink as ml
 
 
 class StationError(RuntimeError):
@@ -54,8 +56,16 @@ class Verdict(NamedTuple):
     hold: bool = False
 
 
-def own_vehicle_verdict(track, now: float, vehicles) -> Verdict | None:
-    """Whether an own vehicle is lost now: stale state, or outside the arena."""
+def own_vehicle_verdict(track, now: float, vehicles, flying: bool = False) -> Verdict | None:
+    """Whether an own vehicle is lost now: stale state, outside the arena, or (``flying``:
+    during the mission) a heartbeat since its switch to OFFBOARD in another mode (its own
+    failsafe took it: it no longer flies the station's setpoints)."""
+    main, _ = ml.px4_mode_of(track.custom_mode)
+    # a heartbeat sent before the switch may come after its ack on a jittery link: only
+    # one heard half a second after the ack says what mode the vehicle is in
+    fresh = track.heartbeat_at > track.offboard_at + 0.5
+    if flying and fresh and main != ml.MAIN_MODE_OFFBOARD:
+        return Verdict(f"left OFFBOARD (now {ml.px4_mode_name(track.custom_mode)})")
     age = now - track.position_at
     if age > vehicles.stale_after_s:
         return Verdict(f"state {age:.2f} s old", vehicles.lost_action == "hold")

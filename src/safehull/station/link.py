@@ -38,6 +38,7 @@ class VehicleTrack:
     position_at: float = -np.inf  # station time of the last position message, s
     attitude_at: float = -np.inf
     heartbeat_at: float = -np.inf
+    offboard_at: float = np.inf  # when its switch to OFFBOARD was acknowledged
     armed: bool = False
     custom_mode: int = 0
     acks: dict = field(default_factory=dict)  # command -> (result, station time)

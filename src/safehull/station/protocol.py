@@ -75,6 +75,7 @@ def arm_and_offboard(links, own, vehicles, pump: Pump):
     for i in own:
         if not command(links, i, m.MAV_CMD_DO_SET_MODE, offboard, vehicles, pump):
             return f"follower {i + 1} refused OFFBOARD"
+        links.tracks[i].offboard_at = links.now()
         links.event(i + 1, "offboard")
     return None
 

@@ -46,7 +46,7 @@ from safehull.station.record import (
     flight_result,
     flight_summary,
 )
-from safehull.station.timing import mission_timing
+from safehull.station.timing import collect_before_arming, mission_timing
 
 
 class GroundStation:
@@ -175,7 +175,7 @@ class GroundStation:
                     self.event(i + 1, f"{verdict.reason}: lost; an obstacle from now on")
                     self.lost_vehicles_as_obstacles()
                 continue
-            verdict = own_vehicle_verdict(track, now, self.cfg)
+            verdict = own_vehicle_verdict(track, now, self.cfg, flying=peers)
             if verdict is None:
                 continue
             track.lost = True
@@ -208,6 +208,7 @@ class GroundStation:
     # --- the flight ---------------------------------------------------------------------
     def fly(self) -> dict:
         """Connect, arm, take off, fly the mission, land; returns the flight summary."""
+        collect_before_arming(self.cfg)
         handlers = {}
 
         def on_signal(signum, _frame):

@@ -5,7 +5,7 @@ An operator's laptop is rarely idle: with a browser and a build beside it a norm
 process waits for the scheduler, and CPython's cyclic garbage collector, left on, pauses the
 tick for milliseconds when it runs. The tick allocates only short-lived arrays (freed by
 reference counting), so freezing the collector for the mission loses nothing; it is collected
-once before and runs again after.
+once before anything is armed (:func:`collect_before_arming`) and runs again after.
 
 ``realtime_priority`` asks for SCHED_FIFO (``os.sched_setscheduler``): permitted to root, to a
 process with CAP_SYS_NICE (``setcap cap_sys_nice+ep $(readlink -f $(which python3))``) or
@@ -20,6 +20,14 @@ import gc
 import os
 from collections.abc import Callable
 from contextlib import contextmanager
+
+
+def collect_before_arming(cfg) -> None:
+    """One full collection while nothing is armed, if the mission is to fly with the
+    collector frozen (a process that compiled much can hold seconds of collecting: done
+    once vehicles stream in OFFBOARD it would starve them of setpoints past COM_OF_LOSS_T)."""
+    if cfg.gc_frozen:
+        gc.collect()
 
 
 @contextmanager
@@ -44,9 +52,8 @@ def mission_timing(cfg, say: Callable[[str], None]):
         except (OSError, AttributeError) as exc:
             say(f"real-time priority refused ({exc}): needs root, CAP_SYS_NICE or an rtprio "
                 "limit; flying at normal priority")  # fmt: skip
-    if cfg.gc_frozen:
-        gc.collect()
-        gc.freeze()
+    if cfg.gc_frozen:  # no collection here: it can take seconds in a large process (see
+        gc.freeze()  # collect_before_arming), and the vehicles are in OFFBOARD by now
         gc.disable()
         undo.append(lambda: (gc.enable(), gc.unfreeze()))
     try:
