@@ -73,3 +73,21 @@ def test_a_vehicle_that_left_offboard_during_the_mission_is_lost():
     track.heartbeat_at = 5.2  # within 0.5 s of the ack: perhaps sent before the switch
     track.position_at = 10.0
     assert own_vehicle_verdict(track, 10.05, cfg, flying=True) is None
+
+
+def test_the_shipped_vehicles_file_is_valid_and_names_every_key():
+    """examples/VEHICLES-px4-sitl.toml parses for the experiment and shows every key of
+    the file format (set or commented), so a new key cannot be left out of it."""
+    import re
+    from pathlib import Path
+
+    from safehull.station.vehicles import VehicleLink, VehiclesConfig, load_vehicles
+
+    path = Path(__file__).parents[2] / "examples" / "VEHICLES-px4-sitl.toml"
+    cfg = load_vehicles(path, 3)
+    assert [v.system_id for v in cfg.vehicle] == [1, 2, 3]
+    assert [v.endpoint for v in cfg.vehicle][0] == "udpin:127.0.0.1:14540"
+    named = set(re.findall(r"^#?\s*([a-z_]+) = ", path.read_text(), flags=re.M))
+    keys = set(VehiclesConfig.model_fields) - {"vehicle"}
+    assert keys <= named, sorted(keys - named)
+    assert set(VehicleLink.model_fields) <= named, sorted(set(VehicleLink.model_fields) - named)
