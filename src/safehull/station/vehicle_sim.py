@@ -219,8 +219,10 @@ class SimulatedVehicle:
     def _handle(self, msg, t: float) -> None:
         kind = msg.get_type()
         if kind == "TIMESYNC":
-            if msg.tc1 == 0:
+            if msg.tc1 == 0:  # answered at once, as PX4's receiver thread does: the round
+                # trip measures the link, not this loop's physics and streams
                 self.send(ml.mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
+                self._flush(self.now())
             else:  # an answer to its own request: the sender's clock against its own
                 self.clocks.answer(msg.get_srcSystem(), msg.tc1, msg.ts1)
         elif kind == "PING":
