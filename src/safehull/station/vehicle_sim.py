@@ -331,16 +331,21 @@ class SimulatedVehicle:
 
     # --- the real-time loop ---------------------------------------------------------
     def run(self, duration_s: float = np.inf, dt: float = 0.001, tick_s: float = 0.002) -> None:
-        """Fly in real time until ``duration_s`` (or for ever): every ``tick_s``, and at once
-        when a message arrives (an answer, a command or a setpoint waits for no tick, as on
-        PX4, whose MAVLink receiver is its own thread)."""
+        """Fly in real time until ``duration_s`` (or for ever): the physics and the streams
+        every ``tick_s``; a message is read (and a TIMESYNC answered) at once when it arrives,
+        as by PX4's MAVLink receiver thread, without a tick of its own."""
         sockets = [self.link.port] if hasattr(self.link.port, "fileno") else []
         self.t0 = time.monotonic()
         sim_t = 0.0
-        next_heartbeat = 0.0
+        next_heartbeat = next_tick = 0.0
         while sim_t < duration_s:
             t = self.now()
             self._receive(t)
+            if t < next_tick:  # woken by a message: read it, send what is due, wait on
+                self._flush(t)
+                self._wait(sockets, next_tick - t)
+                continue
+            next_tick = t + tick_s
             self._update_command(t)
             steps = int((t - sim_t) / dt)
             if steps > 0:
@@ -359,7 +364,7 @@ class SimulatedVehicle:
                 next_heartbeat = max(next_heartbeat + 1.0, t)
             self._send_streams(t)
             self._flush(t)
-            self._wait(sockets, tick_s)
+            self._wait(sockets, max(0.0, next_tick - self.now()))
 
     @staticmethod
     def _wait(sockets, tick_s: float) -> None:
