@@ -15,6 +15,7 @@ from safehull.station import mavlink as ml
 from safehull.station.launch import free_udp_ports
 from safehull.station.link import VehicleLinks
 from safehull.station.px4_telemetry import BUILDERS, ONBOARD_RATES_HZ
+from safehull.station.record import FlightLog
 from safehull.station.vehicle_sim import SimulatedVehicle
 from safehull.station.vehicles import demo_vehicles, parse_vehicles
 
@@ -30,7 +31,9 @@ class _Clock:
 def _links(port):
     vehicles = parse_vehicles(demo_vehicles([port]), 1)
     events = []
-    links = VehicleLinks(vehicles, [0], 1, _Clock(), lambda who, text: events.append(text), [])
+    links = VehicleLinks(
+        vehicles, [0], 1, _Clock(), lambda who, text: events.append(text), FlightLog()
+    )
     return links, events
 
 
@@ -172,12 +175,10 @@ def test_setpoints_older_than_the_limit_are_refused_on_the_senders_clock():
 
 
 def test_the_ages_the_vehicles_report_are_the_flights_record():
-    from safehull.station.record import FlightLog
-
     (port,) = free_udp_ports(1)
     log = FlightLog()
     vehicles = parse_vehicles(demo_vehicles([port]), 1)
-    links = VehicleLinks(vehicles, [0], 1, _Clock(), lambda who, text: None, [], log)
+    links = VehicleLinks(vehicles, [0], 1, _Clock(), lambda who, text: None, log)
     vehicle_side = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1,
                                               source_component=1, dialect="common")  # fmt: skip
     try:

@@ -56,11 +56,11 @@ class VehicleLinks:
     for every follower (the others' are filled from the peer link in per-vehicle mode).
 
     ``now()`` is the station's clock (s), ``event(follower or None, text)`` its event log,
-    ``round_trips`` the list TIMESYNC round trips (ns) are appended to while ``measuring``.
+    ``log`` the FlightLog the TIMESYNC round trips (ns) and the setpoint ages the vehicles
+    report go to while ``measuring``.
     """
 
-    def __init__(self, vehicles, own, n: int, now: Callable[[], float], event, round_trips,
-                 log=None):  # fmt: skip
+    def __init__(self, vehicles, own, n: int, now: Callable[[], float], event, log):
         key = bytes.fromhex(vehicles.signing_key_hex) if vehicles.signing_key_hex else None
         self.signing_key = key
         self.links = {
@@ -71,8 +71,7 @@ class VehicleLinks:
         self.system_ids = [v.system_id for v in vehicles.vehicle]
         self.jump_limit = float(vehicles.jump_limit_m)
         self.now, self.event = now, event
-        self.round_trips = round_trips
-        self.log = log  # a FlightLog: the setpoint ages the vehicles report go there
+        self.log = log  # a FlightLog: the round trips and the vehicles' setpoint ages
         self.measuring = False
         self.holds: list | None = None  # ENU targets of the position holds, when holding
         self._next_heartbeat = 0.0
@@ -150,8 +149,8 @@ class VehicleLinks:
                 return
             sent = self._timesync_sent.pop(msg.ts1, None)
             if sent is not None and self.measuring:
-                self.round_trips.append(time.monotonic_ns() - sent)
-        elif kind == "NAMED_VALUE_FLOAT" and self.log is not None:
+                self.log.round_trip.append(time.monotonic_ns() - sent)
+        elif kind == "NAMED_VALUE_FLOAT":
             name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else ""
             if name == "SP_AGE" and self.measuring and np.isfinite(msg.value):
                 self.log.setpoint_age.append(float(msg.value) * 1e-3)

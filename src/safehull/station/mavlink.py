@@ -89,8 +89,12 @@ def attitude_setpoint(
     hover force (m g) it is ``hover_thrust`` (PX4's MPC_THR_HOVER), clipped to [0, 1].
     """
     q = quat_wxyz_from_matrix(attitude_enu_flu_to_ned_frd(R_d_enu))
-    throttle = float(np.clip(thrust_n / hover_thrust_n * hover_thrust, 0.0, 1.0))
-    return [float(c) for c in q], throttle
+    return [float(c) for c in q], normalised_thrust(thrust_n, hover_thrust_n, hover_thrust)
+
+
+def normalised_thrust(thrust_n: float, hover_thrust_n: float, hover_thrust: float) -> float:
+    """The hover calibration: ``hover_thrust`` at the hover force, linear, clipped to [0, 1]."""
+    return float(np.clip(thrust_n / hover_thrust_n * hover_thrust, 0.0, 1.0))
 
 
 def thrust_from_setpoint(throttle: float, hover_thrust_n: float, hover_thrust: float) -> float:

@@ -123,9 +123,7 @@ def handle_command(v, msg, t: float) -> None:
         return
     elif c == m.MAV_CMD_SET_MESSAGE_INTERVAL:
         name = message_name(int(p1))
-        if name is None or (name not in BUILDERS and name != "HEARTBEAT"):
-            result = m.MAV_RESULT_DENIED
-        elif name == "HEARTBEAT":  # PX4 keeps its heartbeat at 1 Hz
+        if name not in BUILDERS:  # unknown, not streamed, or HEARTBEAT (kept at 1 Hz)
             result = m.MAV_RESULT_DENIED
         else:
             v.streams.set_interval(name, p2, t)

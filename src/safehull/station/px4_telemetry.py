@@ -113,6 +113,12 @@ class StreamSchedule:
         return out
 
 
+def _rates_frd(v) -> tuple[float, float, float]:
+    """The body rates in FRD (rad/s) of the vehicle's FLU ones."""
+    p, q, r = v.omega
+    return float(p), float(-q), float(-r)
+
+
 def _boot_ms(t: float) -> int:
     return int(t * 1000) & 0xFFFFFFFF
 
@@ -160,14 +166,12 @@ def home_position(v, t):
 def attitude(v, t):
     """ATTITUDE: ZYX Euler angles of the body FRD in NED, body rates FRD."""
     roll, pitch, yaw = ml.euler_frd_ned(v.R)
-    p, q, r = map(float, v.omega * np.array([1.0, -1.0, -1.0]))
-    return ml.mav.MAVLink_attitude_message(_boot_ms(t), roll, pitch, yaw, p, q, r)
+    return ml.mav.MAVLink_attitude_message(_boot_ms(t), roll, pitch, yaw, *_rates_frd(v))
 
 
 def attitude_quaternion(v, t):
     _, _, q = ml.state_to_messages(v.x, v.v, v.R)
-    p, qr, r = map(float, v.omega * np.array([1.0, -1.0, -1.0]))
-    return ml.mav.MAVLink_attitude_quaternion_message(_boot_ms(t), *map(float, q), p, qr, r)
+    return ml.mav.MAVLink_attitude_quaternion_message(_boot_ms(t), *map(float, q), *_rates_frd(v))
 
 
 def local_position_ned(v, t):
@@ -181,7 +185,7 @@ def odometry(v, t):
     """ODOMETRY as PX4 streams it: pose in LOCAL_NED, velocity in BODY_FRD, covariances
     unknown (NaN first element), estimator type VIO-like (EKF2 fusing vision)."""
     x, y, z, q, vx, vy, vz, child = ml.odometry_fields(v.x, v.v, v.R)
-    wx, wy, wz = map(float, v.omega * np.array([1.0, -1.0, -1.0]))
+    wx, wy, wz = _rates_frd(v)
     nan21 = [float("nan")] + [0.0] * 20
     return ml.mav.MAVLink_odometry_message(
         _usec(t), ml.FRAME_LOCAL_NED, child, x, y, z, q, vx, vy, vz, wx, wy, wz,
@@ -193,7 +197,7 @@ def highres_imu(v, t):
     """HIGHRES_IMU: the specific force in FRD (m/s^2), gyro (rad/s), no field, no baro."""
     a_world = (v.R @ np.array([0.0, 0.0, v.thrust / v.vp.mass])) if v.cmd.armed else -v.gravity
     f = v.R.T @ a_world * np.array([1.0, -1.0, -1.0])
-    w = v.omega * np.array([1.0, -1.0, -1.0])
+    w = _rates_frd(v)
     return ml.mav.MAVLink_highres_imu_message(
         _usec(t), *map(float, f), *map(float, w), 0.0, 0.0, 0.0, 0.0, 0.0,
         float(v.x[2]), 25.0, 0b111111 | (1 << 9), 0,

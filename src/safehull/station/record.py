@@ -77,6 +77,13 @@ def _series(log, name: str, shape: tuple) -> np.ndarray:
     return np.array(values, dtype=float).reshape((len(values), *shape))
 
 
+def _median_p99(sample: np.ndarray) -> tuple[float | None, float | None]:
+    """Median and 99th percentile of a sample (None, None if it is empty)."""
+    if not sample.size:
+        return None, None
+    return float(np.median(sample)), float(np.percentile(sample, 99))
+
+
 def flight_summary(record: FlightRecord, reference=None) -> dict:
     """A station's flight metrics (the names of a simulation's where they mean the same),
     with how far it went from ``reference`` (a simulated Result) if given."""
@@ -108,16 +115,12 @@ def flight_summary(record: FlightRecord, reference=None) -> dict:
     out["tick_compute_median_s"] = float(np.median(compute))
     out["tick_compute_p99_s"] = float(np.percentile(compute, 99))
     rtt = np.array(record.log.round_trip, dtype=float) * 1e-9
-    out["link_round_trip_median_s"] = float(np.median(rtt)) if rtt.size else None
-    out["link_round_trip_p99_s"] = float(np.percentile(rtt, 99)) if rtt.size else None
+    out["link_round_trip_median_s"], out["link_round_trip_p99_s"] = _median_p99(rtt)
     sp_age = np.array(record.log.setpoint_age, dtype=float)
-    out["setpoint_age_median_s"] = float(np.median(sp_age)) if sp_age.size else None
-    out["setpoint_age_p99_s"] = float(np.percentile(sp_age, 99)) if sp_age.size else None
+    out["setpoint_age_median_s"], out["setpoint_age_p99_s"] = _median_p99(sp_age)
     out["setpoints_refused_stale"] = int(sum(record.log.setpoints_stale.values()))
     age = np.array(record.log.state_age, dtype=float).reshape(-1)
-    age = age[np.isfinite(age)]
-    out["state_age_median_s"] = float(np.median(age)) if age.size else None
-    out["state_age_p99_s"] = float(np.percentile(age, 99)) if age.size else None
+    out["state_age_median_s"], out["state_age_p99_s"] = _median_p99(age[np.isfinite(age)])
     finite = np.isfinite(margin)
     if finite.any():
         s, i = np.unravel_index(np.argmin(np.where(finite, margin, np.inf)), margin.shape)

@@ -67,8 +67,7 @@ class GroundStation:
         self.t0 = self.clock()
         self.log = FlightLog()
         self.on_event = on_event  # called with (t, follower or None, text) as it happens
-        self.links = VehicleLinks(vehicles, self.own, n, self.now, self.event,
-                                  self.log.round_trip, self.log)  # fmt: skip
+        self.links = VehicleLinks(vehicles, self.own, n, self.now, self.event, self.log)
         self.tracks = self.links.tracks
         self.peers = None
         if self.per_vehicle:

@@ -255,7 +255,7 @@ class SimulatedVehicle:
                 self.inbox.epoch = self.outbox.epoch = self.cmd.offboard_since
 
     def throttle(self) -> float:
-        return float(np.clip(self.thrust / self.hover_force * self.hover_thrust, 0.0, 1.0))
+        return ml.normalised_thrust(self.thrust, self.hover_force, self.hover_thrust)
 
     def _stale(self, msg) -> bool:
         """Whether a setpoint is older than ``max_setpoint_age_s`` (and so refused)."""
