@@ -25,6 +25,7 @@ from safehull.cli.common import (
     print_table,
     require_station,
 )
+from safehull.cli.foxglove import add_live_option, flight_view
 from safehull.metrics.safety import describe_loss
 from safehull.output import (
     prepare_output,
@@ -90,8 +91,13 @@ def cmd_fly(args) -> int:
     peer_faults = peer_fault_options(args)
     if any(peer_faults) and not args.per_vehicle:
         raise UsageError("--peer-delay-ms, --peer-jitter-ms and --peer-loss need --per-vehicle")
+    if args.foxglove is not None and args.per_vehicle:
+        raise UsageError("--foxglove shows the central station's ticks: not with --per-vehicle")
     lock = prepare_output(out, args.force)
+    view = publisher = None
     try:
+        if args.foxglove is not None:
+            view, publisher = flight_view(scenario, args.foxglove)
         summary = fly(
             scenario, args.scenario, args.set, args.vehicles, args.demo, out, kill,
             args.setpoint, args.start_on_ground, args.signing,
@@ -100,12 +106,14 @@ def cmd_fly(args) -> int:
             vehicle_args=["--state-messages", args.state_messages, "--state-rate-hz",
                           str(args.state_rate_hz), "--streams", args.vehicle_streams],
             kill_state=kill_state,
-            lost_action=args.lost_action,
+            lost_action=args.lost_action, on_tick=publisher,
         )  # fmt: skip
     except StationError as exc:
         raise UsageError(str(exc)) from None
     finally:
         lock.release()
+        if view is not None:
+            view.close()
     if args.json:
         sys.stdout.write(strict_json({"out": str(out), "flight": summary}, indent=2) + "\n")
     else:
@@ -230,6 +238,7 @@ def add_flight_commands(sub) -> None:
     fly.add_argument("--out", help="record folder (default runs/fly-<scenario>-<timestamp>)")
     fly.add_argument("--force", action="store_true")
     fly.add_argument("--json", action="store_true")
+    add_live_option(fly, "stream the mission live")
     fly.set_defaults(func=cmd_fly)
 
     fo = sub.add_parser("follower", help="one follower's law as its own process (per vehicle)")

@@ -1,5 +1,5 @@
-"""Command line: ``safehull run | list | validate | schema | compare | sweep | fly |
-follower | mocap | vehicle-sim``.
+"""Command line: ``safehull run | list | validate | schema | compare | report | animate |
+fly | follower | sweep | compare-methods | mocap | vehicle-sim | export``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
 output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 4 the run
@@ -28,6 +28,7 @@ from safehull.cli.common import (
     UsageError,
 )
 from safehull.cli.flights import add_flight_commands
+from safehull.cli.foxglove import add_foxglove_commands
 from safehull.cli.results import add_result_commands
 from safehull.cli.scenarios import add_scenario_commands
 from safehull.cli.sweep import add_sweep_command
@@ -49,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # in the order --help has always listed them
     for add in (add_scenario_commands, add_result_commands, add_flight_commands,
-                add_sweep_command, add_vehicle_commands):  # fmt: skip
+                add_sweep_command, add_vehicle_commands, add_foxglove_commands):  # fmt: skip
         add(sub)
     return parser
 

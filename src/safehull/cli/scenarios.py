@@ -17,12 +17,14 @@ from safehull.cli.common import (
     EXIT_TERMINATED,
     EXIT_UNSAFE,
     Progress,
+    UsageError,
     fmt,
     infeasible_rows,
     numbered,
     parse_overrides,
     print_table,
 )
+from safehull.cli.foxglove import add_live_option
 from safehull.metrics.safety import describe_loss
 from safehull.output import (
     prepare_output,
@@ -119,6 +121,9 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
 def cmd_run(args) -> int:
     from safehull.scenario.build import load_scenario
 
+    if not args.foxglove_speed > 0:
+        raise UsageError("--foxglove-speed must be > 0")
+
     scenario = load_scenario(
         args.scenario, parse_overrides(args.set), allow_unsafe_start=args.allow_unsafe_start
     )
@@ -180,6 +185,10 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
     if not args.quiet:
         for warning in result.metrics.get("warnings", []):
             sys.stderr.write(f"warning: {warning}\n")
+    if args.foxglove is not None:  # the run is saved: played back live, then its status
+        from safehull.cli.foxglove import serve_run
+
+        serve_run(result, args.foxglove, args.foxglove_speed)
     if status == "interrupted":
         what = "terminated" if args.received_signals else "interrupted"
         when = result.metrics.get("interrupted_at_s", 0.0)
@@ -302,6 +311,9 @@ def add_scenario_commands(sub) -> None:
     )
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    add_live_option(run, "when written, play the run back live")
+    run.add_argument("--foxglove-speed", type=float, default=1.0, metavar="X",
+                     help="--foxglove: run seconds per second")  # fmt: skip
     run.set_defaults(func=cmd_run)
 
     lst = sub.add_parser("list", help="list the shipped scenarios")

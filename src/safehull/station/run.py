@@ -43,6 +43,7 @@ def fly(
     kill_state: dict[int, float] | None = None,
     lost_action: str = "land",
     station_settings: dict | None = None,
+    on_tick=None,
 ) -> dict:
     """Fly ``scenario`` (with its vehicles, or simulated ones on loopback with ``demo``)
     and write the record to ``out``; returns the flight summary.
@@ -54,7 +55,8 @@ def fly(
     every ``--demo`` vehicle (``safehull vehicle-sim``); ``kill_state`` {follower: T}: that
     vehicle stops streaming its state at T s (its link stays up); ``lost_action`` and
     ``station_settings`` (more top-level keys, e.g. ``{"realtime_priority": 50}``): of the
-    demo's VEHICLES.toml."""
+    demo's VEHICLES.toml. ``on_tick``: the central station's per-tick observer
+    (:class:`~safehull.station.station.GroundStation`)."""
     from safehull.station.station import GroundStation
 
     procs: list[subprocess.Popen] = []
@@ -99,7 +101,7 @@ def fly(
         finally:
             stop(procs)
     else:
-        station = GroundStation(scenario, vehicles, on_event=on_event)
+        station = GroundStation(scenario, vehicles, on_event=on_event, on_tick=on_tick)
         try:
             station.warm_up()  # compile before any vehicle is armed
             if demo:

@@ -52,10 +52,13 @@ from safehull.station.timing import collect_before_arming, mission_timing
 class GroundStation:
     """The station for one scenario and its vehicles (see the module docstring)."""
 
-    def __init__(self, scenario, vehicles, clock=None, on_event=None, own=None, peer_faults=None):
+    def __init__(self, scenario, vehicles, clock=None, on_event=None, own=None, peer_faults=None,
+                 on_tick=None):  # fmt: skip
         """``own``: the 0-based followers this process flies (None: all, the central
         station; a list: per-vehicle mode, hearing the others over the peer link, with
-        ``peer_faults`` emulated on what it sends)."""
+        ``peer_faults`` emulated on what it sends). ``on_tick(log)``: called after each
+        mission tick with the flight log (its newest row is the tick), e.g. a live view;
+        one that raises is dropped with an event, the flight goes on."""
         ml.require_pymavlink()
         self.scenario = scenario
         self.cfg = vehicles
@@ -67,6 +70,7 @@ class GroundStation:
         self.t0 = self.clock()
         self.log = FlightLog()
         self.on_event = on_event  # called with (t, follower or None, text) as it happens
+        self.on_tick = on_tick
         self.links = VehicleLinks(vehicles, self.own, n, self.now, self.event, self.log)
         self.tracks = self.links.tracks
         self.peers = None
@@ -314,12 +318,22 @@ class GroundStation:
             for i in self.own:
                 age[i] = began_s - self.tracks[i].position_at
             log.state_age.append(age)
+            if self.on_tick is not None:
+                self._observe_tick()
             next_tick += period
             self.links.wait_until(next_tick, self.poll, extra)
         self.links.measuring = False
         if self.abort_reason is None:
             self.event(None, "mission end")
             self.phase = pr.DONE
+
+    def _observe_tick(self) -> None:
+        try:
+            self.on_tick(self.log)
+        except Exception as exc:  # noqa: BLE001 - a view never takes a flight down
+            self.on_tick = None
+            self.event(None, f"on_tick failed ({type(exc).__name__}: {exc}); dropped, the "
+                             "flight goes on")  # fmt: skip
 
     # --- the record ---------------------------------------------------------------------
     def record(self) -> FlightRecord:
