@@ -18,13 +18,16 @@ from safehull.views.mcap_export import result_samples, scene_bounds
 WORLD_EVERY_S = 1.0
 
 
-def _subscription_listener(event: threading.Event):
-    """The server's listener: sets ``event`` when a client subscribes to any channel."""
+def _subscription_listener(view: LiveView):
+    """The server's listener: records each subscribed topic on ``view`` and wakes waiters."""
     from foxglove.websocket import ServerListener
 
     class Subscribed(ServerListener):  # the protocol's other callbacks: its defaults
         def on_subscribe(self, client, channel) -> None:
-            event.set()
+            with view.changed:
+                view.subscribed_topics.add(channel.topic)
+                view.changed.notify_all()
+            view.subscribed.set()
 
     return Subscribed()
 
@@ -42,7 +45,10 @@ class LiveView:
     def __init__(self, params: dict, bounds, host: str = "127.0.0.1", port: int = 8765):
         import foxglove
 
+        #: set when a client first subscribes to any channel
         self.subscribed = threading.Event()
+        self.subscribed_topics: set[str] = set()
+        self.changed = threading.Condition()
         self.context = foxglove.Context()
         self.channels = TeamChannels(self.context, params, bounds)
         self.server = foxglove.start_server(
@@ -50,10 +56,15 @@ class LiveView:
             host=host,
             port=port,
             context=self.context,
-            server_listener=_subscription_listener(self.subscribed),
+            server_listener=_subscription_listener(self),
         )
         self.host = host
         self._world_at = -np.inf
+
+    def wait_for_subscriptions(self, topics, timeout: float | None = None) -> bool:
+        """Wait until clients have subscribed to all of ``topics``; False on timeout."""
+        with self.changed:
+            return self.changed.wait_for(lambda: set(topics) <= self.subscribed_topics, timeout)
 
     @property
     def port(self) -> int:
