@@ -129,3 +129,22 @@ def test_a_large_teams_summary_gives_extremes_not_every_follower():
     assert fmt([0.1, 0.2], "m") == "0.1, 0.2 m"  # a small team: every follower
     assert numbered(list(range(1, 33))).endswith(", ... (32 in all)")
     assert numbered([1, 2]) == "1, 2"
+
+
+def test_a_first_flight_says_what_it_compiles(tmp_path, monkeypatch, capsys):
+    """A flight names each piece of compiled code it does not find in the cache (a first
+    `fly --demo` was silent for 90 s before its first event); found ones, or --quiet: none."""
+    from safehull.cli.common import compile_notice
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    compile_notice(["law", "vehicle", "simulator"])
+    err = capsys.readouterr().err
+    assert "the follower law" in err and "vehicle's model" in err and "simulator" in err
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "follower.compiled_follower_law-12.py311.nbi").write_bytes(b"")
+    compile_notice(["law", "vehicle"])
+    err = capsys.readouterr().err
+    assert "follower law" not in err and "vehicle's model" in err
+    compile_notice(["vehicle"], quiet=True)
+    compile_notice(["law"])
+    assert capsys.readouterr().err == ""

@@ -165,20 +165,25 @@ def test_no_vehicle_heard_means_nobody_is_armed(tmp_path, capsys, monkeypatch):
 
 @pytest.mark.flight
 @pytest.mark.parametrize("setpoint", ["attitude", "acceleration"])
-def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint):
+def test_experiment_flown_end_to_end_with_a_link_cut(tmp_path, setpoint, capsys):
     """Three simulated PX4 vehicles on loopback fly the experiment's take-off. Follower 3's
     link is cut at 5 s: the station loses it within stale_after_s, commands it to land and
     makes it an obstacle; the vehicle's own failsafe lands it; the others fly on; every
     vehicle ends disarmed. Until the cut the flight follows the simulator's run of the same
-    scenario (a different plant rate and no disturbance in the vehicle simulator)."""
+    scenario (a different plant rate and no disturbance in the vehicle simulator). One of
+    the two flies with the live Foxglove view on (its publisher fed every tick of a real
+    flight, a lost vehicle included, without failing)."""
     horizon, cut = 8.0, 5.0
     out = tmp_path / "flight"
+    live = ["--foxglove", "127.0.0.1:0"] if setpoint == "acceleration" else []
     code = main(["fly", "experiment", "--demo", "--setpoint", setpoint,
                  "--set", f"time.horizon_s={horizon}", "--kill-link-at", str(cut),
-                 "--kill-follower", "3", "--out", str(out), "--json"])  # fmt: skip
+                 "--kill-follower", "3", "--out", str(out), "--json", *live])  # fmt: skip
     assert code == 0
     flight = json.loads((out / "flight.json").read_text())
     assert flight["status"] == "ok" and flight["lost_followers"] == [3], flight["events"]
+    assert not any("on_tick failed" in text for _, _, text in flight["events"])
+    assert ("foxglove: ws://127.0.0.1:" in capsys.readouterr().err) == bool(live)
     _kept_safely(flight)
     assert abs(flight["tick_dt_median_s"] - 0.01) < 0.001
     assert flight["ticks"] == pytest.approx(horizon * 100, rel=0.05)

@@ -17,6 +17,7 @@ from safehull.cli.common import (
     EXIT_UNSAFE,
     UsageError,
     add_peer_faults,
+    compile_notice,
     fmt,
     infeasible_rows,
     parse_overrides,
@@ -93,6 +94,7 @@ def cmd_fly(args) -> int:
         raise UsageError("--peer-delay-ms, --peer-jitter-ms and --peer-loss need --per-vehicle")
     if args.foxglove is not None and args.per_vehicle:
         raise UsageError("--foxglove shows the central station's ticks: not with --per-vehicle")
+    compile_notice(["law", *(["vehicle"] if args.demo else []), "simulator"], args.quiet)
     lock = prepare_output(out, args.force)
     view = publisher = None
     try:
@@ -159,6 +161,7 @@ def cmd_follower(args) -> int:
     if not 1 <= args.id <= scenario.n_followers:
         raise UsageError(f"--id must be 1..{scenario.n_followers}")
     peer_faults = peer_fault_options(args)
+    compile_notice(["law"], args.quiet)
     try:
         summary = run_follower(
             scenario, args.vehicles, args.id, args.log_out, peer_faults,

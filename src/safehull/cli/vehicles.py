@@ -15,6 +15,7 @@ from safehull.cli.common import (
     EXIT_OK,
     EXIT_TERMINATED,
     UsageError,
+    compile_notice,
     parse_overrides,
     require_station,
 )
@@ -118,6 +119,7 @@ def cmd_vehicle_sim(args) -> int:
         raise UsageError("--remote-port must be 1..65535")
     if args.host not in ("127.0.0.1", "localhost") and not args.allow_remote:
         raise UsageError(f"--host {args.host} is not loopback: add --allow-remote")
+    compile_notice(["vehicle"])
     run_vehicle_sim(
         scenario,
         args.follower,
