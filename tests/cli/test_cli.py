@@ -148,3 +148,32 @@ def test_a_first_flight_says_what_it_compiles(tmp_path, monkeypatch, capsys):
     compile_notice(["vehicle"], quiet=True)
     compile_notice(["law"])
     assert capsys.readouterr().err == ""
+
+
+def test_every_option_of_every_command_says_what_it_does():
+    import argparse
+
+    from safehull.cli.main import build_parser
+
+    parser = build_parser()
+    commands = parser.get_default("commands")
+    assert len(commands) >= 14
+    missing = [
+        (name, action.option_strings or [action.dest])
+        for name, command in commands.items()
+        for action in command._actions
+        if not action.help and not isinstance(action, argparse._HelpAction)
+    ]
+    assert missing == []
+
+
+def test_an_unknown_option_gets_the_commands_usage_and_the_nearest_option(capsys):
+    assert main(["run", "paper-ecbf", "--no-figuers"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: safehull run ") and "did you mean --no-figures?" in err
+    assert main(["fly", "experiment", "--dmeo"]) == 2
+    err = capsys.readouterr().err
+    assert "usage: safehull fly " in err and "did you mean --demo?" in err
+    assert main(["report", "a", "--zzzzzz"]) == 2
+    err = capsys.readouterr().err
+    assert "usage: safehull report " in err and "did you mean" not in err

@@ -152,7 +152,8 @@ def add_peer_faults(parser) -> None:
         default=0.0,
         help="emulated delay of each follower's messages to its peers",
     )
-    parser.add_argument("--peer-jitter-ms", type=float, default=0.0)
+    parser.add_argument("--peer-jitter-ms", type=float, default=0.0,
+                        help="emulated jitter of each peer message's delay")  # fmt: skip
     parser.add_argument("--peer-loss", type=float, default=0.0,
                         help="fraction of peer messages lost (each link alone)")  # fmt: skip
 

@@ -179,7 +179,7 @@ def cmd_follower(args) -> int:
 def add_flight_commands(sub) -> None:
     """The sub-commands ``fly`` and ``follower``."""
     fly = sub.add_parser("fly", help="fly a scenario with PX4 vehicles over MAVLink")
-    fly.add_argument("scenario")
+    fly.add_argument("scenario", help="a .toml file or a shipped name ('safehull list')")
     fly.add_argument("--vehicles", help="VEHICLES.toml: followers to MAVLink endpoints")
     fly.add_argument(
         "--demo",
@@ -198,7 +198,8 @@ def add_flight_commands(sub) -> None:
         metavar="T",
         help="--demo: cut one vehicle's link T s after it enters offboard (see --kill-follower)",
     )
-    fly.add_argument("--kill-follower", type=int, default=1)
+    fly.add_argument("--kill-follower", type=int, default=1,
+                     help="the follower (1-based) the --kill-* options act on")  # fmt: skip
     fly.add_argument(
         "--kill-state-at",
         type=float,
@@ -237,20 +238,22 @@ def add_flight_commands(sub) -> None:
     fly.add_argument(
         "--signing", action="store_true", help="--demo: sign every message (MAVLink 2)"
     )
-    fly.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    fly.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. time.horizon_s=20")  # fmt: skip
     fly.add_argument("--out", help="record folder (default runs/fly-<scenario>-<timestamp>)")
-    fly.add_argument("--force", action="store_true")
-    fly.add_argument("--json", action="store_true")
+    fly.add_argument("--force", action="store_true", help="replace an existing folder at --out")
+    fly.add_argument("--json", action="store_true", help="print the flight summary as JSON")
     add_live_option(fly, "stream the mission live")
     fly.set_defaults(func=cmd_fly)
 
     fo = sub.add_parser("follower", help="one follower's law as its own process (per vehicle)")
-    fo.add_argument("scenario")
+    fo.add_argument("scenario", help="a .toml file or a shipped name (the station's own)")
     fo.add_argument("--vehicles", required=True, help="VEHICLES.toml, with each peer address")
     fo.add_argument("--id", type=int, required=True, help="the follower, 1-based")
     fo.add_argument("--log-out", help="write this follower's flight log (.npz) here")
     add_peer_faults(fo)
-    fo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    fo.add_argument("--quiet", action="store_true")
-    fo.add_argument("--json", action="store_true")
+    fo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key, e.g. time.horizon_s=20")  # fmt: skip
+    fo.add_argument("--quiet", action="store_true", help="no event log on stderr")
+    fo.add_argument("--json", action="store_true", help="print its summary as JSON")
     fo.set_defaults(func=cmd_follower)

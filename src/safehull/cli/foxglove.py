@@ -156,5 +156,5 @@ def add_foxglove_commands(sub) -> None:
         default=50.0,
         help="samples per second of run time (0: every logged sample)",
     )
-    exp.add_argument("--quiet", action="store_true")
+    exp.add_argument("--quiet", action="store_true", help="print nothing on success")
     exp.set_defaults(func=cmd_export)

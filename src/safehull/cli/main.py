@@ -52,7 +52,24 @@ def build_parser() -> argparse.ArgumentParser:
     for add in (add_scenario_commands, add_result_commands, add_flight_commands,
                 add_sweep_command, add_vehicle_commands, add_foxglove_commands):  # fmt: skip
         add(sub)
+    parser.set_defaults(commands=sub.choices)
     return parser
+
+
+def parse_arguments(parser: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """The parsed command line; an unknown option is the sub-command's error (its usage,
+    and the nearest option it has), not the top level's."""
+    import difflib
+
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        command = args.commands[args.command]
+        options = [o for a in command._actions for o in a.option_strings]
+        flag = next((u for u in unknown if u.startswith("--")), "").split("=")[0]
+        near = difflib.get_close_matches(flag, options, n=1) if flag else []
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        command.error(f"unrecognized arguments: {' '.join(unknown)}{hint}")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
         signal.signal(signal.SIGTERM, terminate)
     try:
-        args = build_parser().parse_args(argv)
+        args = parse_arguments(build_parser(), argv)
         args.received_signals = received
         return args.func(args)
     except SystemExit as exc:  # argparse: --help, --version, bad options (code 2)

@@ -119,10 +119,10 @@ def cmd_compare(args) -> int:
 def add_result_commands(sub) -> None:
     """The sub-commands ``compare``, ``report``, ``animate``."""
     cmp_ = sub.add_parser("compare", help="overlay two runs (e.g. nominal vs ECBF)")
-    cmp_.add_argument("dir_a")
-    cmp_.add_argument("dir_b")
+    cmp_.add_argument("dir_a", help="the first run folder (e.g. the nominal run)")
+    cmp_.add_argument("dir_b", help="the second run folder (e.g. the ECBF run)")
     cmp_.add_argument("--out", help="where to write compare_* figures (default DIR_B)")
-    cmp_.add_argument("--json", action="store_true")
+    cmp_.add_argument("--json", action="store_true", help="print the table as JSON")
     cmp_.set_defaults(func=cmd_compare)
 
     rep = sub.add_parser("report", help="an interactive HTML report of a run (or two)")
@@ -138,5 +138,5 @@ def add_result_commands(sub) -> None:
     ani.add_argument("--fps", type=float, default=20.0, help="frames per second")
     ani.add_argument("--plane", choices=["auto", "3d", "xy", "xz"], default="auto",
                      help="the view (auto: x-y for a level team, else 3-D)")  # fmt: skip
-    ani.add_argument("--quiet", action="store_true")
+    ani.add_argument("--quiet", action="store_true", help="no progress, print nothing")
     ani.set_defaults(func=cmd_animate)

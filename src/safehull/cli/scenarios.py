@@ -317,14 +317,16 @@ def add_scenario_commands(sub) -> None:
     run.set_defaults(func=cmd_run)
 
     lst = sub.add_parser("list", help="list the shipped scenarios")
-    lst.add_argument("--json", action="store_true")
+    lst.add_argument("--json", action="store_true", help="names and descriptions as JSON")
     lst.set_defaults(func=cmd_list)
 
     val = sub.add_parser("validate", help="check a scenario file and print what it implies")
-    val.add_argument("file")
-    val.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    val.add_argument("--json", action="store_true")
-    val.add_argument("--allow-unsafe-start", action="store_true")
+    val.add_argument("file", help="a .toml file or a shipped name")
+    val.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. time.horizon_s=20")  # fmt: skip
+    val.add_argument("--json", action="store_true", help="print what it implies as JSON")
+    val.add_argument("--allow-unsafe-start", action="store_true",
+                     help="accept a start outside Lemma 2.5's invariant set")  # fmt: skip
     val.set_defaults(func=cmd_validate)
 
     sch = sub.add_parser("schema", help="print the JSON schema of scenario files")

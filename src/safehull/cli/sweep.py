@@ -118,5 +118,5 @@ def _add_run_options(parser) -> None:
     parser.add_argument("--workers", type=int, help="Dask worker processes (default: the "
                         "cores; 0: here, serially)")  # fmt: skip
     parser.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    parser.add_argument("--quiet", action="store_true")
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--quiet", action="store_true", help="no progress, print nothing")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -162,34 +162,38 @@ def add_vehicle_commands(sub) -> None:
         help="replay the simulator's run of --scenario to simulated vehicles",
     )
     mo.add_argument("--scenario", default="experiment", help="--demo: its scenario")
-    mo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    mo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key, e.g. time.horizon_s=20")  # fmt: skip
     mo.add_argument("--message", choices=["vision", "odometry"], default="vision",
                     help="VISION_POSITION_ESTIMATE or ODOMETRY")  # fmt: skip
-    mo.add_argument("--rate-hz", type=float, default=100.0)
+    mo.add_argument("--rate-hz", type=float, default=100.0, help="poses per second, 1-1000")
     mo.add_argument("--duration", type=float, help="s (default: the source's length)")
-    mo.add_argument("--json", action="store_true")
+    mo.add_argument("--json", action="store_true", help="print the summary as JSON")
     mo.set_defaults(func=cmd_mocap)
 
     vs = sub.add_parser("vehicle-sim", help="a simulated PX4 vehicle on UDP (rigid body)")
     vs.add_argument("scenario", help="its vehicle model and start come from this scenario")
     vs.add_argument("--follower", type=int, required=True, help="1-based")
     vs.add_argument("--port", type=int, required=True, help="UDP port it listens on")
-    vs.add_argument("--host", default="127.0.0.1")
-    vs.add_argument("--allow-remote", action="store_true")
-    vs.add_argument("--system-id", type=int)
-    vs.add_argument("--delay-ms", type=float, default=0.0)
-    vs.add_argument("--jitter-ms", type=float, default=0.0)
+    vs.add_argument("--host", default="127.0.0.1", help="address it listens on (loopback)")
+    vs.add_argument("--allow-remote", action="store_true", help="allow a --host not on loopback")
+    vs.add_argument("--system-id", type=int, help="MAVLink system id (default the follower's)")
+    vs.add_argument("--delay-ms", type=float, default=0.0, help="emulated link delay, ms")
+    vs.add_argument("--jitter-ms", type=float, default=0.0, help="emulated delay jitter, ms")
     vs.add_argument("--loss", type=float, default=0.0, help="fraction of messages lost")
     vs.add_argument("--kill-link-at", type=float, metavar="T",
                     help="cut the link T s after entering offboard")  # fmt: skip
     vs.add_argument("--duration", type=float, default=float("inf"), help="s")
-    vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    vs.add_argument("--start-on-ground", action="store_true")
+    vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key, e.g. time.horizon_s=20")  # fmt: skip
+    vs.add_argument("--start-on-ground", action="store_true",
+                    help="start landed and disarmed below the scenario's start")  # fmt: skip
     vs.add_argument("--signing-key-hex", help="64 hex digits: accept and send only signed")
     vs.add_argument("--state-rate-hz", type=float,
                     help="state messages, 20-1000 Hz (default: PX4's, 30 and 50)")  # fmt: skip
     vs.add_argument("--state-messages", choices=["local_position", "odometry"],
-                    default="local_position")  # fmt: skip
+                    default="local_position",
+                    help="LOCAL_POSITION_NED + ATTITUDE_QUATERNION, or ODOMETRY")  # fmt: skip
     vs.add_argument("--streams", choices=["px4", "state"], default="px4",
                     help="PX4's onboard-mode streams, or the state messages alone")  # fmt: skip
     vs.add_argument("--remote-port", type=int,
