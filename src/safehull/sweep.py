@@ -238,7 +238,7 @@ def done_keys(folder: Path) -> set[str]:
 
 def run_sweep(
     spec_path, out, workers: int | None = None, scheduler: str | None = None,
-    progress=None,
+    progress=None, dashboard: str | None = None, on_dashboard=None,
 ) -> dict:  # fmt: skip
     """Run (or resume) a sweep; returns its counts (also in ``out/sweep.json``).
 
@@ -248,6 +248,10 @@ def run_sweep(
     workers : Dask worker processes (default: the machine's cores); 0: run here, serially
     scheduler : address of an existing Dask scheduler (then ``workers`` is not used)
     progress : called with (done, total, eta_s) after each run
+    dashboard : where the local cluster serves Dask's dashboard (e.g. ":8787"; needs
+        bokeh); None: no dashboard
+    on_dashboard : called with the dashboard's address once the cluster is up (a local
+        one with ``dashboard``, or the scheduler's own)
     """
     spec = load_spec(spec_path)
     _check_base(spec, str(spec_path))
@@ -280,10 +284,10 @@ def run_sweep(
         for a in args:
             finished(run_one(*a))
     elif pending:
-        _run_on_dask(args, workers, scheduler, finished)
+        _run_on_dask(args, workers, scheduler, finished, dashboard, on_dashboard)
     rows = _collect(folder, set(unique))
     counts["rows"] = len(rows)
-    sweep_figures(rows, spec["varied"], out)
+    sweep_figures(rows, spec["varied"], out, spec.get("metrics") or ())
     (out / "sweep.json").write_text(json.dumps(counts | {"varied": spec["varied"]}, indent=1))
     return counts
 
@@ -305,17 +309,20 @@ def _check_base(spec: dict, source: str) -> None:
         raise ScenarioError(problems, source)
 
 
-def _run_on_dask(args, workers, scheduler, finished) -> None:
+def _run_on_dask(args, workers, scheduler, finished, dashboard=None, on_dashboard=None) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(
             n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-            dashboard_address=None,
+            dashboard_address=dashboard,
         )  # fmt: skip
     client = Client(cluster if cluster is not None else scheduler)
     try:
+        link = client.dashboard_link if (dashboard or scheduler) else None
+        if link and on_dashboard is not None:
+            on_dashboard(link)
         futures = [client.submit(run_one, *a, pure=False, retries=2) for a in args]
         for future in as_completed(futures):
             finished(future.result())

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("pyarrow")
@@ -66,14 +67,26 @@ def test_a_spec_is_expanded_and_checked_by_key(tmp_path):
 def test_dask_with_two_workers_gives_the_serial_metrics_and_bad_draws_are_rows(tmp_path):
     spec = _spec(tmp_path)
     serial = run_sweep(spec, tmp_path / "serial", workers=0)
-    parallel = run_sweep(spec, tmp_path / "dask", workers=2)
+    served = []
+
+    def fetch(link):  # the dashboard is up while the cluster runs
+        import urllib.request
+
+        with urllib.request.urlopen(link, timeout=60) as page:
+            served.append((link, page.status))
+
+    parallel = run_sweep(spec, tmp_path / "dask", workers=2, dashboard="127.0.0.1:0",
+                         on_dashboard=fetch)  # fmt: skip
     assert serial["rows"] == parallel["rows"] == 4 and parallel["ok"] == 4
+    assert len(served) == 1 and served[0][0].startswith("http://127.0.0.1:")
+    assert served[0][1] == 200
     a, b = _rows(tmp_path / "serial"), _rows(tmp_path / "dask")
     assert a.keys() == b.keys()
     for key in a:
         assert a[key]["min_safety_margin_m"] == b[key]["min_safety_margin_m"]
         assert a[key]["set:safety.alpha"] == b[key]["set:safety.alpha"]
     assert (tmp_path / "dask" / "sweep_violation.png").stat().st_size > 5_000
+    assert (tmp_path / "dask" / "sweep_metrics.png").stat().st_size > 5_000
     # a draw that makes the scenario invalid is a row saying why, not a crash
     invalid = tmp_path / "invalid.toml"
     invalid.write_text('scenario = "paper-ecbf"\nset = { "time.horizon_s" = 2.0 }\n'
@@ -187,3 +200,28 @@ def test_every_shipped_sweep_loads_each_of_its_runs(path, paper_runs):
     for scenario, run in zip(spec["run_scenarios"], spec["runs"], strict=True):
         safehull.load_scenario(scenario, dict(spec["fixed"]) | run)
     assert set(spec["metrics"] or []) <= set(paper_runs["paper-ecbf"].metrics)
+
+
+def test_the_alpha_example_varies_what_the_paper_case_is_built_around():
+    """The README's first sweep: through the squeeze (41-60 s, where safety and containment
+    conflict) and with D_s drawn around the case's own 2 m (it drew 0.4-0.6 m over 40 s:
+    every run kept ~1.5 m and both figures were flat)."""
+    import safehull
+
+    spec = load_spec(Path(__file__).parents[2] / "sweeps" / "paper-ecbf-alpha.toml")
+    assert spec["fixed"]["time.horizon_s"] >= 60.0
+    drawn = [run["safety.safe_distance_m"] for run in spec["runs"]]
+    built = safehull.load_scenario("paper-ecbf").safe_distance
+    assert min(drawn) < built < max(drawn)
+    assert len({run["safety.alpha"] for run in spec["runs"]}) >= 3
+
+
+def test_values_are_grouped_as_they_are_or_in_ten_bins():
+    from safehull.views.sweep_figures import grouped_by_value
+
+    few = grouped_by_value([(1.0, 3), (2.0, 4), (1.0, 5)])
+    assert few == {1.0: [3, 5], 2.0: [4]}
+    many = grouped_by_value([(float(v), v) for v in range(100)])
+    assert len(many) == 10 and sum(len(ys) for ys in many.values()) == 100
+    centres = sorted(many)
+    assert np.allclose(np.diff(centres), 9.9) and many[centres[0]] == list(range(10))

@@ -31,8 +31,26 @@ def _sweep(args, spec: str, out: Path, stem: str) -> int:
 
     if args.workers is not None and args.workers < 0:
         raise UsageError("--workers must be >= 0 (0: run here, one after the other)")
+    dashboard = None
+    if args.dashboard is not None:
+        if args.workers == 0 or args.scheduler:
+            raise UsageError("--dashboard serves the local cluster's: not with --workers 0 "
+                             "or --scheduler (the scheduler's own is printed)")  # fmt: skip
+        try:
+            import bokeh  # noqa: F401
+        except ImportError:
+            raise UsageError(
+                "Dask's dashboard needs bokeh: pip install 'safehull[sweep]'"
+            ) from None
+        dashboard = args.dashboard
+
+    def announce(link: str) -> None:
+        sys.stderr.write(f"dask dashboard: {link}\n")
+        sys.stderr.flush()
+
     counts = run_sweep(spec, out, args.workers, args.scheduler,
-                       progress=None if args.quiet else print_progress)  # fmt: skip
+                       progress=None if args.quiet else print_progress, dashboard=dashboard,
+                       on_dashboard=None if args.quiet else announce)  # fmt: skip
     if args.json:
         sys.stdout.write(strict_json({"out": str(out)} | counts, indent=2) + "\n")
     else:
@@ -118,5 +136,8 @@ def _add_run_options(parser) -> None:
     parser.add_argument("--workers", type=int, help="Dask worker processes (default: the "
                         "cores; 0: here, serially)")  # fmt: skip
     parser.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    parser.add_argument("--dashboard", nargs="?", const=":8787", metavar="[HOST]:PORT",
+                        help="serve Dask's dashboard for the local cluster (default :8787; "
+                             ":0 any free port) and print its address")  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress, print nothing")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
