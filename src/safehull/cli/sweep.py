@@ -61,7 +61,7 @@ def _sweep(args, spec: str, out: Path, stem: str) -> int:
             f"{counts['invalid']} invalid, {counts['error']} failed)"
         )
         print(f"  written to {out}/ (metrics.parquet, runs/, sweep_margin.png, "
-              "sweep_violation.png, sweep.json)")  # fmt: skip
+              "sweep_violation.png, sweep_metrics.png, sweep.json)")  # fmt: skip
     return EXIT_OK if counts["rows"] == counts["runs"] else EXIT_DIVERGED
 
 
