@@ -236,6 +236,11 @@ def done_keys(folder: Path) -> set[str]:
     return {p.stem for p in folder.glob("*.parquet")}
 
 
+#: What sweep_metrics.png shows when a spec lists no metrics.
+FIGURE_METRICS = ("min_safety_margin_m", "containment_error_final_max_m", "qp_modified_fraction",
+                  "qp_infeasible_steps")  # fmt: skip
+
+
 def run_sweep(
     spec_path, out, workers: int | None = None, scheduler: str | None = None,
     progress=None, dashboard: str | None = None, on_dashboard=None,
@@ -287,7 +292,7 @@ def run_sweep(
         _run_on_dask(args, workers, scheduler, finished, dashboard, on_dashboard)
     rows = _collect(folder, set(unique))
     counts["rows"] = len(rows)
-    sweep_figures(rows, spec["varied"], out, spec.get("metrics") or ())
+    sweep_figures(rows, spec["varied"], out, spec.get("metrics") or FIGURE_METRICS)
     (out / "sweep.json").write_text(json.dumps(counts | {"varied": spec["varied"]}, indent=1))
     return counts
 
