@@ -139,8 +139,27 @@ def test_ctrl_c_keeps_the_samples_so_far(tmp_path, capsys, monkeypatch):
     assert _leftovers(tmp_path) == []
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signals_in_a_real_process(tmp_path, sig, code):
+def test_the_second_and_third_ctrl_c_are_acknowledged_and_the_fourth_gives_up(capsys):
+    from safehull.cli.common import InterruptOnce
+
+    handler = InterruptOnce()
+    with pytest.raises(KeyboardInterrupt):
+        handler(signal.SIGINT, None)
+    handler(signal.SIGINT, None)
+    handler(signal.SIGINT, None)
+    err = capsys.readouterr().err
+    assert err.count("writing the samples so far") == 2 and "1 more time" in err
+    with pytest.raises(KeyboardInterrupt):
+        handler(signal.SIGINT, None)
+
+
+@pytest.mark.parametrize("sig, code, count", [(signal.SIGINT, 130, 1), (signal.SIGTERM, 143, 1),
+                                              (signal.SIGINT, 130, 3)])  # fmt: skip
+def test_signals_in_a_real_process(tmp_path, sig, code, count):
+    """SIGINT or SIGTERM to a running `safehull run`: its exit status, no traceback, the
+    samples so far kept and marked. Three Ctrl-C in a row (an impatient user): the first
+    interrupts, the others are acknowledged while the samples are written (they used to
+    land in a weakref callback: "Exception ignored ... KeyboardInterrupt")."""
     out = tmp_path / "run"
     warm = [
         sys.executable,
@@ -152,22 +171,90 @@ def test_signals_in_a_real_process(tmp_path, sig, code):
         str(tmp_path / "w"),
     ]
     subprocess.run([*warm, *QUICK], check=True)
+    if count == 1:
+        err = _signalled_when_locked(tmp_path, out, sig, code)
+    else:
+        err = _interrupted_while_simulating(out, count)
+    if count > 1:  # ready meant simulating: the samples were being kept
+        assert out.exists()
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    if out.exists():  # interrupted during the simulation: the samples so far, marked
+        assert _strict_load(out / "metrics.json")["status"] == "interrupted"
+        assert load_result(out)["t"].size > 0
+    assert _leftovers(tmp_path) == []
+
+
+RUN_LONG = ["-m", "safehull", "run", "paper-ecbf", "--set", "time.horizon_s=20000",
+            "--no-figures"]  # fmt: skip
+
+
+def _default_sigint():
     # As from a terminal: a launcher without job control (`cmd &` in a script, nohup)
     # leaves SIGINT ignored in its children, and Python then keeps it ignored.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _signalled_when_locked(tmp_path, out, sig, code: int) -> str:
+    """One signal once the run holds its folder's lock (its handlers are installed by then:
+    an event, not a guess at start-up time, which raced start-up on a busy machine)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "safehull", "run", "paper-ecbf", "--out", str(out),
-         "--set", "time.horizon_s=20000", "--no-figures", "--quiet"],
-        stderr=subprocess.PIPE, text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )  # fmt: skip
-    time.sleep(4.0)
+        [sys.executable, *RUN_LONG, "--quiet", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+    )
+    lock = tmp_path / ".run.lock"
+    deadline = time.monotonic() + 120.0
+    while not lock.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert lock.exists(), "the run never took its folder's lock"
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
-    assert "Traceback" not in err
-    if out.exists():  # interrupted during the simulation: the samples so far, marked
-        assert _strict_load(out / "metrics.json")["status"] == "interrupted"
-    assert _leftovers(tmp_path) == []
+    return err
+
+
+def _interrupted_while_simulating(out, count: int) -> str:
+    """``count`` Ctrl-C in a row once the run's progress bar shows on its terminal (a pty):
+    the engine is running."""
+    import pty
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, *RUN_LONG, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=slave,
+        preexec_fn=_default_sigint,
+    )
+    os.close(slave)
+    text = b""
+    while b"%" not in text:  # the bar: the first chunks are done
+        chunk = os.read(master, 4096)
+        assert chunk, text
+        text += chunk
+    proc.send_signal(signal.SIGINT)
+    # Signals during compiled code coalesce into one: the impatient ones follow once the
+    # run says it is writing (an event on its terminal).
+    while b"writing the samples" not in text:
+        chunk = os.read(master, 4096)
+        assert chunk, text
+        text += chunk
+    for _ in range(count - 1):
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.02)
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the child closed its side
+            break
+        if not chunk:
+            break
+        text += chunk
+    os.close(master)
+    # 130, or killed by the SIGINT itself when one came as the interpreter was exiting
+    # (after the samples were written; a shell reports both as 130)
+    assert proc.wait(timeout=120) in (130, -signal.SIGINT), text
+    return text.decode(errors="replace")
 
 
 def test_divergence_gives_strict_json_with_the_reason(tmp_path, capsys):

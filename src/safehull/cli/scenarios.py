@@ -20,6 +20,7 @@ from safehull.cli.common import (
     UsageError,
     fmt,
     infeasible_rows,
+    interrupt_once,
     numbered,
     parse_overrides,
     print_table,
@@ -133,11 +134,12 @@ def cmd_run(args) -> int:
     if scenario.unsafe_start:
         for line in scenario.unsafe_start[:10]:
             sys.stderr.write(f"warning: outside the guarantee: {line}\n")
-    lock = prepare_output(out, args.force)
-    try:
-        return run_and_write(scenario, out, args, chatty)
-    finally:
-        lock.release()
+    with interrupt_once():
+        lock = prepare_output(out, args.force)
+        try:
+            return run_and_write(scenario, out, args, chatty)
+        finally:
+            lock.release()
 
 
 def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
@@ -162,6 +164,11 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
     result = simulate(scenario, progress=progress, on_compile=on_compile, stream=streamed,
                       stream_dir=out.parent)  # fmt: skip
     progress.close()
+    if result.metrics["status"] == "interrupted":  # Ctrl-C: out quickly, with the samples
+        figures = False
+        if chatty:
+            sys.stderr.write("interrupted: writing the samples so far (no figures: "
+                             f"'safehull report {out}' draws them later)\n")  # fmt: skip
     try:
         saved = write_run(result, out, figures=figures and not streamed, force=args.force,
                            report=figures and not streamed and not args.no_report)  # fmt: skip
