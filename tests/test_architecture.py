@@ -94,6 +94,7 @@ RULES = [
     ("views", ("safehull.sim", "safehull.scenario", "safehull.config", "safehull.run",
                "safehull.station", "safehull.cli")),
     ("views/report.py", ("matplotlib",)),
+    ("views/report_figure.py", ("matplotlib",)),
     ("views/animate.py", ("plotly",)),
     ("views/figures.py", ("plotly",)),
     # the command line is the top floor: nothing imports it

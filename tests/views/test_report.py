@@ -18,7 +18,15 @@ import pytest
 import safehull
 from safehull.cli.main import main
 from safehull.metrics.safety import describe_loss
-from safehull.views.report import MAX_FRAMES, report_html, run_figure, write_report
+from safehull.views.report import report_html, write_report
+from safehull.views.report_figure import (
+    MAX_FRAMES,
+    PANELS,
+    frame_samples,
+    hull_mesh,
+    round_step,
+    run_figure,
+)
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -55,8 +63,12 @@ def test_frames_hold_the_run_at_their_times(runs):
         np.testing.assert_allclose(leaders["y"], want, atol=5e-4)
         markers = [d for d in frame["data"] if d["type"] == "scatter"]
         assert len(markers) == 4 and all(m["x"][0] == m["x"][1] == t[s] for m in markers)
-        hull = _named(frame, "leaders' hull")
-        assert len(hull["i"]) in (0, 2)  # three leaders: a flat triangle, both faces or none
+        hull = _named(frame, "leaders' hull")  # three leaders: their triangle (or a segment)
+        drawn = np.column_stack([hull["x"], hull["y"], hull["z"]])
+        assert len(hull["i"]) <= 1 and all(
+            np.min(np.abs(np.asarray(result["leader_p"])[s] - q).max(axis=1)) < 5.01e-4
+            for q in drawn
+        )
 
 
 def test_the_closest_pair_curve_keeps_every_dip(runs):
@@ -171,8 +183,10 @@ def test_the_page_says_first_which_margins_a_run_lost(paper_runs):
     lost = re.findall(r'<p class="lost" data-safety="lost">([^<]*)</p>', page)
     (loss,) = nominal.metrics["safety_lost"]
     assert lost == [f"nominal: {describe_loss(loss)}"] and "pair 2-3" in lost[0]
-    assert '<p class="kept" data-safety="kept">ecbf: every safety margin kept (status ok)' in page
+    assert 'data-status="ok">ecbf: SAFE: every safety margin kept</div>' in page
+    assert f'data-status="unsafe">nominal: UNSAFE: {describe_loss(loss)}</div>' in page
     assert page.index('data-safety="lost"') < page.index('class="run"')
+    assert page.index('class="banner') < page.index('data-safety="lost"')
 
 
 def test_the_page_lists_each_infeasible_period_with_what_conflicted():
@@ -202,3 +216,139 @@ def test_the_page_lists_each_infeasible_period_with_what_conflicted():
     assert len(cells) == SHOWN_EVENTS
     assert cells[0] == ("1", "1.000", "followers 2, 4; obstacle 3; box +x")
     assert "… and 7 more" in page and "calm" not in page
+
+
+def test_the_slider_falls_on_round_times():
+    """Frames at multiples of a 1-2-2.5-5 step (slider ticks read 0, 2, 4, ... not 8.40,
+    16.81, ...), each at the sample nearest its time, the last sample always."""
+    assert [round_step(100.0, 99), round_step(60.0, 99), round_step(7.3, 99)] == [
+        2.0, 1.0, 0.1]  # fmt: skip
+    assert round_step(20000.0, 99) == 250.0 and round_step(0.0, 5) == 1.0
+    t = np.arange(0, 10001) * 0.01  # 100 s at 100 Hz
+    at, labels = frame_samples(t)
+    assert len(at) <= MAX_FRAMES and at[-1] == len(t) - 1
+    assert labels[:4] == ["0", "2", "4", "6"] and labels[-1] == "100"
+    assert np.allclose(t[at], [float(label) for label in labels], atol=0.005)
+    odd = np.arange(0, 2345) * 0.0137  # times that fall between round values
+    at, labels = frame_samples(odd)
+    step = float(labels[1]) - float(labels[0])
+    assert step == round_step(odd[-1], MAX_FRAMES - 1)
+    assert all(abs(float(v) / step - round(float(v) / step)) < 1e-9 for v in labels[:-1])
+    assert np.all(np.abs(odd[at[:-1]] - np.array(labels[:-1], float)) <= 0.0137 / 2 + 1e-12)
+    assert np.all(np.diff(at) > 0)
+
+
+def test_the_hull_is_drawn_flat_or_solid():
+    triangle = np.array([[0.0, 0, 1], [2, 0, 1], [0, 3, 1]])
+    mesh = hull_mesh(triangle)
+    assert len(mesh["i"]) == 1 and sorted(
+        map(tuple, np.column_stack([mesh["x"], mesh["y"], mesh["z"]]).tolist())
+    ) == sorted(map(tuple, triangle.tolist()))
+    tetra = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    assert len(hull_mesh(tetra)["i"]) == 4
+    assert len(hull_mesh(np.array([[0.0, 0, 0], [1, 1, 1], [2, 2, 2]]))["i"]) == 0
+
+
+def test_each_run_has_a_status_banner():
+    from types import SimpleNamespace
+
+    from safehull.views.report_safety import status_banner
+
+    def banner(**metrics):
+        return status_banner(SimpleNamespace(metrics=metrics), "run")
+
+    assert "SAFE: every safety margin kept" in banner(status="ok")
+    assert 'class="banner interrupted"' in banner(status="interrupted", interrupted_at_s=3.25)
+    assert "t = 3.250 s" in banner(status="interrupted", interrupted_at_s=3.25)
+    assert "DIVERGED at t = 1.500 s" in banner(status="diverged", diverged_at_s=1.5)
+    lost = [
+        {"kind": "wall", "min_margin_m": -0.2, "at_s": 4.0, "who": [3, 1]},
+        {"kind": "pair", "min_margin_m": -0.5, "at_s": 9.0, "who": [1, 2]},
+    ]
+    unsafe = banner(status="unsafe", safety_lost=lost)
+    assert 'class="banner unsafe"' in unsafe and describe_loss(lost[0]) in unsafe
+
+
+def test_the_metrics_are_grouped_with_their_units(paper_runs):
+    from safehull.views.report_metrics import GROUPS, group_of, metrics_tables, unit_of
+
+    result = paper_runs["paper-ecbf"]
+    assert group_of("min_safety_margin_m") == "safety" and unit_of("min_safety_margin_m") == "m"
+    assert group_of("qp_modified_fraction") == "filter"
+    assert unit_of("qp_modified_fraction") == "share"
+    assert group_of("eso_error_rms") == "observers" and unit_of("eso_error_rms") == "m/s²"
+    assert group_of("containment_error_final_max_m") == "containment"
+    assert group_of("wall_time_s") == "cost" and unit_of("time_per_follower_period_us") == "µs"
+    page = metrics_tables([result], ["ecbf"])
+    groups = re.findall(r'<table data-group="(\w+)">', page)
+    assert groups[: len(GROUPS)] == [name for name, _ in GROUPS]
+    safety = page[page.index('data-group="safety"') : page.index('data-group="containment"')]
+    assert "<td>min_safety_margin_m</td><td>m</td>" in safety
+    shown = re.findall(r"<tr><td>([a-z0-9_]+)</td>", page)
+    assert len(shown) == len(set(shown))  # each metric once
+    assert set(shown) == set(result.metrics) - {"infeasible_events", "safety_lost", "warnings"}
+
+
+@pytest.mark.parametrize("width", [1400, 1920])
+def test_two_runs_are_laid_out_whole_in_chromium(paper_runs, tmp_path, width):
+    """The two-run page in a real browser at a laptop's and a monitor's width: each run's
+    figure the page's width, one below the other (the first used to be drawn 1368 px wide
+    in a 676 px column, hidden under the second); in each, the 3-D view on top and largest,
+    the four time plots below it without overlap, each with its legend; the slider's
+    labels round times; the status banners first. Boxes from the rendered page, and the
+    screenshot's pixels inside the 3-D view's box are not blank."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    from PIL import Image
+
+    nominal, ecbf = paper_runs["paper-nominal"], paper_runs["paper-ecbf"]
+    path = write_report([nominal, ecbf], tmp_path / "two.html", ["nominal", "ecbf"])
+    with sync_api.sync_playwright() as pw:
+        browser = _launch(pw)
+        page = browser.new_page(viewport={"width": width, "height": 1000})
+        page.goto(path.as_uri())
+        page.wait_for_function("() => [0, 1].every(i => { const g = document.getElementById("
+                               "'run' + i); return g && g._fullLayout && g._fullData.length; })",
+                               timeout=60_000)  # fmt: skip
+        page.wait_for_timeout(500)
+        boxes = page.evaluate("""() => [0, 1].map(i => {
+            const g = document.getElementById('run' + i);
+            const box = e => { const r = e.getBoundingClientRect();
+                return [r.x, r.y + window.scrollY, r.width, r.height]; };
+            return {fig: box(g), scene: box(g.querySelector('.gl-container > div, #scene')
+                                              || g.querySelector('[id^=scene]')),
+                    xy: Array.from(g.querySelectorAll('.bglayer .bg')).map(box),
+                    legends: Array.from(g.querySelectorAll('g[class^=legend]')).filter(
+                        e => /^legend[0-9]*$/.test(e.getAttribute('class'))).length,
+                    ticks: Array.from(g.querySelectorAll('.slider-label-group text'))
+                        .map(e => e.textContent)}; })""")
+        banners = page.evaluate(
+            "() => Array.from(document.querySelectorAll('.banner'))"
+            ".map(e => [e.dataset.status, e.getBoundingClientRect().y])"
+        )
+        first_run_y = boxes[0]["fig"][1]
+        png = page.screenshot(full_page=True)
+        browser.close()
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+    assert [b[0] for b in banners] == ["unsafe", "ok"]
+    assert all(y < first_run_y for _, y in banners)
+    for k, run in enumerate(boxes):
+        x, y, w, h = run["fig"]
+        assert 0 <= x and x + w <= width and w >= 0.9 * (width - 40), run["fig"]
+        sx, sy, sw, sh = run["scene"]
+        assert sw >= 0.9 * w and sh >= 0.4 * h and sy < min(b[1] for b in run["xy"])
+        assert sw * sh >= 3 * max(pw * ph for _, _, pw, ph in run["xy"])  # the main element
+        assert len(run["xy"]) == len(PANELS) and run["legends"] >= 1 + len(PANELS)
+        panels = run["xy"]
+        for i, (px, py, pw, ph) in enumerate(panels):
+            assert x <= px and px + pw <= x + w + 1 and y <= py and py + ph <= y + h + 1
+            assert pw >= 0.3 * w and ph >= 0.1 * h
+            for qx, qy, qw, qh in panels[i + 1 :]:
+                apart = px + pw <= qx or qx + qw <= px or py + ph <= qy or qy + qh <= py
+                assert apart, (panels, k)
+        steps = [float(v) for v in run["ticks"]]
+        # round times (plotly shows a subset when they are crowded: every 2nd, 4th, ...)
+        assert steps[0] == 0.0 and steps[-1] == 100.0 and all(v % 2 == 0 for v in steps)
+        assert len(steps) >= 10 and np.all(np.diff(steps) > 0)
+        crop = image[int(sy) : int(sy + sh), int(sx) : int(sx + sw)]
+        assert crop.std() > 10 and len(np.unique(crop.reshape(-1, 3), axis=0)) > 100
+    assert boxes[1]["fig"][1] >= boxes[0]["fig"][1] + boxes[0]["fig"][3] - 1

@@ -13,16 +13,39 @@ from safehull.metrics.safety import describe_loss
 SHOWN_EVENTS = 25
 
 
+def status_banner(result, label: str) -> str:
+    """A run's status in one line at the top of the page: safe, unsafe (the first lost
+    margin), interrupted or diverged (when), aborted (why)."""
+    m = result.metrics
+    status = str(m.get("status", "?"))
+    name = html.escape(label)
+    losses = m.get("safety_lost") or []
+    if status == "unsafe" and losses:
+        text = f"UNSAFE: {describe_loss(losses[0])}"  # safety_losses: the first one first
+    elif status == "interrupted":
+        text = f"INTERRUPTED at t = {m.get('interrupted_at_s', 0.0):.3f} s: the samples so far"
+    elif status == "diverged":
+        text = f"DIVERGED at t = {m.get('diverged_at_s', 0.0):.3f} s (non-finite state)"
+    elif status == "aborted":
+        text = f"ABORTED: {m.get('abort_reason') or 'see the events'}"
+    elif status == "ok":
+        text = "SAFE: every safety margin kept"
+    else:
+        text = status.upper()
+    kind = status if status in ("unsafe", "interrupted", "diverged", "aborted") else "safe"
+    return (f'<div class="banner {kind}" data-status="{html.escape(status)}">{name}: '
+            f"{html.escape(text)}</div>")  # fmt: skip
+
+
 def safety_lines(results: Sequence, labels: Sequence[str]) -> str:
-    """Per run: which margins it lost and when (status unsafe), or that it kept them all."""
+    """Per run that lost any: each margin it lost, when and how deep (the banner above
+    names the first; a run that kept them all has only its banner)."""
     out = []
     for result, label in zip(results, labels, strict=True):
         losses = result.metrics.get("safety_lost") or []
         name = html.escape(label)
-        status = html.escape(str(result.metrics.get("status", "?")))
-        if not losses:
-            out.append(f'<p class="kept" data-safety="kept">{name}: every safety margin kept '
-                       f"(status {status})</p>")  # fmt: skip
+        if not losses:  # the banner says it
+            continue
         for loss in losses:
             out.append(f'<p class="lost" data-safety="lost">{name}: '
                        f"{html.escape(describe_loss(loss))}</p>")  # fmt: skip
