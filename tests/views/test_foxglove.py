@@ -21,7 +21,7 @@ from safehull.cli.main import main  # noqa: E402
 from safehull.geometry import matrix_from_quat_xyzw, rotation_about  # noqa: E402
 from safehull.results.result import Result  # noqa: E402
 from safehull.views.foxglove_live import FlightPublisher, LiveView, replay, result_view  # noqa: E402
-from safehull.views.foxglove_scene import TOPICS  # noqa: E402
+from safehull.views.foxglove_scene import ENTITY_FOLLOWERS, POINT_FIELDS, TOPICS  # noqa: E402
 from safehull.views.mcap_export import export_mcap, sample_indices, scene_bounds  # noqa: E402
 
 
@@ -175,6 +175,50 @@ def test_frames_carry_the_attitude_and_a_lost_follower_is_left_out(tmp_path):
     safety2 = [m for topic, _, m in messages if topic == "/safety"][2]
     assert safety2["pair_margin_m"][0] is None  # inf: JSON has none
     assert safety2["min_margin_m"] == [min(result["pair_margin"][2, 1:])]
+
+
+def _cloud(message) -> np.ndarray:
+    """A /followers/points message as (points, fields) float32."""
+    assert [f.name for f in message.fields] == list(POINT_FIELDS)
+    assert message.point_stride == 4 * len(POINT_FIELDS)
+    return np.frombuffer(message.data, dtype="<f4").reshape(-1, len(POINT_FIELDS))
+
+
+def test_the_followers_as_points_and_a_large_team_by_points_alone(tmp_path):
+    """/followers/points holds each follower's position, margin and number (float32); past
+    ENTITY_FOLLOWERS followers the scene, frames and poses leave the followers to it."""
+    small = _synthetic(samples=3)
+    path, _ = export_mcap(small, tmp_path / "s.mcap", rate_hz=None)
+    _, messages, _, _ = _read(path, topics=["/followers/points"])
+    for k, (_, _, message) in enumerate(messages):
+        cloud = _cloud(message)
+        finite = np.all(np.isfinite(small["x"][k]), axis=1)
+        assert np.allclose(cloud[:, :3], small["x"][k][finite], atol=1e-5)
+        assert np.array_equal(cloud[:, 4], np.arange(1, 4)[finite])
+        margin = small["pair_margin"][k][finite]
+        assert np.allclose(cloud[:, 3], np.where(np.isfinite(margin), margin, np.nan),
+                           atol=1e-6, equal_nan=True)  # fmt: skip
+    n = ENTITY_FOLLOWERS + 50
+    rng = np.random.default_rng(3)
+    arrays = {
+        "t": np.arange(4) * 0.1,
+        "x": rng.uniform(-20, 20, (4, n, 3)),
+        "leader_p": rng.uniform(-30, 30, (4, 4, 3)),
+        "pair_margin": rng.uniform(0, 1, (4, n)),
+    }
+    large = Result("large", "", arrays, {"status": "ok"},
+                   {"n_followers": n, "safe_distance_m": 1.0, "downwash_scale": 1.5})  # fmt: skip
+    path, _ = export_mcap(large, tmp_path / "l.mcap", rate_hz=None)
+    summary, messages, _, _ = _read(path, topics=["/team", "/tf", "/followers/points"])
+    assert "/followers/poses" not in _counts(summary)
+    for topic, _, message in messages:
+        if topic == "/team":
+            assert {e.id for e in message.entities} == {"leaders", "leader_hull"}
+        elif topic == "/tf":
+            assert {f.child_frame_id for f in message.transforms} == {f"leader_{j}" for j in
+                                                                       range(1, 5)}  # fmt: skip
+        else:
+            assert len(_cloud(message)) == n
 
 
 def test_sample_indices_keep_every_kth_and_the_last():

@@ -28,6 +28,10 @@ TOPICS = {
     "/team": ("followers' ellipsoids, leaders, the leaders' hull", "foxglove.SceneUpdate"),
     "/tf": ("world -> follower_i and leader_j", "foxglove.FrameTransforms"),
     "/followers/poses": ("every follower's pose", "foxglove.PosesInFrame"),
+    "/followers/points": (
+        "every follower as a point (x, y, z, pair_margin, follower)",
+        "foxglove.PointCloud",
+    ),
     "/safety": ("margins to the nearest follower, wall, obstacle (m)", "safehull.Safety"),
     "/inputs": ("applied and nominal inputs, the filter's change (m/s^2)", "safehull.Inputs"),
     "/filter": (
@@ -36,6 +40,15 @@ TOPICS = {
     ),
     "/observers": ("ESO and FTO estimation errors (evaluation only)", "safehull.Observers"),
 }
+
+
+#: Up to this many followers each is a scene entity (ellipsoid, body, number), a frame and a
+#: pose; a larger team is drawn by ``/followers/points`` alone (one packed message per
+#: sample: a 1000-follower export went from 65 us to a few per follower-sample).
+ENTITY_FOLLOWERS = 200
+
+#: The fields of a point of ``/followers/points``, float32 each.
+POINT_FIELDS = ("x", "y", "z", "pair_margin", "follower")
 
 
 def _array_schema(name: str, fields: dict[str, str]) -> dict:
@@ -157,6 +170,7 @@ class TeamChannels:
         self.team = channels.SceneUpdateChannel("/team", context=context)
         self.tf = channels.FrameTransformsChannel("/tf", context=context)
         self.poses = channels.PosesInFrameChannel("/followers/poses", context=context)
+        self.points = channels.PointCloudChannel("/followers/points", context=context)
         self.series = {
             topic: foxglove.Channel(topic, schema=schema, context=context)
             for topic, schema in JSON_SCHEMAS.items()
@@ -171,15 +185,28 @@ class TeamChannels:
 
     def log_sample(self, time_ns: int, sample: TeamSample) -> None:
         """The team at one sample on every channel. A follower whose position is not finite
-        (lost, diverged) is left out of the scene and the frames; its pose stays in
-        ``/followers/poses`` (index = follower - 1) with NaN coordinates."""
+        (lost, diverged) is left out of the scene, the frames and the points; its pose stays
+        in ``/followers/poses`` (index = follower - 1) with NaN coordinates. Past
+        ENTITY_FOLLOWERS followers, only the points draw them."""
         from foxglove import messages as fm
 
         stamp = stamp_of(time_ns)
         x = np.asarray(sample.x, float)
+        entities, transforms = [], []
+        if self.n <= ENTITY_FOLLOWERS:
+            self._log_followers(stamp, time_ns, x, sample, entities, transforms)
+        entities.extend(leader_entities(np.asarray(sample.leader_p, float), stamp, transforms))
+        self.team.log(fm.SceneUpdate(entities=entities), log_time=time_ns)
+        self.tf.log(fm.FrameTransforms(transforms=transforms), log_time=time_ns)
+        self._log_points(stamp, time_ns, x, sample.pair_margin)
+        self._log_series(time_ns, sample)
+
+    def _log_followers(self, stamp, time_ns, x, sample, entities, transforms) -> None:
+        from foxglove import messages as fm
+
         attitude = None if sample.attitude is None else np.asarray(sample.attitude, float)
         margin = sample.pair_margin
-        entities, transforms, poses = [], [], []
+        poses = []
         for i in range(self.n):
             if not np.all(np.isfinite(x[i])):
                 poses.append(pose_of(np.full(3, np.nan)))
@@ -190,18 +217,30 @@ class TeamChannels:
             shell = LOST_SHELL if margin is not None and margin[i] < 0.0 else None
             entities.append(follower_entity(i, x[i], rotation, self.colors[i], self.diameters,
                                             stamp, shell))  # fmt: skip
-            pose = pose_of(x[i], rotation)
             transforms.append(fm.FrameTransform(
                 timestamp=stamp, parent_frame_id=WORLD_FRAME, child_frame_id=f"follower_{i + 1}",
                 translation=vector_of(x[i]), rotation=quaternion_of(rotation),
             ))  # fmt: skip
-            poses.append(pose)
-        entities.extend(leader_entities(np.asarray(sample.leader_p, float), stamp, transforms))
-        self.team.log(fm.SceneUpdate(entities=entities), log_time=time_ns)
-        self.tf.log(fm.FrameTransforms(transforms=transforms), log_time=time_ns)
+            poses.append(pose_of(x[i], rotation))
         self.poses.log(fm.PosesInFrame(timestamp=stamp, frame_id=WORLD_FRAME, poses=poses),
                        log_time=time_ns)  # fmt: skip
-        self._log_series(time_ns, sample)
+
+    def _log_points(self, stamp, time_ns, x, margin) -> None:
+        """The followers as one packed float32 cloud: x, y, z, pair_margin (NaN: none),
+        follower (1-based), 20 bytes a point."""
+        from foxglove import messages as fm
+
+        kept = np.all(np.isfinite(x), axis=1)
+        m = np.full(self.n, np.nan) if margin is None else np.asarray(margin, float)
+        m = np.where(np.isfinite(m), m, np.nan)
+        rows = np.column_stack([x, m, np.arange(1, self.n + 1)])[kept].astype("<f4")
+        fields = [fm.PackedElementField(name=name, offset=4 * k,
+                                        type=fm.PackedElementFieldNumericType.Float32)
+                  for k, name in enumerate(POINT_FIELDS)]  # fmt: skip
+        cloud = fm.PointCloud(timestamp=stamp, frame_id=WORLD_FRAME, pose=pose_of((0, 0, 0)),
+                              point_stride=4 * len(POINT_FIELDS), fields=fields,
+                              data=rows.tobytes())  # fmt: skip
+        self.points.log(cloud, log_time=time_ns)
 
     def _log_series(self, time_ns: int, s: TeamSample) -> None:
         t = float(s.t)
