@@ -360,3 +360,39 @@ def test_a_failing_tick_observer_is_dropped_and_the_flight_goes_on():
     GroundStation._observe_tick(station)
     assert station.on_tick is None
     assert "port closed" in events[0] and "flight goes on" in events[0]
+
+
+def test_run_with_foxglove_plays_the_saved_run_to_a_client(tmp_path):
+    """`safehull run ... --foxglove 127.0.0.1:0`: the run is written first, then served;
+    it plays once a client subscribes and the command ends with the run's status."""
+    import re
+    import subprocess
+    import sys
+
+    from safehull.results.result import load_result
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "safehull", "run", "paper-ecbf", "--set", "time.horizon_s=4",
+         "--no-figures", "--quiet", "--out", str(out), "--foxglove", "127.0.0.1:0",
+         "--foxglove-speed", "8"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    url = None
+    for line in proc.stderr:  # the address, once the run is written and the server is up
+        found = re.search(r"ws://127\.0\.0\.1:\d+", line)
+        if found:
+            url = found.group(0)
+            break
+    assert url, proc.stderr.read()
+    assert (out / "result.h5").exists()  # written before it is served
+    t = load_result(out)["t"]
+    expected = len(sample_indices(t, 30.0))
+    with FoxgloveClient(url, set(TOPICS)) as client:
+        client.subscribe({"/safety"})
+        got = client.messages(lambda received: len(received) == expected)
+    rest = proc.stderr.read()
+    assert proc.wait(timeout=60) == 0, rest
+    assert f"played {expected} samples" in rest
+    assert [json.loads(p)["t_s"] for _, _, p in got] == [float(t[k]) for k in
+                                                         sample_indices(t, 30.0)]  # fmt: skip
