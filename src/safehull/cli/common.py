@@ -143,20 +143,21 @@ def print_event(t: float, who: int | None, text: str) -> None:
     sys.stderr.flush()
 
 
-#: What a flight compiles on first use: (cache module, function, what it is).
-FLIGHT_CODE = {
+#: What the commands compile on first use: (cache module, function, what it is).
+COMPILED_CODE = {
     "law": ("follower", "compiled_follower_law", "the follower law"),
     "vehicle": ("vehicle_model", "fly_steps", "the simulated vehicle's model"),
-    "simulator": ("loop", "run_steps", "the simulator (the flight's reference run)"),
+    "simulator": ("loop", "run_steps", "the simulator"),
 }
 
 
 def compile_notice(parts, quiet: bool = False) -> None:
-    """One line on stderr naming what of ``parts`` (FLIGHT_CODE keys) is not compiled
-    yet: a first flight spends minutes compiling before (and after) it flies."""
+    """One line on stderr naming what of ``parts`` (COMPILED_CODE keys) is not compiled
+    yet: a first flight or sweep spends minutes compiling before it shows anything."""
     from safehull._numba_cache import has_cached_function
 
-    missing = [FLIGHT_CODE[p][2] for p in parts if not has_cached_function(*FLIGHT_CODE[p][:2])]
+    code = COMPILED_CODE
+    missing = [code[p][2] for p in parts if not has_cached_function(*code[p][:2])]
     if missing and not quiet:
         sys.stderr.write(f"compiling {', '.join(missing)} (first run only, 1-2 min each on 2 "
                          "cores; later runs load them from the cache) ...\n")  # fmt: skip

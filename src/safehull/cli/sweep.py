@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from safehull._textio import strict_json
-from safehull.cli.common import EXIT_DIVERGED, EXIT_OK, UsageError
+from safehull.cli.common import EXIT_DIVERGED, EXIT_OK, UsageError, compile_notice
 from safehull.output import (
     safe_run_name,
 )
@@ -48,6 +48,7 @@ def _sweep(args, spec: str, out: Path, stem: str) -> int:
         sys.stderr.write(f"dask dashboard: {link}\n")
         sys.stderr.flush()
 
+    compile_notice(["simulator"], args.quiet)  # each worker loads it; the first compiles it
     counts = run_sweep(spec, out, args.workers, args.scheduler,
                        progress=None if args.quiet else print_progress, dashboard=dashboard,
                        on_dashboard=None if args.quiet else announce)  # fmt: skip
