@@ -13,6 +13,9 @@ from safehull.cli.common import EXIT_INTERNAL, EXIT_OK, Progress, UsageError
 #: default WebSocket address).
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 
+#: Seconds a finished playback keeps its server up for connected viewers.
+LINGER_S = 5.0
+
 OPEN_HINT = "in Foxglove: Open connection > Foxglove WebSocket"
 
 
@@ -74,6 +77,9 @@ def serve_run(result, where: tuple[str, int], speed: float) -> None:
         while not view.subscribed.wait(0.5):
             pass
         sent = replay(result, view, speed)
+        # The last samples reach the viewers before the server stops: until they leave, or
+        # LINGER_S (a viewer that stays connected sees the end, then the command ends).
+        view.wait_until_unsubscribed(LINGER_S)
         sys.stderr.write(f"foxglove: played {sent} samples\n")
     except KeyboardInterrupt:
         sys.stderr.write("foxglove: live view stopped\n")

@@ -25,9 +25,18 @@ def _subscription_listener(view: LiveView):
     class Subscribed(ServerListener):  # the protocol's other callbacks: its defaults
         def on_subscribe(self, client, channel) -> None:
             with view.changed:
-                view.subscribed_topics.add(channel.topic)
+                view.subscriptions[channel.topic] = view.subscriptions.get(channel.topic, 0) + 1
                 view.changed.notify_all()
             view.subscribed.set()
+
+        def on_unsubscribe(self, client, channel) -> None:  # also on a client's disconnect
+            with view.changed:
+                left = view.subscriptions.get(channel.topic, 0) - 1
+                if left > 0:
+                    view.subscriptions[channel.topic] = left
+                else:
+                    view.subscriptions.pop(channel.topic, None)
+                view.changed.notify_all()
 
     return Subscribed()
 
@@ -47,7 +56,8 @@ class LiveView:
 
         #: set when a client first subscribes to any channel
         self.subscribed = threading.Event()
-        self.subscribed_topics: set[str] = set()
+        #: topic -> clients subscribed to it now
+        self.subscriptions: dict[str, int] = {}
         self.changed = threading.Condition()
         self.context = foxglove.Context()
         self.channels = TeamChannels(self.context, params, bounds)
@@ -64,7 +74,13 @@ class LiveView:
     def wait_for_subscriptions(self, topics, timeout: float | None = None) -> bool:
         """Wait until clients have subscribed to all of ``topics``; False on timeout."""
         with self.changed:
-            return self.changed.wait_for(lambda: set(topics) <= self.subscribed_topics, timeout)
+            return self.changed.wait_for(lambda: set(topics) <= set(self.subscriptions), timeout)
+
+    def wait_until_unsubscribed(self, timeout: float) -> bool:
+        """Wait until no client is subscribed to anything (they have what was sent, or left);
+        False on timeout. Stopping the server at once could drop what it has still queued."""
+        with self.changed:
+            return self.changed.wait_for(lambda: not self.subscriptions, timeout)
 
     @property
     def port(self) -> int:

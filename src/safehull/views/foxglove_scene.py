@@ -230,10 +230,11 @@ class TeamChannels:
         follower (1-based), 20 bytes a point."""
         from foxglove import messages as fm
 
-        kept = np.all(np.isfinite(x), axis=1)
         m = np.full(self.n, np.nan) if margin is None else np.asarray(margin, float)
-        m = np.where(np.isfinite(m), m, np.nan)
-        rows = np.column_stack([x, m, np.arange(1, self.n + 1)])[kept].astype("<f4")
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging run's 1e300 m
+            rows = np.column_stack([x, m, np.arange(1, self.n + 1)]).astype("<f4")
+        rows = rows[np.all(np.isfinite(rows[:, :3]), axis=1)]
+        rows[~np.isfinite(rows[:, 3]), 3] = np.nan
         fields = [fm.PackedElementField(name=name, offset=4 * k,
                                         type=fm.PackedElementFieldNumericType.Float32)
                   for k, name in enumerate(POINT_FIELDS)]  # fmt: skip
