@@ -18,7 +18,9 @@ loop (the loop's own functions, called as the loop calls them):
 Costs are medians of ``--repeats``, in ns per agent-step (an agent-step: one follower, one
 plant step; a control-period stage is divided by the plant steps per period). Beside them,
 in the same run: the whole loop's own ns per agent-step (``run_steps`` over the same
-span; the sum of the stages should be near it) and this machine's measured throughput
+span) and what the stages leave of it (the loop's bookkeeping: each outcome recorded, the
+infeasible periods noted, the deadlock watch, the non-finite checks, the per-follower
+delivery), and this machine's measured throughput
 (fused multiply-adds per ns, bytes copied per ns), so a stage's ns can be read against what
 the machine does in that time. The per-stage floor (each stage's flops and bytes at that
 throughput) is not computed here yet.
@@ -49,16 +51,17 @@ from safehull.sim.plant_types import advance_plant
 STAGES = ("messages", "FTO (24)", "nominal (41)", "ECBF rows", "QP (62)", "ESO (17)")
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def time_broadcast(reps, t, sample, world, team, state):
     for r in range(reps):
         broadcast(t, sample + r, world, team, state)
 
 
-@nb.njit(cache=True)
-def time_follower_prefix(reps, depth, t, dt, team, state):
+@nb.njit(cache=True, _nrt=False)
+def time_follower_prefix(reps, depth, t, dt, team, state, eso_work):
     """The first ``depth`` stages of every follower's tick (STAGES' order), ``reps`` times,
-    on the bus as it is (ideal links); the observers' states are not advanced."""
+    on the bus as it is (ideal links); the observers' states are not advanced (the ESO is
+    updated on a copy, ``eso_work``, refreshed from the state each time)."""
     ps, ctrl, bus, rec = state
     design = team.design
     h = team.heard
@@ -116,31 +119,33 @@ def time_follower_prefix(reps, depth, t, dt, team, state):
                 continue
             for k in range(3):
                 w[k] = y[k] + d.drag[k] * v[k]
-            eso_update(ctrl.eso[i], d.eso_phi, d.eso_gamma, x, w)
-            acc += ctrl.eso[i][0, 0]
+                for c in range(3):
+                    eso_work[i, k, c] = ctrl.eso[i][k, c]
+            eso_update(eso_work[i], d.eso_phi, d.eso_gamma, x, w)
+            acc += eso_work[i, 0, 0]
     return acc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def time_recorder(reps, k0, clock, team, state, log):
     for r in range(reps):
         k = k0 + r
         step_metrics(k, k * clock.dt, clock, team, state, log)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def time_disturbance(reps, k0, dt, world, ps):
     for r in range(reps):
         advance_disturbance((k0 + r) * dt, dt, world, ps)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def time_plant(reps, k0, dt, plant, ps, ctrl, counters):
     for r in range(reps):
         advance_plant(plant, k0 + r, dt, ps, ctrl, counters)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def fma_loop(n, a, b):
     s0 = s1 = s2 = s3 = 0.0
     for _ in range(n):
@@ -187,10 +192,16 @@ def breakdown(name: str, repeats: int) -> dict:
            median_time(lambda: time_broadcast(periods, t, sample, world, team, state),
                        repeats) * per_step}  # fmt: skip
     previous = 0.0
+    eso_work = np.zeros((n, 3, 3))
     for depth in range(1, len(STAGES) + 1):
-        time_follower_prefix(1, depth, t, dt, team, state)
-        total = median_time(lambda d=depth: time_follower_prefix(periods, d, t, dt, team, state),
-                            repeats) * per_step  # fmt: skip
+        time_follower_prefix(1, depth, t, dt, team, state, eso_work)
+        total = (
+            median_time(
+                lambda d=depth: time_follower_prefix(periods, d, t, dt, team, state, eso_work),
+                repeats,
+            )
+            * per_step
+        )
         out[STAGES[depth - 1]] = total - previous
         previous = total
     time_recorder(1, mid, clock, team, state, log)
@@ -211,9 +222,15 @@ def breakdown(name: str, repeats: int) -> dict:
     clock2, plant2, world2, team2, state2, log2 = setup(scenario)
     run_steps(0, mid, clock2, plant2, world2, team2, state2, log2)
     span = min(steps, clock2.steps - mid)
-    t0 = time.perf_counter()
-    run_steps(mid, mid + span, clock2, plant2, world2, team2, state2, log2)
-    out["(whole loop, measured)"] = (time.perf_counter() - t0) * 1e9 / (n * span)
+    whole = (
+        median_time(
+            lambda: run_steps(mid, mid + span, clock2, plant2, world2, team2, state2, log2), repeats
+        )
+        * 1e9
+        / (n * span)
+    )  # the same span again each time: the state goes on from where it was
+    out["rest of the loop (whole - stages)"] = whole - sum(out.values())
+    out["(whole loop, measured)"] = whole
     return out
 
 
@@ -232,8 +249,6 @@ def main() -> None:
     print(f"{'ns per agent-step':<{width}}  " + "  ".join(f"{n:>12}" for n in tables))
     for row in rows:
         print(f"{row:<{width}}  " + "  ".join(f"{tables[n][row]:12.1f}" for n in tables))
-    sums = {n: sum(v for k, v in tables[n].items() if not k.startswith("(")) for n in tables}
-    print(f"{'sum of the stages':<{width}}  " + "  ".join(f"{sums[n]:12.1f}" for n in tables))
 
 
 if __name__ == "__main__":
