@@ -43,7 +43,7 @@ def cmd_report(args) -> int:
     from safehull.views.report import write_report
 
     if len(args.runs) > 2:
-        raise UsageError("report takes one run folder, or two to show side by side")
+        raise UsageError("report takes one run folder, or two to show one above the other")
     results = load_runs(args.runs)
     if args.out:
         out = Path(args.out)
@@ -126,7 +126,7 @@ def add_result_commands(sub) -> None:
     cmp_.set_defaults(func=cmd_compare)
 
     rep = sub.add_parser("report", help="an interactive HTML report of a run (or two)")
-    rep.add_argument("runs", nargs="+", metavar="RUN", help="one run folder, or two side by side")
+    rep.add_argument("runs", nargs="+", metavar="RUN", help="one run folder, or two (stacked)")
     rep.add_argument("--out", help="the page (default RUN/report.html; two runs: "
                                    "RUN_B/report-vs-<RUN_A>.html)")  # fmt: skip
     rep.set_defaults(func=cmd_report)
