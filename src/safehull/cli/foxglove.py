@@ -46,12 +46,10 @@ def add_live_option(parser, what: str) -> None:
 
 
 def _foxglove_or_usage() -> None:
-    try:
-        import foxglove  # noqa: F401
-    except ImportError:
-        raise UsageError(
-            "Foxglove export and live view need foxglove-sdk: pip install 'safehull[foxglove]'"
-        ) from None
+    try:  # the views' own message when the optional extra is missing
+        import safehull.views.foxglove_world  # noqa: F401
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def open_view(make, where: tuple[str, int]):
@@ -95,14 +93,13 @@ def flight_view(scenario, where: tuple[str, int]):
     from safehull.leaders import evaluate_leaders
     from safehull.run import scenario_params
     from safehull.views.foxglove_live import FlightPublisher, LiveView
+    from safehull.views.mcap_export import padded_bounds
 
     t = np.linspace(0.0, scenario.horizon, 200)
     leaders, _, _ = evaluate_leaders(scenario.maneuver, t)
     points = np.concatenate([leaders.reshape(-1, 3), scenario.initial_position])
-    pad = scenario.safe_distance * scenario.downwash_scale + 1.0
-    lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
-    lo[2] = min(lo[2], 0.0)
-    view = open_view(lambda: LiveView(scenario_params(scenario), (lo, hi), *where), where)
+    bounds = padded_bounds(points, scenario.safe_distance, scenario.downwash_scale, 1.0)
+    view = open_view(lambda: LiveView(scenario_params(scenario), bounds, *where), where)
     publisher = FlightPublisher(
         view,
         lambda t: evaluate_leaders(scenario.maneuver, np.array([t]))[0][0],

@@ -160,7 +160,7 @@ class FlightPublisher:
         self.last = -np.inf
         self.sent = 0
         self._margins = nearest_margins
-        nearest_margins(np.zeros((1, 2, 3)) + [[[0, 0, 0], [9, 0, 0]]], self.metric, 1.0)
+        nearest_margins(np.array([[[0.0, 0, 0], [9.0, 0, 0]]]), self.metric, 1.0)  # compiled now
 
     def __call__(self, log) -> None:
         t = float(log.t[-1])

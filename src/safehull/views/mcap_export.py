@@ -31,22 +31,25 @@ def sample_indices(t: np.ndarray, rate_hz: float | None) -> np.ndarray:
     return kept if kept[-1] == count - 1 else np.append(kept, count - 1)
 
 
-def scene_bounds(result) -> tuple[np.ndarray, np.ndarray]:
-    """The region a run covers (followers and leaders), padded by an ellipsoid and 0.5 m."""
-    points = np.concatenate(
-        [
-            np.asarray(result["x"], float).reshape(-1, 3),
-            np.asarray(result["leader_p"], float).reshape(-1, 3),
-        ]
-    )
+def padded_bounds(points, safe_distance: float, scale: float, extra: float = 0.5):
+    """The region (lo, hi) of (K, 3) points (non-finite ones left out), padded by a
+    follower's ellipsoid (D_s l) and ``extra`` m, down to the ground."""
+    points = np.asarray(points, float).reshape(-1, 3)
     points = points[np.all(np.isfinite(points), axis=1)]
     if len(points) == 0:
         points = np.zeros((1, 3))
-    scale = float(result.params.get("downwash_scale", 1.0))
-    pad = float(result.params.get("safe_distance_m", 0.0)) * scale + 0.5
+    pad = safe_distance * scale + extra
     lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
     lo[2] = min(lo[2], 0.0)  # the ground is in view
     return lo, hi
+
+
+def scene_bounds(result) -> tuple[np.ndarray, np.ndarray]:
+    """The region a run covers (followers and leaders), padded by an ellipsoid and 0.5 m."""
+    points = np.concatenate([np.asarray(result["x"], float).reshape(-1, 3),
+                             np.asarray(result["leader_p"], float).reshape(-1, 3)])  # fmt: skip
+    return padded_bounds(points, float(result.params.get("safe_distance_m", 0.0)),
+                         float(result.params.get("downwash_scale", 1.0)))  # fmt: skip
 
 
 def result_samples(result, rate_hz: float | None = DEFAULT_RATE_HZ) -> Iterator[TeamSample]:

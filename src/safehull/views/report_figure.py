@@ -66,8 +66,7 @@ def frame_samples(t: np.ndarray, limit: int = MAX_FRAMES) -> tuple[np.ndarray, l
     if len(t) <= 1:
         return np.arange(len(t)), [f"{v:g}" for v in t]
     step = round_step(float(t[-1] - t[0]), limit - 1)
-    decimals = max(0, -math.floor(math.log10(step) + 1e-9)) + (1 if step % 1 == 0.5 else 0)
-    decimals = max(decimals, len(f"{step:g}".partition(".")[2]))
+    decimals = len(f"{step:.10f}".rstrip("0").partition(".")[2])  # those of the step
     times = np.arange(math.ceil(t[0] / step - 1e-9), math.floor(t[-1] / step + 1e-9) + 1) * step
     at = np.clip(np.searchsorted(t, times), 0, len(t) - 1)
     before = np.clip(at - 1, 0, len(t) - 1)
