@@ -1,4 +1,4 @@
-"""Where the compiled loop's time goes: ns per agent-step of each stage (issue 22, item 3).
+"""Where the compiled loop's time goes: ns per agent-step of each stage, against the whole loop.
 
 Run:  python benchmarks/bench_breakdown.py  [--scenarios paper-ecbf swarm-100 swarm-1000]
                                              [--repeats 7]
