@@ -58,10 +58,11 @@ def time_broadcast(reps, t, sample, world, team, state):
 
 
 @nb.njit(cache=True, _nrt=False)
-def time_follower_prefix(reps, depth, t, dt, team, state, eso_work):
+def time_follower_prefix(reps, depth, t, dt, team, state, eso_work, active_work):
     """The first ``depth`` stages of every follower's tick (STAGES' order), ``reps`` times,
     on the bus as it is (ideal links); the observers' states are not advanced (the ESO is
-    updated on a copy, ``eso_work``, refreshed from the state each time)."""
+    updated on a copy, ``eso_work``, refreshed from the state each time; the QP's memory
+    likewise, ``active_work``)."""
     ps, ctrl, bus, rec = state
     design = team.design
     h = team.heard
@@ -113,7 +114,10 @@ def time_follower_prefix(reps, depth, t, dt, team, state, eso_work):
                 y0[k] = ctrl.u_nominal[i][k] + d.gravity[k]
                 lo[k] = -d.alpha
                 hi[k] = d.alpha
-            solve_safety_qp(scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, False)
+            for c in range(active_work.shape[1]):  # the last period's set, as in the loop
+                active_work[i, c] = ctrl.active_sets[i, c]
+            solve_safety_qp(scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, False,
+                            active_work[i])  # fmt: skip
             if depth < 6:
                 acc += y[0]
                 continue
@@ -193,11 +197,13 @@ def breakdown(name: str, repeats: int) -> dict:
                        repeats) * per_step}  # fmt: skip
     previous = 0.0
     eso_work = np.zeros((n, 3, 3))
+    active_work = state.controller.active_sets.copy()
     for depth in range(1, len(STAGES) + 1):
-        time_follower_prefix(1, depth, t, dt, team, state, eso_work)
+        time_follower_prefix(1, depth, t, dt, team, state, eso_work, active_work)
         total = (
             median_time(
-                lambda d=depth: time_follower_prefix(periods, d, t, dt, team, state, eso_work),
+                lambda d=depth: time_follower_prefix(periods, d, t, dt, team, state, eso_work,
+                                                     active_work),
                 repeats,
             )
             * per_step

@@ -8,7 +8,8 @@ run (these machines are noisy: read the ratios):
 1. engine time of paper-ecbf (3 followers, 100 s, dt = 1 ms) against paper-nominal (same
    loop without the filter) and against real time;
 2. the per-follower safety filter (8 pair rows + box: rows built and QP solved) inside
-   compiled code, against quadprog called on the same problems;
+   compiled code, cold (no remembered active set) and warm (the last period's set
+   remembered), against quadprog called on the same problems;
 3. compile time with an empty cache, and the load time from the cache afterwards;
 4. ``safehull run paper-ecbf`` end to end (new process, warm cache, figures included);
 5. peak memory of that run.
@@ -33,6 +34,7 @@ import safehull
 from safehull.control.ecbf import downwash_metric, ecbf_row
 from safehull.control.qp import solve_safety_qp
 from safehull.control.qp_dual import make_workspace
+from safehull.control.qp_warm import LAST, NO_SET, OTHER, make_active_sets
 from safehull.sim.drive import run_engine
 
 
@@ -78,32 +80,39 @@ def _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows):
 
 
 @nb.njit(cache=True, inline="always")
-def _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out, jammed):
+def _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out, jammed,
+                 memory, cold):  # fmt: skip
     """Follower 0's rows against its 8 neighbours in case c, and the QP (62) (``jammed``:
-    as for a follower whose last QP was infeasible)."""
+    as for a follower whose last QP was infeasible; ``cold``: with no remembered active
+    set, else with ``memory`` as the last call left it)."""
     m = _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-    solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws, jammed)
+    if cold:
+        memory[LAST], memory[OTHER] = NO_SET, NO_SET
+    solve_safety_qp(normals, rhs, m, lo, hi, y0s[c, 0], out, ws, jammed, memory)
     return out[0]
 
 
 @nb.njit(cache=True, _nrt=False)
-def _filter_loop(xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out):
-    """Every case once (``y0s[c, 1]`` is a zero vector: no own estimate in the margin)."""
+def _filter_loop(xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out, memory):
+    """Every case once, cold (``y0s[c, 1]`` is a zero vector: no own estimate in the
+    margin)."""
     acc = 0.0
     for c in range(xs.shape[0]):
         acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out,
-                            False)  # fmt: skip
+                            False, memory, True)  # fmt: skip
     return acc
 
 
 @nb.njit(cache=True, _nrt=False)
 def _filter_repeat(c, reps, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out,
-                   jammed):  # fmt: skip
-    """One case ``reps`` times: per-case timing from Python with the call overhead amortized."""
+                   memory, jammed, cold):  # fmt: skip
+    """One case ``reps`` times: per-case timing from Python with the call overhead amortized
+    (``cold`` False: from the second call on, the last call's active set is remembered, as
+    for a follower whose set did not change since the last period)."""
     acc = 0.0
     for _ in range(reps):
         acc += _filter_case(c, xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out,
-                            jammed)  # fmt: skip
+                            jammed, memory, cold)  # fmt: skip
     return acc
 
 
@@ -130,8 +139,8 @@ def bench_filter(repeats: int) -> dict:
     metric = downwash_metric(1.5)
     lo, hi = -5.0 * np.ones(3), 5.0 * np.ones(3)
     normals, rhs, rows = np.zeros((8, 3)), np.zeros(8), np.zeros((8, 4))
-    ws, out = make_workspace(8), np.zeros(3)
-    args = (xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out)
+    ws, out, memory = make_workspace(8), np.zeros(3), make_active_sets(1)[0]
+    args = (xs, vs, drag, metric, lo, hi, y0s, normals, rhs, rows, ws, out, memory)
     _filter_loop(*args)
     per_call = []
     for _ in range(repeats):
@@ -140,16 +149,20 @@ def bench_filter(repeats: int) -> dict:
         per_call.append((time.perf_counter() - t0) / count)
     # Per-case times (each case 400 times in compiled code), for the median and the tail.
     reps = 400
-    _filter_repeat(0, 1, *args, False)
-    per_case, jammed = [], []
+    _filter_repeat(0, 1, *args, False, True)
+    _filter_repeat(0, 1, *args, False, False)
+    per_case, warm, jammed = [], [], []
     for c in range(2000):
         t0 = time.perf_counter()
-        _filter_repeat(c, reps, *args, False)
+        _filter_repeat(c, reps, *args, False, True)
         per_case.append((time.perf_counter() - t0) / reps)
+        t0 = time.perf_counter()  # the last period's active set remembered (warm path)
+        _filter_repeat(c, reps, *args, False, False)
+        warm.append((time.perf_counter() - t0) / reps)
         t0 = time.perf_counter()  # as in a lasting jam: the last period was infeasible too
-        _filter_repeat(c, reps, *args, True)
+        _filter_repeat(c, reps, *args, True, True)
         jammed.append((time.perf_counter() - t0) / reps)
-    per_case, jammed = np.array(per_case), np.array(jammed)
+    per_case, warm, jammed = np.array(per_case), np.array(warm), np.array(jammed)
 
     # Baseline: quadprog on the same problems (rows built once, outside the timing).
     problems = []
@@ -162,7 +175,8 @@ def bench_filter(repeats: int) -> dict:
     statuses = []
     for c in range(2000):
         _build_rows(c, xs, vs, drag, metric, y0s, normals, rhs, rows)
-        status, *_ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws, False)
+        status, *_ = solve_safety_qp(normals, rhs, 8, lo, hi, y0s[c, 0], out, ws, False,
+                                     make_active_sets(1)[0])  # fmt: skip
         statuses.append((status, not np.allclose(out, y0s[c, 0])))
     baseline = []
     for _ in range(max(3, repeats // 2)):
@@ -180,6 +194,8 @@ def bench_filter(repeats: int) -> dict:
         "filter_s": float(np.median(per_case)),
         "filter_p99_s": float(np.quantile(per_case, 0.99)),
         "feasible_median_s": float(np.median(per_case[status == 0])),
+        "warm_median_s": float(np.median(warm[status == 0])),
+        "warm_p99_s": float(np.quantile(warm[status == 0], 0.99)),
         "feasible_p99_s": float(np.quantile(per_case[status == 0], 0.99)),
         "infeasible_median_s": float(np.median(per_case[status != 0]))
         if np.any(status != 0)
@@ -278,6 +294,11 @@ def main() -> None:
         f"mean {flt['filter_mean_s'] * 1e9:.0f})"
     )
     feasible = flt["feasible_median_s"]
+    print(
+        f"   warm path (the last period's active set remembered): feasible median "
+        f"{flt['warm_median_s'] * 1e9:.0f} ns, p99 {flt['warm_p99_s'] * 1e9:.0f} ns, "
+        f"{feasible / flt['warm_median_s']:.2f} x faster than cold (target <= 150 ns)"
+    )
     print(
         f"   infeasible as in a lasting jam (the LP first): median "
         f"{flt['jammed_median_s'] * 1e9:.0f} ns, {flt['jammed_median_s'] / feasible:.1f} x the "

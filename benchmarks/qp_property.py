@@ -31,14 +31,17 @@ def _run(args: tuple[int, int, int]) -> tuple[Counter, Counter, list]:
 
     seed, start, count = args
     rng = np.random.default_rng([seed, start])
-    ws, out = make_workspace(12), np.zeros(3)
+    from safehull.control.qp_warm import make_active_sets
+
+    ws, out, memory = make_workspace(12), np.zeros(3), make_active_sets(1)[0]
     tally, statuses, wrong = Counter(), Counter(), []
     for trial in range(start, start + count):
         kind = KINDS[trial % len(KINDS)]
         G, h, lo, hi, y0 = random_instance(rng, kind)
-        # every other instance as for a follower whose last QP was infeasible (the LP first)
+        # every other instance as for a follower whose last QP was infeasible (the LP first);
+        # the warm path tries the last instance's set, which must be refused unless right
         status, slack, fallback = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws,
-                                                  trial % 2 == 1)  # fmt: skip
+                                                  trial % 2 == 1, memory)  # fmt: skip
         statuses[("OPTIMAL", "RELAXED", "FAILED")[status]] += 1
         tally["fallback"] += bool(fallback)
         why = judge(G, h, lo, hi, y0, status, slack, out.copy())

@@ -54,11 +54,12 @@ def test_the_law_keeps_the_follower_in_its_cells_with_the_ecbf_wall_rows():
     # The rows themselves, against wall_row on each face (the scratch after a tick).
     from safehull.control.deadlock import ESCAPE_WIDTH
     from safehull.control.follower import compiled_follower_law, make_scratch
+    from safehull.control.qp_warm import make_active_sets
 
     scratch = make_scratch(scenario.n_followers - 1)
     compiled_follower_law(0.0, scenario.control_dt, design, x[0].copy(), v[0].copy(), heard,
                           eso[0].copy(), vhat[0].copy(), np.zeros(ESCAPE_WIDTH), False,
-                          scratch, np.zeros(3), np.zeros(3))  # fmt: skip
+                          make_active_sets(1)[0], scratch, np.zeros(3), np.zeros(3))  # fmt: skip
     normal, expected = np.zeros(3), np.zeros(4)
     for r, j in enumerate(range(1, scenario.n_followers)):
         offset = cell_wall(x[0], x[j], design.metric, design.safe_distance, normal)

@@ -20,6 +20,7 @@ from safehull.control.deadlock import ESCAPE_WIDTH, make_escape
 from safehull.control.eso import eso_discretization
 from safehull.control.follower import FollowerDesign, compiled_follower_law, make_scratch
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED, make_heard
+from safehull.control.qp_warm import make_active_sets
 from safehull.control.team import PER_FOLLOWER, all_others, make_report, team_tick
 from safehull.sim.counters import C_FOLLOWER_TICKS
 
@@ -73,7 +74,8 @@ def _law(scenario, i, t, dt, x, v, heard, eso_i, vhat_i, design=None):
     u, u_bar = np.zeros(3), np.zeros(3)
     eso_i, vhat_i = eso_i.copy(), vhat_i.copy()
     outcome = compiled_follower_law(t, dt, design, x[i].copy(), v[i].copy(), heard, eso_i,
-                                    vhat_i, np.zeros(ESCAPE_WIDTH), False, scratch, u,
+                                    vhat_i, np.zeros(ESCAPE_WIDTH), False, make_active_sets(1)[0],
+                                    scratch, u,
                                     u_bar)  # fmt: skip
     return u, u_bar, eso_i, vhat_i, outcome
 
@@ -99,7 +101,8 @@ def _team_tick(scenario, t, dt, x, v, vhat, leader_p, leader_q, eso):
     eso, vhat_state = eso.copy(), vhat.copy()
     report = make_report(n)
     bad = team_tick(t, dt, team, x, v, vhat.copy(), np.zeros(n), leader_p, leader_q, ptr, index,
-                    eso, vhat_state, make_escape(n), heard, scratch, u, u_bar, report)  # fmt: skip
+                    eso, vhat_state, make_escape(n), make_active_sets(n), heard, scratch, u, u_bar,
+                    report)  # fmt: skip
     return u, u_bar, eso, vhat_state, report, bad
 
 
@@ -239,7 +242,8 @@ def test_a_follower_on_its_own_computer_runs_the_team_ticks_law(name):
             ui, ubi, esoi, vhati = np.zeros(3), np.zeros(3), eso[i].copy(), vhat[i].copy()
             status, modified, slack, rows, fallback = follower_tick(
                 i, 2.0, scenario.control_dt, team, x, v, vhat.copy(), np.zeros(n), p, q, ptr,
-                index, esoi, vhati, np.zeros(ESCAPE_WIDTH), False, heard, scratch, ui, ubi,
+                index, esoi, vhati, np.zeros(ESCAPE_WIDTH), False, make_active_sets(1)[0], heard,
+                scratch, ui, ubi,
             )  # fmt: skip
             np.testing.assert_array_equal(ui, u[i])
             np.testing.assert_array_equal(ubi, u_bar[i])

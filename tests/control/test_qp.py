@@ -14,6 +14,7 @@ from safehull.control.qp import CERT_TOL, FAILED, OPTIMAL, RELAXED, solve_safety
 from safehull.control.qp_dual import make_workspace
 from safehull.control.qp_enumerate import enumerate_projection
 from safehull.control.qp_exact import minimal_violation, minimal_violation_by_cuts
+from safehull.control.qp_warm import make_active_sets
 
 pytest.importorskip("daqp")
 
@@ -35,6 +36,7 @@ def _solve(G, h, lo=-BOX, hi=BOX, y0=None, ws=None):
         out,
         ws,
         False,
+        make_active_sets(1)[0],
     )
     return status, slack, fallback, out
 
@@ -70,11 +72,15 @@ def test_hostile_instances_judged_independently(kind):
     rng = np.random.default_rng(zlib.crc32(kind.encode()))
     ws = make_workspace(12)
     out = np.zeros(3)
+    memory = make_active_sets(1)[0]
     wrong = []
     statuses = set()
     for trial in range(1500):
         G, h, lo, hi, y0 = random_instance(rng, kind)
-        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws, trial % 2 == 1)
+        # The memory carried from instance to instance: the warm path tries an unrelated
+        # set, which its certificate must refuse unless it is this instance's active set.
+        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws, trial % 2 == 1,
+                                           memory)  # fmt: skip
         statuses.add(status)
         why = judge(G, h, lo, hi, y0, status, slack, out.copy())
         if why:
@@ -87,9 +93,11 @@ def test_box_is_never_left_and_relaxed_rows_within_slack():
     rng = np.random.default_rng(5)
     ws = make_workspace(12)
     out = np.zeros(3)
+    memory = make_active_sets(1)[0]
     for trial in range(3000):
         G, h, lo, hi, y0 = random_instance(rng, KINDS[trial % len(KINDS)])
-        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws, trial % 3 == 0)
+        status, slack, _ = solve_safety_qp(G, h, len(h), lo, hi, y0, out, ws, trial % 3 == 0,
+                                           memory)  # fmt: skip
         assert np.all(out >= lo) and np.all(out <= hi)  # exactly, by construction
         g, b = unit_rows(G, h)
         S = max(np.abs(lo).max(), np.abs(hi).max(), np.abs(y0).max())

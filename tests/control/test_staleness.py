@@ -132,6 +132,7 @@ def _law_on_stale_messages(seed, **design_changes):
     import safehull
     from safehull.control.deadlock import ESCAPE_WIDTH
     from safehull.control.follower import compiled_follower_law, make_scratch
+    from safehull.control.qp_warm import make_active_sets
 
     scenario = safehull.load_scenario("paper-ecbf")
     n = scenario.n_followers
@@ -143,7 +144,7 @@ def _law_on_stale_messages(seed, **design_changes):
     scratch = make_scratch(n - 1)
     compiled_follower_law(0.0, scenario.control_dt, design, x[0].copy(), v[0].copy(), heard,
                           eso[0].copy(), vhat[0].copy(), np.zeros(ESCAPE_WIDTH), False,
-                          scratch, np.zeros(3), np.zeros(3))  # fmt: skip
+                          make_active_sets(1)[0], scratch, np.zeros(3), np.zeros(3))  # fmt: skip
     return scenario, design, x, v, ages, scratch
 
 

@@ -166,8 +166,8 @@ def make_scratch(max_rows: int) -> FollowerScratch:
 
 
 @nb.njit(cache=True, inline="always")
-def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch, u_out,
-                 u_nominal_out):  # fmt: skip
+def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_set, scratch,
+                 u_out, u_nominal_out):  # fmt: skip
     """Follower i's command for this tick; advances its own observers over the tick.
 
     Parameters
@@ -182,6 +182,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
     escape : (ESCAPE_WIDTH,) own deadlock state (control.deadlock), updated in place
     jammed : bool, its last tick's QP was infeasible (status RELAXED): the QP starts with
         its minimal-violation LP (:func:`~safehull.control.qp.solve_safety_qp`)
+    active_set : (ACTIVE_SET_WIDTH,) int64, own QP memory (control.qp_warm): the last
+        period's active set, tried first; updated in place
     scratch : FollowerScratch
     u_out, u_nominal_out : (3,) receive u_i* (applied, m/s^2) and u_bar_i
 
@@ -267,7 +269,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
                 y[k] = min(max(y0[k] + y[k], lo[k]), hi[k])
         else:
             status, slack, fallback = solve_safety_qp(
-                scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, jammed
+                scratch.normals, scratch.rhs, m, lo, hi, y0, y, scratch.qp, jammed, active_set
             )
         if status == RELAXED and 0 < first_static < m:
             # Pair rows are given up before walls and obstacles (docs/safety-methods.md).
@@ -298,8 +300,8 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
 
 
 @nb.njit(cache=True)
-def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch,
-                          u_out, u_nominal_out):  # fmt: skip
+def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_set,
+                          scratch, u_out, u_nominal_out):  # fmt: skip
     """:func:`follower_law` as one compiled function of its own: what every caller outside
     the simulator's loop runs (a station's tick, a follower on its own computer, a test).
 
@@ -308,5 +310,5 @@ def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed,
     inlines :func:`follower_law` itself: there a call would pass ~50 arrays per follower
     per period (measured 1.6x slower for the loop's own period function).
     """
-    return follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, scratch, u_out,
-                        u_nominal_out)  # fmt: skip
+    return follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_set,
+                        scratch, u_out, u_nominal_out)  # fmt: skip

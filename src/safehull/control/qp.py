@@ -5,7 +5,10 @@
                lo <= y <= hi     (input box, (8))
 
 The Hessian is the identity, so the solution is the Euclidean projection of y0 onto a
-polytope of R^3. Two paths, and a certificate between them:
+polytope of R^3. Two paths, and a certificate between them (and, before them, the warm
+path of ``control/qp_warm.py``: the follower's last active set re-solved and certified by
+the same KKT test; the fast path's certified answer is re-solved the same way on its own
+set, so both give the same bits for the same set):
 
 1. **Fast path.** The dual active-set method of Goldfarb and Idnani (Math. Programming 27,
    1983) specialised to H = I: it starts at the unconstrained minimum y0 (dual feasible),
@@ -69,6 +72,15 @@ from safehull.control.qp_dual import (
 from safehull.control.qp_enumerate import robust_solve
 from safehull.control.qp_exact import clip_to_box, minimal_violation_by_cuts
 from safehull.control.qp_lp import lp_minimal_violation, vertex_is_projection
+from safehull.control.qp_warm import (
+    LAST,
+    NO_SET,
+    open_new_set,
+    remember,
+    remembers_a_set,
+    slot_to_try,
+    try_set,
+)
 
 __all__ = ["CERT_TOL", "FAILED", "FEAS_TOL", "OPTIMAL", "RELAXED", "solve_safety_qp"]
 
@@ -102,7 +114,7 @@ def shifted_projection(ws, m, shift, lo, hi, max_iter, scale, out):
 
 
 @nb.njit(cache=True, inline="always")
-def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed):
+def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed, memory):
     """Solve (62) with a certified answer; the minimal-violation command if infeasible.
 
     Parameters
@@ -118,6 +130,10 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed):
         LP (a jam lasts: the fast path would only find again that the rows contradict each
         other), and take the fast path only if the LP finds them feasible. The answer is
         the same certified one either way; only the order of the paths changes.
+    memory : (ACTIVE_SET_WIDTH,) int64, this follower's last active set
+        (:mod:`safehull.control.qp_warm`), read and updated: re-solved first, certified
+        (the warm path); the command is bit for bit the one the cold path gives where the
+        remembered set is the cold path's own. ``make_active_sets`` for a fresh one.
 
     Returns
     -------
@@ -142,30 +158,56 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed):
     for k in range(n):
         scale = max(scale, abs(lo[k]), abs(hi[k]), abs(y0[k]))
         finite = finite and np.isfinite(y0[k]) and np.isfinite(lo[k]) and np.isfinite(hi[k])
-    for c in range(m):
-        # Unit normals: the slack is then a distance, the same for every row.
-        norm = np.sqrt(G[c, 0] ** 2 + G[c, 1] ** 2 + G[c, 2] ** 2)
-        finite = finite and np.isfinite(norm) and np.isfinite(h[c])
-        inv = 1.0 / norm if norm > 0.0 else 1.0
-        for k in range(n):
-            ws.rows[c, k] = G[c, k] * inv
-        ws.rhs[c] = h[c] * inv
-    if not finite:
-        clip_to_box(y0, lo, hi, out)
-        return FAILED, 0.0, False
     scale = max(scale, 1e-300)
-    load_box(ws, m, n, lo, hi)
-    for k in range(n):
-        ws.y0[k] = y0[k]
     max_iter = 8 * (m + 2 * n + 1) + 32
     claimed = False  # the fast path claimed an optimum its certificate refused: a fallback
     start = ws.y0
-    if not jammed:
-        status = solve_projection(ws, m + 2 * n, n, max_iter, FEAS_TOL * scale)
-        if status == OPTIMAL:
+    status = FAILED
+    slot, dual0, dual1, dual2 = LAST, 0.0, 0.0, 0.0
+    # Up to three projections onto a known active set, certified, in one loop so that the
+    # loop's compilation holds one copy of them (each inlined copy cost it 30-45 s,
+    # measured): the remembered sets (the warm path, control/qp_warm.py), then the dual
+    # method's own, whose answer it replaces (the same bits for the same set); only where
+    # that is refused is the dual method's own answer certified.
+    attempt = 0 if finite and not jammed and remembers_a_set(memory) else 2
+    while attempt < 3:
+        if attempt < 2:
+            slot = slot_to_try(memory, attempt)
+        else:
+            for c in range(m):
+                # Unit normals: the slack is then a distance, the same for every row.
+                norm = np.sqrt(G[c, 0] ** 2 + G[c, 1] ** 2 + G[c, 2] ** 2)
+                finite = finite and np.isfinite(norm) and np.isfinite(h[c])
+                inv = 1.0 / norm if norm > 0.0 else 1.0
+                for k in range(n):
+                    ws.rows[c, k] = G[c, k] * inv
+                ws.rhs[c] = h[c] * inv
+            if not finite:
+                clip_to_box(y0, lo, hi, out)
+                return FAILED, 0.0, False
+            load_box(ws, m, n, lo, hi)
+            for k in range(n):
+                ws.y0[k] = y0[k]
+            if jammed:
+                break
+            status = solve_projection(ws, m + 2 * n, n, max_iter, FEAS_TOL * scale)
+            if status != OPTIMAL:
+                break
+            dual0, dual1, dual2 = ws.y[0], ws.y[1], ws.y[2]
+            slot = LAST if open_new_set(memory, ws, m) else -1
+        if slot >= 0 and try_set(G, h, m, lo, hi, y0, out, ws, memory, slot, CERT_TOL * scale):
+            if attempt < 2:
+                remember(memory, slot)
+            return OPTIMAL, 0.0, False
+        if attempt == 2:  # the dual method's own answer, if certified; its set forgotten
+            memory[LAST] = NO_SET
+            ws.y[0], ws.y[1], ws.y[2] = dual0, dual1, dual2
             clip_to_box(ws.y, lo, hi, out)
             if certified(ws, m, out, CERT_TOL * scale):
                 return OPTIMAL, 0.0, False
+            break
+        attempt += 1
+    if not jammed:
         claimed = status != RELAXED
         start = ws.y  # the fast path's last iterate: near the conflict
         if not (np.isfinite(start[0]) and np.isfinite(start[1]) and np.isfinite(start[2])):

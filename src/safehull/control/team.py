@@ -181,7 +181,8 @@ def hear(i, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_pt
 @nb.njit(cache=True)
 def follower_tick(
     i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
-    sensed_index, eso_i, vhat_i, escape_i, jammed_i, heard, scratch, u_i, u_nominal_i,
+    sensed_index, eso_i, vhat_i, escape_i, jammed_i, active_set_i, heard, scratch, u_i,
+    u_nominal_i,
 ):  # fmt: skip
     """Follower i's law on its bus for one tick: its messages from the bus (its inbox,
     :func:`hear`), then the law (:func:`~safehull.control.follower.compiled_follower_law`).
@@ -196,7 +197,7 @@ def follower_tick(
          heard)  # fmt: skip
     return compiled_follower_law(
         t, dt, follower_design(team, i), bus_x[i], bus_v[i], heard, eso_i, vhat_i, escape_i,
-        jammed_i, scratch, u_i, u_nominal_i,
+        jammed_i, active_set_i, scratch, u_i, u_nominal_i,
     )  # fmt: skip
 
 
@@ -218,7 +219,7 @@ def record_outcome(report, i, outcome, u_i):
 @nb.njit(cache=True, inline="always")
 def team_tick(
     t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr, sensed_index,
-    eso, vhat, escape, heard, scratch, u, u_nominal, report,
+    eso, vhat, escape, active_sets, heard, scratch, u, u_nominal, report,
 ):  # fmt: skip
     """Every follower's law for one tick on one snapshot of the bus.
 
@@ -236,6 +237,8 @@ def team_tick(
     sensed_ptr, sensed_index : CSR sensing candidates (:func:`all_others` for all pairs)
     eso : (N, 3, 3), vhat : (N, 3) the followers' observer states, advanced in place
     escape : (N, ESCAPE_WIDTH) their deadlock states (control.deadlock), advanced in place
+    active_sets : (N, ACTIVE_SET_WIDTH) int64 their QPs' last active sets
+        (control.qp_warm), updated in place
     heard : Heard, scratch : FollowerScratch (reused for each follower)
     u, u_nominal : (N, 3) receive the commands
     report : TeamReport, receives each follower's outcome
@@ -248,8 +251,8 @@ def team_tick(
     for i in range(bus_x.shape[0]):
         outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p,
                                 leader_q, sensed_ptr, sensed_index, eso[i], vhat[i], escape[i],
-                                report.status[i] == RELAXED, heard, scratch, u[i],
-                                u_nominal[i])  # fmt: skip
+                                report.status[i] == RELAXED, active_sets[i], heard, scratch,
+                                u[i], u_nominal[i])  # fmt: skip
         if not record_outcome(report, i, outcome, u[i]):
             bad += 1
     return bad

@@ -8,6 +8,7 @@ import numpy as np
 from safehull.control.deadlock import make_escape
 from safehull.control.follower import make_scratch
 from safehull.control.messages import make_heard
+from safehull.control.qp_warm import make_active_sets
 from safehull.control.team import all_others, make_report
 from safehull.leaders import leader_table
 from safehull.plant.disturbance import (
@@ -85,6 +86,7 @@ def initial_state(scenario) -> SimState:
         thrust=thrust,
         report=make_report(n),
         escape=make_escape(n),
+        active_sets=make_active_sets(n),
     )
     bus = Bus(*(np.zeros((n, 3)) for _ in range(3)), *(np.zeros((m, 3)) for _ in range(3)),
               np.zeros(n))  # fmt: skip

@@ -48,8 +48,8 @@ def central_period(t, sample, clock, team, world, state, rows):
     for i in range(bus.x.shape[0]):
         follower_tick(i, t, clock.control_dt, design, bus.x, bus.v, bus.vhat, bus.age,
                       bus.leader_p, bus.leader_q, team.sensed_ptr, team.sensed_index,
-                      ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], False, team.heard,
-                      team.scratch, ctrl.u[i], ctrl.u_nominal[i])  # fmt: skip
+                      ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], False, ctrl.active_sets[i],
+                      team.heard, team.scratch, ctrl.u[i], ctrl.u_nominal[i])  # fmt: skip
         for k in range(3):
             rows.nominal[i, k] = team.scratch.vec[3][k]
 

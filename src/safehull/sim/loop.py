@@ -91,7 +91,7 @@ def control_period(t, sample, clock, plant, world, team, state):
         outcome = follower_law(
             t, clock.control_dt, follower_design(design, i), heard_x[i], heard_v[i], team.heard,
             ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], ctrl.report.status[i] == RELAXED,
-            team.scratch, ctrl.u[i], ctrl.u_nominal[i],
+            ctrl.active_sets[i], team.scratch, ctrl.u[i], ctrl.u_nominal[i],
         )  # fmt: skip
         record_outcome(ctrl.report, i, outcome, ctrl.u[i])
         if design.safety_enabled:  # while follower i's rows are in the scratch

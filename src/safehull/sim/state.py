@@ -39,6 +39,7 @@ class ControllerState(NamedTuple):
     thrust: np.ndarray  # (N,) collective thrust command, N
     report: tuple  # control.team.TeamReport of the last tick
     escape: np.ndarray  # (N, ESCAPE_WIDTH) deadlock states (control.deadlock)
+    active_sets: np.ndarray  # (N, ACTIVE_SET_WIDTH) int64 QPs' last active sets (qp_warm)
 
 
 class Bus(NamedTuple):

@@ -23,6 +23,7 @@ from safehull.control.deadlock import make_escape
 from safehull.control.follower import make_scratch
 from safehull.control.messages import make_heard
 from safehull.control.qp import RELAXED
+from safehull.control.qp_warm import make_active_sets
 from safehull.control.team import follower_tick, make_report, record_outcome
 from safehull.leaders import leader_table, leaders_at
 from safehull.metrics.infeasibility import infeasibility_metrics
@@ -52,8 +53,8 @@ class InfeasibleTable(NamedTuple):
 @nb.njit(cache=True)
 def explained_tick(
     followers, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
-    sensed_index, eso, vhat, escape, heard, scratch, u, u_nominal, report, lost, explain,
-    table,
+    sensed_index, eso, vhat, escape, active_sets, heard, scratch, u, u_nominal, report, lost,
+    explain, table,
 ):  # fmt: skip
     """The station's tick in one compiled call: for each follower in ``followers``, its
     law on the bus (:func:`~safehull.control.team.follower_tick`, jammed when its last tick
@@ -64,8 +65,8 @@ def explained_tick(
     for i in followers:
         outcome = follower_tick(i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p,
                                 leader_q, sensed_ptr, sensed_index, eso[i], vhat[i], escape[i],
-                                report.status[i] == RELAXED, heard, scratch, u[i],
-                                u_nominal[i])  # fmt: skip
+                                report.status[i] == RELAXED, active_sets[i], heard, scratch,
+                                u[i], u_nominal[i])  # fmt: skip
         record_outcome(report, i, outcome, u[i])
         if explain and not lost[i]:
             note_outcome(t, i, outcome[0], outcome[2], outcome[3], scratch, sensed_ptr,
@@ -103,6 +104,7 @@ class StationController:
         self.eso = np.zeros((n, 3, 3))
         self.vhat = sc.fto_initial.copy()
         self.escape = make_escape(n)
+        self.active_sets = make_active_sets(n)
         self.peer_vhat = sc.fto_initial.copy()  # the others' last announced v_hat_jd
         self.u = np.zeros((n, 3))
         # The vehicles' states are read as they arrive (state_age in the flight log): the
@@ -167,6 +169,7 @@ class StationController:
         leaders_at(self.leaders, t, p, q, r)
         eso, vhat = (self.eso.copy(), self.vhat.copy()) if dry else (self.eso, self.vhat)
         escape = self.escape.copy() if dry else self.escape
+        active_sets = self.active_sets.copy() if dry else self.active_sets
         if self.per_vehicle:  # the others' estimates as last announced
             bus_vhat = self.peer_vhat.copy()
             for i in self.own:
@@ -176,7 +179,7 @@ class StationController:
         explained_tick(
             self.ticked if self.per_vehicle else self.everyone, t, dt, self.design, x, v,
             bus_vhat, self.age, p, q, self.sensed_ptr, self.sensed_index, eso, vhat, escape,
-            self.heard, self.scratch, self.u, self.u_nominal, self.report, self.lost,
+            active_sets, self.heard, self.scratch, self.u, self.u_nominal, self.report, self.lost,
             self.design.safety_enabled, self.warm_up_table if dry else self.infeasible,
         )  # fmt: skip
 
