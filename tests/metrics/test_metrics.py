@@ -128,6 +128,26 @@ def test_a_goal_inside_a_keep_out_or_behind_one_is_out_of_reach_not_a_deadlock()
     assert unreachable_goals([], x, x_desired, table, metric, 2.0) == []
 
 
+def test_a_follower_resting_at_an_out_of_reach_goal_blocks_whether_flagged_or_not():
+    """crowd-pillars' end: follower 1 rests 0.2 m from its free goal, stalled, because
+    follower 0 rests 1.8 m from that goal (< D_s) with its own goal inside a pillar's
+    keep-out; the detector never flagged 0 (its keep-out row alone holds it). 1 is out of
+    reach through 0 once 0 is known to rest, a deadlock when it is not; a follower that
+    moves blocks nobody."""
+    from safehull.control.barriers import static_barrier_table
+    from safehull.metrics.deadlock import unreachable_goals
+
+    metric = np.ones(3)
+    table = static_barrier_table([], [("cylinder", np.zeros(3), 0.5)], 2.0, metric)
+    x_desired = np.array([[0.6, 0.0, 5.0], [3.2, 0.0, 5.0]])
+    x = np.array([[1.5, 0.0, 5.0], [3.4, 0.0, 5.0]])  # 0 rests 1.7 m from 1's goal
+    assert unreachable_goals([1], x, x_desired, table, metric, 2.0) == []
+    rests = np.array([True, True])
+    assert unreachable_goals([1], x, x_desired, table, metric, 2.0, resting=rests) == [1]
+    moving = np.array([False, True])
+    assert unreachable_goals([1], x, x_desired, table, metric, 2.0, resting=moving) == []
+
+
 def test_two_goals_closer_than_the_rows_keep_are_out_of_reach_not_a_deadlock():
     """A formation that asks two followers to stand 1.9 m apart (D_s = 2 m) cannot be
     reached by both: stalled near those goals, neither is a deadlock; a third goal 2.1 m

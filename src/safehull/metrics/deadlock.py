@@ -21,7 +21,8 @@ def deadlock_metrics(escape) -> dict:
     }
 
 
-def unreachable_goals(stalled, x, x_desired, barriers, metric, safe_distance) -> list[int]:
+def unreachable_goals(stalled, x, x_desired, barriers, metric, safe_distance,
+                      resting=None) -> list[int]:  # fmt: skip
     """Of the ``stalled`` followers (0-based), those whose goal no command could reach: its
     x_d inside a wall's or an obstacle's keep-out (the barrier h(x_d) < 0, (48) with the
     barrier's own D_s), closer than ``safe_distance`` (in Lambda^-1) to another follower's
@@ -30,32 +31,41 @@ def unreachable_goals(stalled, x, x_desired, barriers, metric, safe_distance) ->
     it is (repeated until none is added). Such a stall is the scenario's, not a deadlock
     of the filter.
 
+    A follower that rests at its out-of-reach goal's edge blocks the others whether or not
+    its own stall was flagged (the detector also wants the filter to take its nominal
+    command away, which a follower held by its own keep-out row alone may not show):
+    ``resting`` marks who rests at the end.
+
     Parameters
     ----------
     stalled : iterable of int; x, x_desired : (N, 3) final positions and goals, m
     barriers : (K, STATIC_WIDTH) the static barrier table; metric : (3,) diag (Lambda^-1)^2
     safe_distance : the distance the pair rows keep (D_s, plus the braking buffer B7), m
+    resting : (N,) bool, optional: who rests at the end (slower than the deadlock
+        detector's speed); the stalled ones when not given
     """
     point, rate, zero = np.zeros(3), np.zeros(3), np.zeros(3)
     left = {int(i) for i in stalled}
     root = np.sqrt(metric)
 
-    def crowded_goal(i):
+    def out_of_reach(i):
         z = np.linalg.norm(root * (x_desired - x_desired[i]), axis=1)
         z[i] = np.inf
-        return bool((z < safe_distance).any())
+        return bool((z < safe_distance).any()) or any(
+            static_h_hdot(b, x_desired[i], zero, point, rate)[0] < 0.0 for b in barriers
+        )
 
-    blocked = {i for i in left
-               if crowded_goal(i)
-               or any(static_h_hdot(b, x_desired[i], zero, point, rate)[0] < 0.0
-                      for b in barriers)}  # fmt: skip
+    blocked = {i for i in left if out_of_reach(i)}
+    others = set() if resting is None else set(np.flatnonzero(resting).tolist()) - left
+    blockers = blocked | {i for i in others if out_of_reach(i)}
     grown = True
     while grown:
         grown = False
-        resting = x[sorted(blocked)]
+        at = x[sorted(blockers)]
         for i in sorted(left - blocked):
-            z = root * (resting - x_desired[i])
+            z = root * (at - x_desired[i])
             if len(z) and (np.linalg.norm(z, axis=1) < safe_distance).any():
                 blocked.add(i)
+                blockers.add(i)
                 grown = True
     return sorted(blocked)

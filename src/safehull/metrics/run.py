@@ -240,9 +240,10 @@ def _compute_metrics(scenario, run, series: dict[str, np.ndarray]) -> dict:
     if stalled and len(series["t"]):
         design = scenario.controller
         kept = design.safe_distance + (design.braking_buffer if design.method == BRAKING else 0.0)
+        speed = np.linalg.norm(np.asarray(series["v"][-1], float), axis=1)
         unreachable = unreachable_goals(
             stalled, np.asarray(series["x"][-1], float), np.asarray(series["x_desired"][-1], float),
-            scenario.barriers, scenario.metric, kept,
+            scenario.barriers, scenario.metric, kept, resting=speed < design.deadlock_speed,
         )  # fmt: skip
     # Stalled at the end because the goal itself is out of reach (the scenario's doing), and
     # the deadlocks the filter left.
