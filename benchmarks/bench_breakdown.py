@@ -21,11 +21,9 @@ in the same run: the whole loop's own ns per agent-step (``run_steps`` over the 
 span) and what the stages leave of it (the loop's bookkeeping: each outcome recorded, the
 infeasible periods noted, the deadlock watch, the non-finite checks, the per-follower
 delivery), and this machine's measured throughput
-(fused multiply-adds per ns, bytes copied per ns), and beside each stage its floor: the arithmetic
-and the bytes its formulas need at the mid-horizon state (:func:`stage_work`: neighbours,
-leaders, candidates, rows and active rows counted from the state) at those rates, so the
-distance from the limit reads as a ratio. A floor counts a square root, a division or a
-power as one operation and no branch, load latency or bookkeeping: no code reaches it.
+(fused multiply-adds per ns, bytes copied per ns), so a stage's ns can be read against what
+the machine does in that time. The per-stage floor (each stage's flops and bytes at that
+throughput) is not computed here yet.
 """
 
 from __future__ import annotations
@@ -44,7 +42,6 @@ from safehull.control.fto import fto_rate, synchronization_error
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 from safehull.control.nominal import nominal_command
 from safehull.control.qp import solve_safety_qp
-from safehull.control.qp_warm import LAST
 from safehull.control.rows import append_pair_row
 from safehull.control.team import follower_design, hear
 from safehull.sim.assemble import setup
@@ -187,66 +184,7 @@ def machine(repeats: int) -> tuple[float, float]:
     return flops, copied
 
 
-def in_cache_copy_rate(repeats: int) -> float:
-    """Bytes copied per ns between two 16 KiB arrays (both in L1): what moving a
-    follower's messages could reach."""
-    src, dst = np.ones(2048), np.empty(2048)
-    copy_loop(10, src, dst)
-    n = 20000
-    return 2 * src.nbytes * n / (median_time(lambda: copy_loop(n, src, dst), repeats) * 1e9)
-
-
-@nb.njit(cache=True, _nrt=False)
-def copy_loop(n, src, dst):
-    for r in range(n):
-        dst[r % 7] += 1.0  # keeps the copies from being folded into one
-        for k in range(src.shape[0]):
-            dst[k] = src[k]
-    return dst[0]
-
-
-def stage_work(scenario, team, state) -> dict:
-    """Each stage's arithmetic per follower and its control period (per plant step for the
-    recorder, the disturbance and the plant), as (multiply-adds, bytes moved), counted from
-    the formulas at the mid-horizon state: the work any implementation must do, with a
-    square root, a division or a power counted as one operation (they cost 4-20): a floor
-    that the real code cannot reach, against which its distance is read.
-
-    n_g graph neighbours, n_l leaders, n_s sensed candidates, m safety rows and q active rows
-    per follower, as the state has them (means)."""
-    d = team.design
-    n_g = float(np.mean(np.diff(d.neighbour_ptr)))
-    n_l = float(np.mean(np.diff(d.leader_ptr)))
-    n_s = float(np.mean(np.diff(team.sensed_ptr)))
-    m = float(np.mean(state.controller.report.rows))
-    q = float(np.mean(np.maximum(state.controller.active_sets[:, LAST], 0)))
-    point_mass = scenario.plant in ("point-mass-rk4", "point-mass-euler")
-    return {
-        # x, v, v_hat, weight of each neighbour; p, q, weight of each leader; x, v, drag,
-        # alpha, age of each candidate: read once, written once
-        "messages": (0.0, 2 * 8 * (10 * n_g + 7 * n_l + 11 * n_s)),
-        # (23): a weighted sum per axis; (24): two signed powers and a sum per axis
-        "FTO (24)": (3 * (n_g + n_l) + 3 * 6, 0.0),
-        # (35)-(41): the weighted errors in x and v, then the backstepping terms per axis
-        "nominal (41)": (6 * (n_g + n_l) + 3 * 8, 0.0),
-        # the radius test per candidate (the metric and a dot); per row the gradient of
-        # (48), its derivative and (58)'s margin terms
-        "ECBF rows": (6 * n_s + 40 * m, 0.0),
-        # the warm path: the set's Gram system (q <= 3), y, and each row and box face
-        # checked once (the certificate)
-        "QP (62)": (4 * (m + 6) + 3 * q * q + 6 * q + 3, 0.0),
-        # (17) per axis: a 3x3 transition times the state and the input's column
-        "ESO (17)": (3 * 12, 0.0),
-        # the pair margin of each candidate (difference, metric, dot, square root)
-        "recorder": (10 * n_s, 0.0),
-        # two half steps of the rotating phasors: two sinusoids per axis, a 2x2 rotation
-        "disturbance": (2 * 2 * 3 * 4, 0.0),
-        # RK4 of (2): four stages, per axis the acceleration and both updates
-        "plant step": ((4 * 3 * 6) if point_mass else float("nan"), 0.0),
-    }
-
-
-def breakdown(name: str, repeats: int, rates: tuple[float, float]) -> tuple[dict, dict]:
+def breakdown(name: str, repeats: int) -> dict:
     scenario = safehull.load_scenario(name)
     clock, plant, world, team, state, log = setup(scenario)
     n = scenario.n_followers
@@ -305,13 +243,7 @@ def breakdown(name: str, repeats: int, rates: tuple[float, float]) -> tuple[dict
     )  # the same span again each time: the state goes on from where it was
     out["rest of the loop (whole - stages)"] = whole - sum(out.values())
     out["(whole loop, measured)"] = whole
-    floor = {}
-    for stage, (fma, moved) in stage_work(scenario, team, state).items():
-        ns = max(fma / rates[0], moved / rates[1])
-        per_period = stage not in ("recorder", "disturbance", "plant step")
-        floor[stage] = ns / clock.control_every if per_period else ns
-    floor["(whole loop, measured)"] = sum(floor.values())
-    return out, floor
+    return out
 
 
 def main() -> None:
@@ -321,26 +253,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
     flops, copied = machine(args.repeats)
-    cached = in_cache_copy_rate(args.repeats)
     print(f"machine: {flops:.2f} multiply-adds/ns (4 chains, one core), "
-          f"{copied:.1f} bytes copied/ns (64 MB), {cached:.1f} in L1")  # fmt: skip
-    tables = {name: breakdown(name, args.repeats, (flops, cached)) for name in args.scenarios}
-    rows = list(next(iter(tables.values()))[0])
+          f"{copied:.1f} bytes copied/ns")  # fmt: skip
+    tables = {name: breakdown(name, args.repeats) for name in args.scenarios}
+    rows = list(next(iter(tables.values())))
     width = max(len(r) for r in rows)
-    print(
-        "ns per agent-step: measured / floor (the stage's arithmetic and bytes at the "
-        "machine's rates) = how far from the limit"
-    )
-    print(f"{'':<{width}}  " + "  ".join(f"{n:>24}" for n in tables))
+    print(f"{'ns per agent-step':<{width}}  " + "  ".join(f"{n:>12}" for n in tables))
     for row in rows:
-        cells = []
-        for measured, floor in tables.values():
-            if row in floor and floor[row] > 0:
-                ratio = measured[row] / floor[row]
-                cells.append(f"{measured[row]:8.1f} / {floor[row]:5.1f} = {ratio:4.0f}x")
-            else:
-                cells.append(f"{measured[row]:8.1f}{'':>16}")
-        print(f"{row:<{width}}  " + "  ".join(f"{c:>24}" for c in cells))
+        print(f"{row:<{width}}  " + "  ".join(f"{tables[n][row]:12.1f}" for n in tables))
 
 
 if __name__ == "__main__":
