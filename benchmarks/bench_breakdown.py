@@ -22,8 +22,12 @@ span) and what the stages leave of it (the loop's bookkeeping: each outcome reco
 infeasible periods noted, the deadlock watch, the non-finite checks, the per-follower
 delivery), and this machine's measured throughput
 (fused multiply-adds per ns, bytes copied per ns), so a stage's ns can be read against what
-the machine does in that time. The per-stage floor (each stage's flops and bytes at that
-throughput) is not computed here yet.
+the machine does in that time; and beside each stage its floor: the work its formulas need
+at the mid-horizon state (:func:`stage_work`: neighbours, leaders, candidates, rows and
+active rows counted from the state) at the vectorized rates of a dot product and a copy
+in L1 (:func:`fast_rates`), so the distance from the limit reads as a ratio. A floor counts
+a square root, a division or a power as one multiply-add and no branch, load latency or
+bookkeeping: no code reaches it.
 """
 
 from __future__ import annotations
@@ -42,11 +46,12 @@ from safehull.control.fto import fto_rate, synchronization_error
 from safehull.control.messages import LEADERS, NEIGHBOURS, SENSED
 from safehull.control.nominal import nominal_command
 from safehull.control.qp import solve_safety_qp
+from safehull.control.qp_warm import LAST
 from safehull.control.rows import append_pair_row
 from safehull.control.team import follower_design, hear
 from safehull.sim.assemble import setup
 from safehull.sim.loop import advance_disturbance, broadcast, run_steps, step_metrics
-from safehull.sim.plant_types import advance_plant
+from safehull.sim.plant_types import POINT_MASS_RK4, advance_plant
 
 STAGES = ("messages", "FTO (24)", "nominal (41)", "ECBF rows", "QP (62)", "ESO (17)")
 
@@ -184,7 +189,81 @@ def machine(repeats: int) -> tuple[float, float]:
     return flops, copied
 
 
-def breakdown(name: str, repeats: int) -> dict:
+@nb.njit(cache=True, _nrt=False, fastmath=True)
+def dot_loop(n, a, b):
+    """n dot products of two arrays in L1, reassociated (fastmath) so that they vectorize:
+    the multiply-add rate that vectorized code could reach."""
+    s = 0.0
+    for r in range(n):
+        a[r % 5] += 1e-300  # a new dot each time (not folded)
+        for k in range(a.shape[0]):
+            s += a[k] * b[k]
+    return s
+
+
+@nb.njit(cache=True, _nrt=False)
+def copy_loop(n, src, dst):
+    """n copies between two arrays in L1."""
+    for r in range(n):
+        dst[r % 7] += 1.0
+        for k in range(src.shape[0]):
+            dst[k] = src[k]
+    return dst[0]
+
+
+def fast_rates(repeats: int) -> tuple[float, float]:
+    """(multiply-adds per ns of a vectorized dot product in L1, bytes copied per ns in L1):
+    rates no scalar stage reaches, so the floors below are lower bounds."""
+    a, b = np.ones(2048), np.ones(2048)
+    n = 20000
+    dot_loop(10, a, b)
+    fma = a.shape[0] * n / (median_time(lambda: dot_loop(n, a, b), repeats) * 1e9)
+    copy_loop(10, a, b)
+    moved = 2 * a.nbytes * n / (median_time(lambda: copy_loop(n, a, b), repeats) * 1e9)
+    return fma, moved
+
+
+def stage_work(team, world, plant, state) -> dict:
+    """Each stage's unavoidable work per follower (per control period; per plant step for
+    the recorder, the disturbance and the plant) as (multiply-adds, bytes moved), counted
+    from its formulas at the mid-horizon state, a square root, a division or a power
+    counted as one multiply-add (they cost 4-20), no branch, no load, no bookkeeping: at
+    the vectorized rates, a floor no code reaches.
+
+    n_g graph neighbours, n_l leaders, n_s sensing candidates, m safety rows and q active
+    rows per follower, from the state (means); the disturbance's sinusoids from the world."""
+    d = team.design
+    n_g = float(np.mean(np.diff(d.neighbour_ptr)))
+    n_l = float(np.mean(np.diff(d.leader_ptr)))
+    n_s = float(np.mean(np.diff(team.sensed_ptr)))
+    m = float(np.mean(state.controller.report.rows))
+    q = float(np.mean(np.maximum(state.controller.active_sets[:, LAST], 0)))
+    modes = world.amplitude.shape[1]
+    return {
+        # x, v, v_hat of each neighbour and its weight; p, q of each leader and its weight;
+        # x, v, drag, alpha, age of each candidate: each read once and written once
+        "messages": (0.0, 2 * 8 * (10 * n_g + 7 * n_l + 11 * n_s)),
+        # (23): one weighted sum per axis; (24): two signed powers per axis
+        "FTO (24)": (3 * (n_g + n_l) + 3 * 4, 0.0),
+        # (35)-(41): the weighted errors in x and v, then k3, k4 and the drag per axis
+        "nominal (41)": (6 * (n_g + n_l) + 3 * 6, 0.0),
+        # the radius test per candidate (difference, metric, dot); per row the barrier (48),
+        # its derivative and (58)'s terms
+        "ECBF rows": (6 * n_s + 20 * m, 0.0),
+        # the warm path: the set's Gram system and y (q <= 3), each row checked once
+        "QP (62)": (3 * m + 2 * q * q + 6 * q, 0.0),
+        # (17) per axis: the 3x3 transition times the state, the input's column
+        "ESO (17)": (3 * 12, 0.0),
+        # each listed pair once (i < j): difference, metric, dot
+        "recorder": (0.5 * n_s * 7, 0.0),
+        # two half steps of each sinusoid per axis, a 2x2 rotation each
+        "disturbance": (2 * modes * 3 * 4, 0.0),
+        # RK4 of (2): four stages, per axis the acceleration and both updates
+        "plant step": (4 * 3 * 5 if plant.kind in (POINT_MASS_RK4,) else 0.0, 0.0),
+    }
+
+
+def breakdown(name: str, repeats: int, rates: tuple[float, float]) -> tuple[dict, dict]:
     scenario = safehull.load_scenario(name)
     clock, plant, world, team, state, log = setup(scenario)
     n = scenario.n_followers
@@ -243,7 +322,13 @@ def breakdown(name: str, repeats: int) -> dict:
     )  # the same span again each time: the state goes on from where it was
     out["rest of the loop (whole - stages)"] = whole - sum(out.values())
     out["(whole loop, measured)"] = whole
-    return out
+    floor = {}
+    for stage, (fma, moved) in stage_work(team, world, plant, state).items():
+        ns = max(fma / rates[0], moved / rates[1])
+        per_period = stage not in ("recorder", "disturbance", "plant step")
+        floor[stage] = ns / clock.control_every if per_period else ns
+    floor["(whole loop, measured)"] = sum(floor.values())
+    return out, floor
 
 
 def main() -> None:
@@ -253,14 +338,27 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
     flops, copied = machine(args.repeats)
-    print(f"machine: {flops:.2f} multiply-adds/ns (4 chains, one core), "
-          f"{copied:.1f} bytes copied/ns")  # fmt: skip
-    tables = {name: breakdown(name, args.repeats) for name in args.scenarios}
-    rows = list(next(iter(tables.values())))
+    rates = fast_rates(args.repeats)
+    print(f"machine: {flops:.2f} multiply-adds/ns (scalar, 4 chains, one core), "
+          f"{copied:.1f} bytes copied/ns (64 MB); vectorized in L1: {rates[0]:.1f} "
+          f"multiply-adds/ns, {rates[1]:.0f} bytes/ns")  # fmt: skip
+    tables = {name: breakdown(name, args.repeats, rates) for name in args.scenarios}
+    rows = list(next(iter(tables.values()))[0])
     width = max(len(r) for r in rows)
-    print(f"{'ns per agent-step':<{width}}  " + "  ".join(f"{n:>12}" for n in tables))
+    print(
+        "ns per agent-step: measured / floor (the stage's work at the vectorized rates, "
+        "stage_work) = how far from the limit"
+    )
+    print(f"{'':<{width}}  " + "  ".join(f"{n:>24}" for n in tables))
     for row in rows:
-        print(f"{row:<{width}}  " + "  ".join(f"{tables[n][row]:12.1f}" for n in tables))
+        cells = []
+        for measured, floor in tables.values():
+            if floor.get(row, 0.0) > 0.0:
+                ratio = measured[row] / floor[row]
+                cells.append(f"{measured[row]:8.1f} / {floor[row]:5.1f} = {ratio:4.0f}x")
+            else:
+                cells.append(f"{measured[row]:8.1f}{'':>16}")
+        print(f"{row:<{width}}  " + "  ".join(f"{c:>24}" for c in cells))
 
 
 if __name__ == "__main__":
