@@ -144,18 +144,20 @@ def test_a_steady_set_is_tried_first():
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_hostile_memories_are_refused_or_right(kind):
-    """Memories of random codes (safety rows past this period's count, box rows, three
-    dependent rows, sets that are not the instance's): every answer passes the judge, and
-    the answer equals the cold one wherever the remembered set was not the instance's."""
+    """Memories of random codes (safety rows past this period's count, box rows, codes
+    that name no row, more than three rows, dependent rows, sets that are not the
+    instance's): every answer passes the judge, with the cold path's status and, where
+    optimal, its command (to the certificate's tolerance: another certified set may
+    answer)."""
     rng = np.random.default_rng(zlib.crc32(b"hostile" + kind.encode()))
     ws = make_workspace(12)
     for _ in range(300):
         G, h, lo, hi, y0 = random_instance(rng, kind)
         memory = make_active_sets(1)[0]
         for slot in (LAST, OTHER):
-            q = int(rng.integers(-1, 4))
+            q = int(rng.integers(-1, 6))  # 4, 5: more rows than R^3 can hold active
             memory[slot] = q
-            memory[slot + 1 : slot + 4] = rng.integers(-6, len(h) + 3, 3)
+            memory[slot + 1 : slot + 4] = rng.integers(-9, len(h) + 3, 3)
         memory[ALTERNATING] = int(rng.integers(0, 2))
         status, slack, out = _solve(G, h, lo, hi, y0, ws, memory.copy())
         assert judge(G, h, lo, hi, y0, status, slack, out.copy()) is None

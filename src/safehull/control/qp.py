@@ -6,8 +6,8 @@
 
 The Hessian is the identity, so the solution is the Euclidean projection of y0 onto a
 polytope of R^3. Two paths, and a certificate between them (and, before them, the warm
-path of ``control/qp_warm.py``: the follower's last active set re-solved and certified by
-the same KKT test; the fast path's certified answer is re-solved the same way on its own
+path of ``control/qp_warm.py``: the follower's last two active sets re-solved and certified
+by the same KKT test; the fast path's certified answer is re-solved the same way on its own
 set, so both give the same bits for the same set):
 
 1. **Fast path.** The dual active-set method of Goldfarb and Idnani (Math. Programming 27,
@@ -130,10 +130,11 @@ def solve_safety_qp(G, h, m, lo, hi, y0, out, ws, jammed, memory):
         LP (a jam lasts: the fast path would only find again that the rows contradict each
         other), and take the fast path only if the LP finds them feasible. The answer is
         the same certified one either way; only the order of the paths changes.
-    memory : (ACTIVE_SET_WIDTH,) int64, this follower's last active set
+    memory : (ACTIVE_SET_WIDTH,) int64, this follower's last two active sets
         (:mod:`safehull.control.qp_warm`), read and updated: re-solved first, certified
         (the warm path); the command is bit for bit the one the cold path gives where the
-        remembered set is the cold path's own. ``make_active_sets`` for a fresh one.
+        remembered set is the cold path's own. ``make_active_sets`` for a fresh one; not
+        read for a ``jammed`` follower.
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""The safety QP's warm path: the last period's active set re-solved first, certified.
+"""The safety QP's warm path: the last periods' active sets re-solved first, certified.
 
 From one control period to the next a follower's QP (62) changes little, and in most
 periods its active set (the rows its projection lies on) is the last period's: none, or
@@ -130,10 +130,11 @@ def try_set(G, h, m, lo, hi, y0, out, ws, memory, slot, tol):
     and certified (:func:`certified_on_set`) into ``out``; False where the slot is empty,
     a code names no row of this period or the certificate refuses it."""
     q = memory[slot]
-    if q < 0:
+    if q < 0 or q > 3:
         return False
     for a in range(q):
-        if memory[slot + 1 + a] >= m:  # a safety row this period does not have
+        code = memory[slot + 1 + a]
+        if code >= m or code < -6:  # a safety row this period does not have, or no row
             return False
     codes = memory[slot + 1 : slot + 4]
     if not project_on_set(G, h, lo, hi, y0, codes, q, ws):
