@@ -70,11 +70,13 @@ def row_of(G, h, lo, hi, code, normal):
 def project_on_set(G, h, lo, hi, y0, codes, q, ws):
     """The projection of y0 onto the affine set where the q rows named in ``codes`` are
     tight: multipliers ``lam = (N N^T)^-1 (N y0 - b)`` into ``ws.mult``, ``y = y0 - N^T lam``
-    into ``ws.y``, the rows' normals into ``ws.points[3:6, :3]``. False where the rows are
-    numerically dependent (their Gram matrix not positive definite)."""
+    into ``ws.y``, the rows' normals into ``ws.points[3:6, :3]`` and their right-hand sides b
+    into ``ws.vec[1]`` (for the certificate). False where the rows are numerically
+    dependent (their Gram matrix not positive definite)."""
     normals, gram, rhs, lam = ws.points, ws.gram, ws.vec[2], ws.mult
     for a in range(q):
         b = row_of(G, h, lo, hi, codes[a], normals[3 + a])
+        ws.vec[1, a] = b
         na = normals[3 + a]
         rhs[a] = na[0] * y0[0] + na[1] * y0[1] + na[2] * y0[2] - b
         for c in range(a + 1):
@@ -91,7 +93,7 @@ def project_on_set(G, h, lo, hi, y0, codes, q, ws):
 
 
 @nb.njit(cache=True, inline="always")
-def certified_on_set(G, h, m, lo, hi, y0, codes, q, ws, tol, out):
+def certified_on_set(G, h, m, lo, hi, y0, q, ws, tol, out):
     """Clip :func:`project_on_set`'s ``ws.y`` to the box into ``out`` and check that it is
     a KKT point of (62) with the set's multipliers (the tests in the module's docstring).
     Refuses a row or a command that is not finite."""
@@ -109,13 +111,7 @@ def certified_on_set(G, h, m, lo, hi, y0, codes, q, ws, tol, out):
         if not lam[a] > 0.0:
             return False
         na = normals[3 + a]
-        code = codes[a]
-        if code >= 0:
-            b = h[code]
-        else:
-            j = -1 - code
-            b = hi[j // 2] if j % 2 == 0 else -lo[j // 2]
-        res = na[0] * out[0] + na[1] * out[1] + na[2] * out[2] - b
+        res = na[0] * out[0] + na[1] * out[1] + na[2] * out[2] - ws.vec[1, a]
         if res * res > tol2 * (na[0] ** 2 + na[1] ** 2 + na[2] ** 2):
             return False
         r0 -= lam[a] * na[0]
@@ -139,7 +135,7 @@ def try_set(G, h, m, lo, hi, y0, out, ws, memory, slot, tol):
     codes = memory[slot + 1 : slot + 4]
     if not project_on_set(G, h, lo, hi, y0, codes, q, ws):
         return False
-    return certified_on_set(G, h, m, lo, hi, y0, codes, q, ws, tol, out)
+    return certified_on_set(G, h, m, lo, hi, y0, q, ws, tol, out)
 
 
 @nb.njit(cache=True, inline="always")
