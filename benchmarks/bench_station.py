@@ -12,8 +12,9 @@ station and by per-vehicle follower processes (``safehull follower``), and compa
 
 With ``--loaded`` the same flight is flown four times in the same run: idle; idle with every
 PX4 stream kept (the station's tick under a real vehicle's whole traffic); beside a synthetic
-load of one busy process per core (an operator's laptop is rarely idle); and the same with
-the station at SCHED_FIFO. The timing rows are printed side by side (targets loaded: compute
+load of one busy process per core (an operator's laptop is rarely idle); the same with the
+station asking for a short scheduler slice (``scheduler_slice_us``, no privilege); and the
+same at SCHED_FIFO. The timing rows are printed side by side (targets loaded: compute
 p99 <= 1 ms, jitter p99 <= 2 ms; idle: round trip p99 <= 5 ms).
 
     python benchmarks/bench_station.py [--horizon 42] [--setpoint attitude|acceleration]
@@ -162,6 +163,7 @@ def loaded_and_idle(args) -> None:
             "idle": {},
             "idle, all streams": {"quiet_streams": False},  # every PX4 stream kept
             "loaded": {},
+            "loaded, 100 us slice": {"scheduler_slice_us": 100},  # normal priority, no root
             "loaded, SCHED_FIFO": {"realtime_priority": 50},
         }
         for label, settings in runs.items():
@@ -179,7 +181,8 @@ def loaded_and_idle(args) -> None:
     n = os.cpu_count()
     print(f"{args.scenario}, {args.horizon:.0f} s, {scenario.n_followers} simulated vehicles, "
           f"one run: idle | idle, every PX4 stream kept (quiet_streams = false) | beside {n} "
-          f"busy processes ({n} cores) | the same, the station at SCHED_FIFO 50")  # fmt: skip
+          f"busy processes ({n} cores) | the same, the station asking for a 100 us scheduler "
+          f"slice | the same, the station at SCHED_FIFO 50")  # fmt: skip
     table = [
         ("status", "status", "{}", 1),
         ("compute per tick median, us", "tick_compute_median_s", "{:.0f}", 1e6),

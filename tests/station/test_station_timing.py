@@ -42,6 +42,31 @@ def test_affinity_and_realtime_priority_held_then_restored_or_refused_with_a_wor
     assert os.sched_getscheduler(0) == policy
 
 
+def test_the_scheduler_slice_is_asked_for_then_given_back_or_refused_with_a_word():
+    """At normal priority the slice is the kernel's read-back value inside the mission and
+    the previous one after it; a kernel without custom slices (before Linux 6.12) or a
+    platform without sched_setattr says so and the mission flies on."""
+    from safehull.station.timing import scheduler_attributes
+
+    try:
+        before = scheduler_attributes().sched_runtime
+    except OSError:
+        before = None
+    said = []
+    with mission_timing(_cfg(scheduler_slice_us=250), said.append):
+        if "scheduler slice 250 us" in said:
+            assert scheduler_attributes().sched_runtime == 250_000
+        else:
+            assert any(text.startswith("scheduler slice 250 us refused (") for text in said)
+    if before is not None:
+        assert scheduler_attributes().sched_runtime == before
+    said.clear()
+    with mission_timing(_cfg(scheduler_slice_us=250, realtime_priority=10), said.append):
+        fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+    # SCHED_FIFO has no slice: asked for only where the real-time priority was refused
+    assert fifo == (not any(text.startswith("scheduler slice") for text in said))
+
+
 def test_a_bad_setting_is_refused_by_key():
     from safehull.config.errors import ScenarioError
 
@@ -49,6 +74,8 @@ def test_a_bad_setting_is_refused_by_key():
         _cfg(realtime_priority=100)
     with pytest.raises(ScenarioError, match="cpu_affinity"):
         _cfg(cpu_affinity=[-1])
+    with pytest.raises(ScenarioError, match="scheduler_slice_us"):
+        _cfg(scheduler_slice_us=50)  # the kernel's range is 0.1-100 ms
 
 
 def test_a_vehicle_that_left_offboard_during_the_mission_is_lost():

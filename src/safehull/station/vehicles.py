@@ -7,6 +7,7 @@
     quiet_streams = true              # and the streams it does not read stopped
     gc_frozen = true                  # no garbage collection while the mission flies
     # realtime_priority = 50          # SCHED_FIFO while it flies, where permitted
+    # scheduler_slice_us = 100        # else a short scheduler slice (Linux 6.12+, no root)
     # cpu_affinity = [1]              # the cores the station runs on
     lost_action = "land"              # or "hold" (AUTO.LOITER) for a vehicle gone stale
     start_lead_s = 1.0                # per-vehicle: the start, this long after all are ready
@@ -74,6 +75,9 @@ class VehiclesConfig(_Model):
     #: SCHED_FIFO at this priority (1-99) while it flies, if permitted (root, CAP_SYS_NICE
     #: or an rtprio limit); refused: an event, and it flies at normal priority
     realtime_priority: Annotated[int, Field(ge=1, le=99)] | None = None
+    #: at normal priority, the scheduler slice asked for while it flies (microseconds,
+    #: Linux 6.12+ EEVDF, no privilege needed): its tick preempts a busy process when due
+    scheduler_slice_us: Annotated[int, Field(ge=100, le=100_000)] | None = None
     #: the cores the station may run on (os.sched_setaffinity), e.g. [1]
     cpu_affinity: list[Annotated[int, Field(ge=0)]] | None = None
     lost_margin_m: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
