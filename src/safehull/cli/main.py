@@ -1,5 +1,5 @@
 """Command line: ``safehull run | list | validate | schema | compare | report | animate |
-fly | follower | sweep | compare-methods | mocap | vehicle-sim | export``.
+fly | follower | sweep | compare-methods | mocap | vehicle-sim | export | warmup``.
 
 Exit status: 0 success, 2 bad input (scenario, paths, options, a result file, a closed
 output pipe), 3 the run diverged (non-finite state) or the flight was aborted, 4 the run
@@ -33,6 +33,7 @@ from safehull.cli.results import add_result_commands
 from safehull.cli.scenarios import add_scenario_commands
 from safehull.cli.sweep import add_sweep_command
 from safehull.cli.vehicles import add_vehicle_commands
+from safehull.cli.warmup import add_warmup_command
 from safehull.output import (
     RunFolderError,
 )
@@ -50,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     # in the order --help has always listed them
     for add in (add_scenario_commands, add_result_commands, add_flight_commands,
-                add_sweep_command, add_vehicle_commands, add_foxglove_commands):  # fmt: skip
+                add_sweep_command, add_vehicle_commands, add_foxglove_commands,
+                add_warmup_command):  # fmt: skip
         add(sub)
     parser.set_defaults(commands=sub.choices)
     return parser

@@ -1,0 +1,140 @@
+"""``safehull warmup``: everything the commands compile, compiled now, one process per core.
+
+A first ``run``, ``fly`` or ``sweep`` spends minutes compiling before it shows anything (numba
+caches the machine code on disk, per safehull version: once per install). This pays for all of
+it at once, the parts side by side: on two cores the simulator's loop on one, the follower law
+and the simulated vehicle's model on the other, so the whole takes about as long as the
+simulator alone. A part already compiled is loaded, not compiled again; a part whose optional
+extra is missing (the law and the vehicle need ``pymavlink``) is skipped with a word.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+import time
+
+from safehull.cli.common import COMPILED_CODE, EXIT_INTERNAL, EXIT_OK, UsageError
+
+#: Longest first: with fewer cores than parts, the short ones share the last core.
+PARTS = ("simulator", "law", "vehicle")
+
+
+def compile_part(part: str) -> float:
+    """Compile (or load) one of :data:`PARTS` in this process; returns the seconds it took.
+
+    The simulator: a 0.1 s run of paper-ecbf (the loop is one compilation for every plant
+    and scenario). The law: the station's dry tick of the experiment, as before a flight.
+    The vehicle: ``safehull vehicle-sim``'s start, flying for no time. Each under the same
+    cache-folder lock as the command that would compile it, so a command started meanwhile
+    waits and loads it instead of compiling it a second time.
+    """
+    from safehull.scenario.build import load_scenario
+
+    began = time.perf_counter()
+    if part == "simulator":
+        from safehull.run import simulate
+
+        simulate(load_scenario("paper-ecbf", {"time.horizon_s": 0.1}))
+    elif part == "law":
+        from safehull.station.launch import free_udp_ports
+        from safehull.station.station import GroundStation
+        from safehull.station.vehicles import demo_vehicles, parse_vehicles
+
+        scenario = load_scenario("experiment")
+        n = scenario.n_followers
+        station = GroundStation(scenario, parse_vehicles(demo_vehicles(free_udp_ports(n)), n))
+        try:
+            station.warm_up()
+        finally:
+            station.close()
+    elif part == "vehicle":
+        from safehull.station.launch import free_udp_ports
+        from safehull.station.run import run_vehicle_sim
+
+        with contextlib.redirect_stdout(io.StringIO()):  # its "ready" line is for a station
+            run_vehicle_sim(load_scenario("experiment"), 1, free_udp_ports(1)[0], duration_s=0.0)
+    else:
+        raise ValueError(f"no compiled part {part!r}; the parts are {', '.join(PARTS)}")
+    return time.perf_counter() - began
+
+
+def _missing_extra(part: str) -> str | None:
+    """Why ``part`` cannot be compiled here (its optional extra absent), or None."""
+    if part in ("law", "vehicle"):
+        try:
+            import pymavlink  # noqa: F401
+        except ImportError:
+            return "needs pymavlink: pip install 'safehull[mavlink]'"
+    return None
+
+
+def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, float | str]:
+    """Compile ``parts`` (of :data:`PARTS`) in up to ``workers`` processes (default: the
+    cores); returns each part's seconds, or why it was skipped ("cached", a missing extra).
+    Raises RuntimeError naming the part whose compilation failed."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from safehull._numba_cache import has_cached_function
+
+    outcome: dict[str, float | str] = {}
+    todo = []
+    for part in parts:
+        module, function, what = COMPILED_CODE[part]
+        why = _missing_extra(part)
+        if why is not None:
+            outcome[part] = why
+            say(f"  {what}: skipped ({why})")
+        elif has_cached_function(module, function):
+            outcome[part] = "cached"
+            say(f"  {what}: compiled already")
+        else:
+            todo.append(part)
+    if not todo:
+        return outcome
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    workers = max(1, min(len(todo), workers or cores or 1))
+    names = ", ".join(COMPILED_CODE[p][2] for p in todo)
+    say(f"compiling {names} in {workers} process{'es' if workers > 1 else ''} "
+        "(once per install; minutes on a small machine) ...")  # fmt: skip
+    # spawn: a fresh interpreter per part (a forked one would inherit this one's numba state)
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        futures = {part: pool.submit(compile_part, part) for part in todo}
+        for part, future in futures.items():
+            what = COMPILED_CODE[part][2]
+            try:
+                outcome[part] = seconds = future.result()
+            except Exception as exc:  # noqa: BLE001 - said with the part's name, then raised
+                raise RuntimeError(f"compiling {what} failed: {type(exc).__name__}: {exc}") from exc
+            say(f"  {what}: {seconds:.0f} s")
+    return outcome
+
+
+def cmd_warmup(args) -> int:
+    from safehull._numba_cache import cache_dir
+
+    unknown = [part for part in args.parts if part not in PARTS]
+    if unknown:
+        raise UsageError(f"no part {', '.join(unknown)}: the parts are {', '.join(PARTS)}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError("--workers must be at least 1")
+    began = time.perf_counter()
+    try:
+        warm_up(args.parts or PARTS, args.workers, say=lambda text: print(text, flush=True))
+    except RuntimeError as exc:
+        sys.stderr.write(f"safehull warmup: {exc}\n")
+        return EXIT_INTERNAL
+    print(f"ready in {time.perf_counter() - began:.0f} s: later commands load the compiled "
+          f"code from {cache_dir()}")  # fmt: skip
+    return EXIT_OK
+
+
+def add_warmup_command(sub) -> None:
+    wu = sub.add_parser("warmup", help="compile everything once now, one process per core")
+    wu.add_argument("parts", nargs="*", metavar="PART",
+                    help=f"only these ({', '.join(PARTS)}; default: all)")  # fmt: skip
+    wu.add_argument("--workers", type=int, help="processes (default: the cores)")
+    wu.set_defaults(func=cmd_warmup)

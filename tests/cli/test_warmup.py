@@ -1,0 +1,105 @@
+"""``safehull warmup`` (cli/warmup.py): each part compiled into the cache the commands read,
+a compiled part loaded and not compiled again, a part without its extra skipped with a word,
+a wrong part refused."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from safehull.cli import warmup
+from safehull.cli.main import main
+
+
+def test_a_part_is_compiled_into_a_fresh_cache_then_found_there(tmp_path):
+    """In a fresh cache folder (its own process, as a user's first install): the vehicle's
+    model is compiled where the commands look for it (numba's index of fly_steps appears),
+    and a second warmup finds it and compiles nothing."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    command = [sys.executable, "-m", "safehull", "warmup", "vehicle", "--workers", "1"]
+    first = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    assert first.returncode == 0, first.stderr
+    assert "compiling the simulated vehicle's model in 1 process" in first.stdout
+    assert "the simulated vehicle's model: " in first.stdout and "ready in" in first.stdout
+    assert list((tmp_path / "cache").rglob("vehicle_model.fly_steps-*.nbi"))
+    second = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stderr
+    assert "the simulated vehicle's model: compiled already" in second.stdout
+    assert "compiling" not in second.stdout
+
+
+def test_compiled_parts_start_no_process_and_missing_extras_are_said(monkeypatch):
+    said = []
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a process pool was started for nothing to compile")
+
+    import concurrent.futures
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", no_pool)
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", lambda m, f: True)
+    monkeypatch.setattr(warmup, "_missing_extra",
+                        lambda part: "needs pymavlink" if part == "law" else None)  # fmt: skip
+    outcome = warmup.warm_up(say=said.append)
+    assert outcome == {"simulator": "cached", "law": "needs pymavlink", "vehicle": "cached"}
+    assert said == [
+        "  the simulator: compiled already",
+        "  the follower law: skipped (needs pymavlink)",
+        "  the simulated vehicle's model: compiled already",
+    ]
+
+
+def test_a_wrong_part_or_worker_count_is_refused(capsys):
+    assert main(["warmup", "simulater"]) == 2
+    assert "no part simulater: the parts are simulator, law, vehicle" in capsys.readouterr().err
+    assert main(["warmup", "vehicle", "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no compiled part"):
+        warmup.compile_part("nonsense")
+
+
+class _InlinePool:
+    """A process pool that runs each job at once in this process (so a monkeypatched part
+    is the one that runs)."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        future = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as exc:  # noqa: BLE001 - handed to the caller, as a pool does
+            future.set_exception(exc)
+        return future
+
+
+def test_a_failed_compilation_names_its_part_and_exits_1(monkeypatch, capsys):
+    import concurrent.futures
+
+    def fails(part):
+        if part == "law":
+            raise MemoryError("out of memory in LLVM")
+        return 1.0
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _InlinePool)
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", lambda m, f: False)
+    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
+    monkeypatch.setattr(warmup, "compile_part", fails)
+    assert main(["warmup"]) == 1
+    captured = capsys.readouterr()
+    assert "the simulator: 1 s" in captured.out
+    assert ("safehull warmup: compiling the follower law failed: MemoryError: out of memory "
+            "in LLVM") in captured.err  # fmt: skip
+    assert "Traceback" not in captured.err
