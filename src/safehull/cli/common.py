@@ -160,7 +160,8 @@ def compile_notice(parts, quiet: bool = False) -> None:
     missing = [code[p][2] for p in parts if not has_cached_function(*code[p][:2])]
     if missing and not quiet:
         sys.stderr.write(f"compiling {', '.join(missing)} (first run only, 1-2 min each on 2 "
-                         "cores; later runs load them from the cache) ...\n")  # fmt: skip
+                         "cores; later runs load them from the cache; 'safehull warmup' "
+                         "compiles every part at once) ...\n")  # fmt: skip
         sys.stderr.flush()
 
 

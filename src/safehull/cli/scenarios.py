@@ -147,7 +147,8 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
 
     def on_compile():
         if chatty:
-            sys.stderr.write("compiling (first run only) ...\n")
+            sys.stderr.write("compiling (first run only; 'safehull warmup' compiles every part "
+                             "at once) ...\n")  # fmt: skip
             sys.stderr.flush()
 
     from safehull.run import STREAM_RESULT_BYTES, result_bytes
