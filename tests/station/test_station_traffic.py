@@ -153,7 +153,8 @@ def test_setpoints_older_than_the_limit_are_refused_on_the_senders_clock():
     try:
         vehicle.max_setpoint_age_s = 0.1
         station_clock_ns = 7_000_000_000  # the station's clock: 7 s ahead of the vehicle's
-        sent = time.monotonic_ns() - 2_000_000
+        began = time.monotonic_ns()
+        sent = began - 2_000_000
         vehicle.clocks.answer(255, sent + 1_000_000 + station_clock_ns, sent)
 
         def setpoint(age_ms, sender=255):
@@ -165,7 +166,11 @@ def test_setpoints_older_than_the_limit_are_refused_on_the_senders_clock():
             return msg
 
         assert not vehicle._stale(setpoint(50.0))
-        assert 45.0 < vehicle.setpoint_age_ms < 56.0
+        # 50 ms, give or take the time this took (a busy machine can pause the test between
+        # the answer, the stamp and the check: the offset's error and the ageing are both
+        # bounded by it) and the stamp's 1 ms resolution
+        took_ms = (time.monotonic_ns() - began) / 1e6
+        assert 50.0 - took_ms - 1.0 <= vehicle.setpoint_age_ms <= 50.0 + took_ms + 1.0
         assert vehicle._stale(setpoint(150.0)) and vehicle.stale_setpoints == 1
         assert not vehicle._stale(setpoint(150.0, sender=42))  # never synced: not judged
         assert not vehicle._stale(setpoint(1e6))  # another clock: not judged
