@@ -143,12 +143,34 @@ def main() -> None:
         print(f"  the two flights' positions differ by max {gap[0]:.3f} m, rms {gap[1]:.3f} m")
 
 
+#: A busy process that ends with the benchmark however that ends (killed, a timeout's
+#: SIGKILL): Linux's parent-death signal where there is one, else it watches its parent.
+_SPIN = """
+import ctypes, os, signal, sys
+parent = int(sys.argv[1])
+try:
+    ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+except (AttributeError, OSError):
+    pass
+if os.getppid() != parent:
+    sys.exit()
+while True:
+    for _ in range(1_000_000):
+        pass
+    if os.getppid() != parent:
+        sys.exit()
+"""
+
+
 def busy_processes(count: int) -> list:
-    """``count`` processes spinning on a core each (a synthetic load)."""
+    """``count`` processes spinning on a core each (a synthetic load); none outlives this
+    process."""
+    import os
     import subprocess
     import sys
 
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+    return [subprocess.Popen([sys.executable, "-c", _SPIN, str(os.getpid())])
+            for _ in range(count)]  # fmt: skip
 
 
 def loaded_and_idle(args) -> None:
