@@ -4,7 +4,7 @@ A first ``run``, ``fly`` or ``sweep`` spends minutes compiling before it shows a
 caches the machine code on disk, per safehull version: once per install). This pays for all of
 it at once, the parts side by side: on two cores the simulator's loop on one, the follower law
 and the simulated vehicle's model on the other, so the whole takes about as long as the
-simulator alone. A part already compiled is loaded, not compiled again; a part whose optional
+simulator alone. A part already compiled is not compiled again; a part whose optional
 extra is missing (the law and the vehicle need ``pymavlink``) is skipped with a word.
 """
 
@@ -27,9 +27,10 @@ def compile_part(part: str) -> float:
 
     The simulator: a 0.1 s run of paper-ecbf (the loop is one compilation for every plant
     and scenario). The law: the station's dry tick of the experiment, as before a flight.
-    The vehicle: ``safehull vehicle-sim``'s start, flying for no time. Each under the same
-    cache-folder lock as the command that would compile it, so a command started meanwhile
-    waits and loads it instead of compiling it a second time.
+    The vehicle: ``safehull vehicle-sim``'s start, flying for no time. The simulator and the
+    law compile under the same cache-folder lock as the commands that would compile them, so
+    a command started meanwhile waits and loads them instead of compiling them a second time
+    (the vehicle's model has no lock: its few seconds are not worth one).
     """
     from safehull.scenario.build import load_scenario
 

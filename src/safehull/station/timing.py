@@ -54,13 +54,17 @@ def _sched_attr_calls() -> tuple[ctypes.CDLL, int, int]:
     return ctypes.CDLL(None, use_errno=True), *calls
 
 
+def _syscall(libc: ctypes.CDLL, *args) -> None:
+    if libc.syscall(*args) != 0:
+        errno = ctypes.get_errno()
+        raise OSError(errno, os.strerror(errno))
+
+
 def scheduler_attributes() -> _SchedAttr:
     """This thread's scheduling attributes (``sched_getattr``); OSError where there are none."""
     libc, _, get = _sched_attr_calls()
     attr = _SchedAttr()
-    if libc.syscall(get, 0, ctypes.byref(attr), ctypes.sizeof(attr), 0) != 0:
-        errno = ctypes.get_errno()
-        raise OSError(errno, os.strerror(errno))
+    _syscall(libc, get, 0, ctypes.byref(attr), ctypes.sizeof(attr), 0)
     return attr
 
 
@@ -68,9 +72,7 @@ def set_scheduler_attributes(attr: _SchedAttr) -> None:
     """``sched_setattr`` for this thread; OSError (with the kernel's reason) if refused."""
     libc, put, _ = _sched_attr_calls()
     attr.size = ctypes.sizeof(attr)
-    if libc.syscall(put, 0, ctypes.byref(attr), 0) != 0:
-        errno = ctypes.get_errno()
-        raise OSError(errno, os.strerror(errno))
+    _syscall(libc, put, 0, ctypes.byref(attr), 0)
 
 
 def request_scheduler_slice(slice_us: int) -> Callable[[], None]:
