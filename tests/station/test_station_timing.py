@@ -42,6 +42,19 @@ def test_affinity_and_realtime_priority_held_then_restored_or_refused_with_a_wor
     assert os.sched_getscheduler(0) == policy
 
 
+def _kernel_slice_ns() -> int | None:
+    """This thread's slice as the kernel's own report shows it (``se.slice`` in
+    /proc/thread-self/sched; None where it has none): read apart from sched_getattr."""
+    try:
+        text = open("/proc/thread-self/sched").read()  # noqa: SIM115 - one read
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("se.slice"):
+            return int(float(line.split(":")[1]))
+    return None
+
+
 def test_the_scheduler_slice_is_asked_for_then_given_back_or_refused_with_a_word():
     """At normal priority the slice is the kernel's read-back value inside the mission and
     the previous one after it; a kernel without custom slices (before Linux 6.12) or a
@@ -52,14 +65,17 @@ def test_the_scheduler_slice_is_asked_for_then_given_back_or_refused_with_a_word
         before = scheduler_attributes().sched_runtime
     except OSError:
         before = None
+    kernel_before = _kernel_slice_ns()
     said = []
     with mission_timing(_cfg(scheduler_slice_us=250), said.append):
         if "scheduler slice 250 us" in said:
             assert scheduler_attributes().sched_runtime == 250_000
+            assert _kernel_slice_ns() in (None, 250_000)  # the scheduler's own view agrees
         else:
             assert any(text.startswith("scheduler slice 250 us refused (") for text in said)
     if before is not None:
         assert scheduler_attributes().sched_runtime == before
+    assert _kernel_slice_ns() == kernel_before
     said.clear()
     with mission_timing(_cfg(scheduler_slice_us=250, realtime_priority=10), said.append):
         fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
