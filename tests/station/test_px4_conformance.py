@@ -92,7 +92,9 @@ def test_mavsdk_finds_a_px4_vehicle_with_its_version_health_and_state():
         # indoors, no GPS and no global origin: as on a PX4 flying on motion capture
         assert not health.is_global_position_ok and not telemetry.health_all_ok()
         battery = wait_for(lambda: _finite(telemetry.battery(), "voltage_v"), what="battery")
-        assert 14.0 < battery.voltage_v <= 16.8 and 0 < battery.remaining_percent <= 100
+        # a full 4S pack is 16.8 V, sent in mV; MAVSDK multiplies by 1e-3 in float32
+        full = float(np.float32(16800) * np.float32(1e-3))  # 16.8000011...
+        assert 14.0 < battery.voltage_v <= full and 0 < battery.remaining_percent <= 100
         assert telemetry.landed_state() == LandedState.ON_GROUND
         assert not telemetry.in_air() and not telemetry.armed()
         euler = wait_for(lambda: _finite(telemetry.attitude_euler(), "yaw_deg"), what="ATTITUDE")
