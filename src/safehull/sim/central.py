@@ -45,10 +45,14 @@ def central_period(t, sample, clock, team, world, state, rows):
     design = team.design
     team_rows(t, design, bus.x, bus.v, ctrl.eso, team.sensed_ptr, team.sensed_index,
               team.scratch, rows)  # fmt: skip
+    # Never jammed here (the team's QP answers for the pair rows), but as a bool computed at
+    # run time: a constant False would type as Literal[bool] and compile the whole law a
+    # second time for that signature (~1 min) beside the one the station and tests share.
+    jammed = sample < 0
     for i in range(bus.x.shape[0]):
         follower_tick(i, t, clock.control_dt, design, bus.x, bus.v, bus.vhat, bus.age,
                       bus.leader_p, bus.leader_q, team.sensed_ptr, team.sensed_index,
-                      ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], False, ctrl.active_sets[i],
+                      ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], jammed, ctrl.active_sets[i],
                       team.heard, team.scratch, ctrl.u[i], ctrl.u_nominal[i])  # fmt: skip
         for k in range(3):
             rows.nominal[i, k] = team.scratch.vec[3][k]
