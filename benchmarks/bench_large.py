@@ -14,6 +14,10 @@ Target: N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
     python benchmarks/bench_large.py [--sizes 100 300 1000] [--horizon 1.0] [--repeats 3]
                                      [--disturbed]   # under paper-ecbf's disturbance
 
+Threads: ``--threads T`` runs each size on one thread and on T (sim.crew), interleaved,
+and prints both rates and their ratio (target at N = 1000 and 10 000: >= 1.7x on 2 cores),
+after checking that the two runs' logs are equal.
+
 Peak memory: ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
 of N followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s;
 the plant step does not change what is held, only the time it takes; ``--radius 0``: the
@@ -101,14 +105,37 @@ def lattice_scenario(
     return build_scenario(ScenarioConfig.model_validate(config), allow_unsafe_start=True)
 
 
-def engine_time(scenario, repeats: int) -> float:
-    run_engine(scenario)  # compile (cached on disk after the first size)
+def engine_time(scenario, repeats: int, threads: int = 1) -> float:
+    run_engine(scenario, threads=threads)  # compile (cached on disk after the first size)
     times = []
     for _ in range(repeats):
         began = time.perf_counter()
-        run_engine(scenario)
+        run_engine(scenario, threads=threads)
         times.append(time.perf_counter() - began)
     return float(np.median(times))
+
+
+def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int,
+                   threads: int, disturbed: bool) -> None:  # fmt: skip
+    """Each size on one thread and on ``threads``, interleaved (medians of ``repeats``),
+    the results checked equal."""
+    for n in sizes:
+        sc = lattice_scenario(n, horizon, radius, disturbed=disturbed)
+        one, many = run_engine(sc), run_engine(sc, threads=threads)  # compile, and compare
+        if not all(np.array_equal(a, b) for a, b in zip(one.log, many.log, strict=True)):
+            raise SystemExit(f"N = {n}: the run on {threads} threads differs from one thread's")
+        times = {1: [], threads: []}
+        for _ in range(repeats):
+            for count in times:
+                began = time.perf_counter()
+                run_engine(sc, threads=count)
+                times[count].append(time.perf_counter() - began)
+        t1, tn = (float(np.median(times[c])) for c in (1, threads))
+        steps = sc.steps
+        print(f"N = {n:6d}: one thread {n * steps / t1:.3g} agent-steps/s "
+              f"({t1 / steps * 1e6:.1f} us/step), {threads} threads {n * steps / tn:.3g} "
+              f"({tn / steps * 1e6:.1f} us/step): {t1 / tn:.2f}x, the same log",
+              flush=True)  # fmt: skip
 
 
 def swarm_scenario(n: int, horizon: float, dt: float):
@@ -198,9 +225,15 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.001, help="plant step (--memory), s")
     parser.add_argument("--disturbed", action="store_true",
                         help="under paper-ecbf's disturbance (2 sinusoids)")  # fmt: skip
+    parser.add_argument("--threads", type=int, metavar="T",
+                        help="each size on one thread and on T, interleaved")  # fmt: skip
     args = parser.parse_args()
     if args.memory:
         memory_report(args.memory, args.horizons, args.radius, args.dt)
+        return
+    if args.threads:
+        threads_report(args.sizes, args.horizon, args.radius, args.repeats, args.threads,
+                       args.disturbed)  # fmt: skip
         return
     rows = []
     for n in args.sizes:

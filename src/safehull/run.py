@@ -23,6 +23,7 @@ from safehull.results.hdf5 import (
     write_header,
 )
 from safehull.results.result import LazyArrays, Result
+from safehull.sim.crew import run_threads
 from safehull.sim.drive import run_engine
 
 
@@ -151,6 +152,7 @@ def simulate(
     stream: bool | None = None,
     stream_dir: str | Path | None = None,
     stream_buffer_samples: int | None = None,
+    threads: int | None = None,
 ) -> Result:
     """Simulate a scenario.
 
@@ -169,6 +171,9 @@ def simulate(
     stream_dir : folder for the streamed file (a hidden name; default the system's
         temporary folder). On the run folder's file system, saving links it, no copy.
     stream_buffer_samples : samples per streamed chunk (default: ~64 MB of them)
+    threads : threads that share each control period's laws (default ``$SAFEHULL_THREADS``,
+        else 1; at most one per follower): the same result bit for bit, sooner for large
+        teams (sim.crew). The RotorPy and centralized runs use one.
 
     Returns
     -------
@@ -176,6 +181,7 @@ def simulate(
         Deterministic: the same scenario gives identical arrays on the same machine,
         streamed or not.
     """
+    threads = run_threads(threads)
     if stream is None:
         stream = result_bytes(scenario) > STREAM_RESULT_BYTES
     if scenario.plant == "rotorpy":
@@ -188,16 +194,18 @@ def simulate(
 
         run = run_central(scenario, progress=progress, on_compile=on_compile)
     elif not stream:
-        run = run_engine(scenario, progress=progress, on_compile=on_compile)
+        run = run_engine(scenario, progress=progress, on_compile=on_compile, threads=threads)
     else:
-        return _simulate_streamed(scenario, progress, on_compile, stream_dir, stream_buffer_samples)
+        return _simulate_streamed(scenario, progress, on_compile, stream_dir, stream_buffer_samples,
+                                  threads)  # fmt: skip
     arrays = result_arrays(scenario, run.log)
     metrics = compute_metrics(scenario, run, arrays)
     params = scenario_params(scenario)
     return Result(scenario.name, scenario.text, arrays, metrics, params)
 
 
-def _simulate_streamed(scenario, progress, on_compile, stream_dir, buffer_samples) -> Result:
+def _simulate_streamed(scenario, progress, on_compile, stream_dir, buffer_samples,
+                       threads) -> Result:  # fmt: skip
     import tempfile
     import weakref
 
@@ -206,7 +214,7 @@ def _simulate_streamed(scenario, progress, on_compile, stream_dir, buffer_sample
     writer = StreamWriter(scenario, path)
     try:
         run = run_engine(scenario, progress=progress, on_compile=on_compile, sink=writer,
-                         buffer_samples=buffer_samples)  # fmt: skip
+                         buffer_samples=buffer_samples, threads=threads)  # fmt: skip
         if writer.samples == 0:  # no sample at all: the datasets still exist, empty
             from safehull.sim.recorder import empty_log
 

@@ -121,9 +121,14 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
 
 def cmd_run(args) -> int:
     from safehull.scenario.build import load_scenario
+    from safehull.sim.crew import run_threads
 
     if not args.foxglove_speed > 0:
         raise UsageError("--foxglove-speed must be > 0")
+    try:
+        args.threads = run_threads(args.threads)
+    except ValueError as error:
+        raise UsageError(str(error).replace("threads = ", "--threads ", 1)) from None
 
     scenario = load_scenario(
         args.scenario, parse_overrides(args.set), allow_unsafe_start=args.allow_unsafe_start
@@ -163,7 +168,7 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
     progress = Progress(chatty and sys.stderr.isatty())
     # Streamed beside the run folder: saving then links the file into it, no copy.
     result = simulate(scenario, progress=progress, on_compile=on_compile, stream=streamed,
-                      stream_dir=out.parent)  # fmt: skip
+                      stream_dir=out.parent, threads=args.threads)  # fmt: skip
     progress.close()
     if result.metrics["status"] == "interrupted":  # Ctrl-C: out quickly, with the samples
         figures = False
@@ -317,6 +322,9 @@ def add_scenario_commands(sub) -> None:
         action="store_true",
         help="exit 0 although the run lost a safety margin (its status stays 'unsafe')",
     )
+    run.add_argument("--threads", metavar="N", help="threads sharing each control period's "
+                     "laws (default: $SAFEHULL_THREADS, else 1); the same result, sooner for "
+                     "large teams")  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
     add_live_option(run, "when written, play the run back live")

@@ -166,8 +166,15 @@ def oscillator_reset(frequency, phase, osc, t):
 @nb.njit(cache=True, inline="always")
 def oscillator_advance(constant, amplitude, osc, out):
     """Advance the phasors by one half step and write Delta (N, 3) at the new time."""
-    n, count = amplitude.shape[0], amplitude.shape[1]
-    for i in range(n):
+    oscillator_advance_rows(constant, amplitude, osc, out, 0, amplitude.shape[0])
+
+
+@nb.njit(cache=True, inline="always")
+def oscillator_advance_rows(constant, amplitude, osc, out, first, last):
+    """:func:`oscillator_advance` for followers first <= i < last (a thread's block: each
+    follower's phasors are its own)."""
+    count = amplitude.shape[1]
+    for i in range(first, last):
         for k in range(3):
             acc = constant[i, k]
             for ell in range(count):

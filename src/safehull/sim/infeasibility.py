@@ -60,23 +60,9 @@ def make_event_table(n_followers: int, capacity: int = EVENT_CAPACITY) -> dict:
 
 
 @nb.njit(cache=True)
-def open_period(t, i, slack, rows, scratch, sensed_ptr, sensed_index, rec):
-    """Follower i's infeasible period begins at t: its conflict into a new event."""
-    c = rec.counters
-    c[C_INFEASIBLE_PERIODS] += 1
-    e = rec.events_recorded[0]
-    if e >= rec.events.shape[0]:
-        c[C_EVENTS_DROPPED] += 1
-        return
-    rec.events_recorded[0] = e + 1
-    rec.open_event[i] = e
-    ev = rec.events[e]
-    for col in range(EVENT_WIDTH):
-        ev[col] = 0.0
-    ev[EV_START] = ev[EV_END] = t
-    ev[EV_FOLLOWER] = i
-    ev[EV_TICKS] = 1
-    ev[EV_MAX_SLACK] = slack
+def describe_conflict(i, rows, scratch, sensed_ptr, sensed_index, ev):
+    """Follower i's conflict, while its rows are in the scratch, into an event row's
+    conflict columns (EV_STATIC_KEPT, EV_SIZE, EV_ROWS..., EV_BOX; the others untouched)."""
     G, h, lo, hi = scratch.normals, scratch.rhs, scratch.vec[5], scratch.vec[6]
     keep, ws = scratch.conflict, scratch.qp
     first_static = rows
@@ -104,20 +90,81 @@ def open_period(t, i, slack, rows, scratch, sensed_ptr, sensed_index, rec):
 
 
 @nb.njit(cache=True, inline="always")
-def note_outcome(t, i, status, slack, rows, scratch, sensed_ptr, sensed_index, rec):
-    """Follower i's tick at t into the event table: a period opened, extended or closed."""
+def begin_event(t, i, slack, rec):
+    """A new event row for follower i's period beginning at t (its conflict columns
+    zero); returns the row, or -1 past the table's capacity (counted)."""
+    c = rec.counters
+    c[C_INFEASIBLE_PERIODS] += 1
+    e = rec.events_recorded[0]
+    if e >= rec.events.shape[0]:
+        c[C_EVENTS_DROPPED] += 1
+        return -1
+    rec.events_recorded[0] = e + 1
+    rec.open_event[i] = e
+    ev = rec.events[e]
+    for col in range(EVENT_WIDTH):
+        ev[col] = 0.0
+    ev[EV_START] = ev[EV_END] = t
+    ev[EV_FOLLOWER] = i
+    ev[EV_TICKS] = 1
+    ev[EV_MAX_SLACK] = slack
+    return e
+
+
+@nb.njit(cache=True)
+def open_period(t, i, slack, rows, scratch, sensed_ptr, sensed_index, rec):
+    """Follower i's infeasible period begins at t: its conflict into a new event."""
+    e = begin_event(t, i, slack, rec)
+    if e >= 0:
+        describe_conflict(i, rows, scratch, sensed_ptr, sensed_index, rec.events[e])
+
+
+@nb.njit(cache=True, inline="always")
+def opens_period(t, i, status, slack, rec):
+    """Follower i's tick at t closes or extends its period; returns True where it opens
+    one instead (left to the caller, which describes the conflict)."""
     if status != RELAXED:
         rec.in_period[i] = False
         rec.open_event[i] = -1
-        return
+        return False
     if not rec.in_period[i]:
         rec.in_period[i] = True
-        open_period(t, i, slack, rows, scratch, sensed_ptr, sensed_index, rec)
-        return
+        return True
     e = rec.open_event[i]
     if e < 0:  # a period past the table's capacity: counted when it began
-        return
+        return False
     ev = rec.events[e]
     ev[EV_END] = t
     ev[EV_TICKS] += 1
     ev[EV_MAX_SLACK] = max(ev[EV_MAX_SLACK], slack)
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def note_outcome(t, i, status, slack, rows, scratch, sensed_ptr, sensed_index, rec):
+    """Follower i's tick at t into the event table: a period opened, extended or closed."""
+    if opens_period(t, i, status, slack, rec):
+        open_period(t, i, slack, rows, scratch, sensed_ptr, sensed_index, rec)
+
+
+@nb.njit(cache=True, inline="always")
+def stage_outcome(i, status, rows, scratch, sensed_ptr, sensed_index, rec, staged):
+    """For a run on several threads: where follower i's tick opens a period, its
+    conflict described into ``staged[i]`` while its rows are in its thread's scratch (what
+    :func:`note_staged_outcome` records in follower order afterwards)."""
+    if status == RELAXED and not rec.in_period[i]:
+        ev = staged[i]
+        for col in range(EVENT_WIDTH):
+            ev[col] = 0.0
+        describe_conflict(i, rows, scratch, sensed_ptr, sensed_index, ev)
+
+
+@nb.njit(cache=True, inline="always")
+def note_staged_outcome(t, i, status, slack, rec, staged):
+    """:func:`note_outcome` with the conflict described beforehand (:func:`stage_outcome`):
+    the same table, row for row."""
+    if opens_period(t, i, status, slack, rec):
+        e = begin_event(t, i, slack, rec)
+        if e >= 0:
+            for col in range(EV_STATIC_KEPT, EVENT_WIDTH):
+                rec.events[e, col] = staged[i, col]

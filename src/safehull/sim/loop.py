@@ -61,6 +61,34 @@ def broadcast(t, sample, world, team, state):
 
 
 @nb.njit(cache=True, inline="always")
+def follower_period(i, t, sample, clock, team, state, comms, heard, scratch, counters):
+    """Follower i's part of control sample ``sample``: what it holds of the others
+    (:func:`safehull.sim.comms.deliver` into ``comms``' inbox; the bus itself with ideal
+    links), its messages (``heard``) and its law (in ``scratch``), the outcome into the
+    team's report. ``comms``, ``heard``, ``scratch`` and ``counters`` are the thread's own
+    where several threads share the period (sim.crew). Returns follower_law's outcome."""
+    _, ctrl, bus, _ = state
+    design = team.design
+    if comms.active:
+        deliver(comms, sample, i, design, team.sensed_ptr, team.sensed_index, bus.x, bus.v,
+                bus.vhat, counters)  # fmt: skip
+        heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
+        heard_age = comms.inbox_age
+    else:
+        heard_x, heard_v, heard_vhat, heard_age = bus.x, bus.v, bus.vhat, bus.age
+    # control.team.follower_tick's two steps, inlined: its messages, then the law.
+    hear(i, design, heard_x, heard_v, heard_vhat, heard_age, bus.leader_p, bus.leader_q,
+         team.sensed_ptr, team.sensed_index, heard)  # fmt: skip
+    outcome = follower_law(
+        t, clock.control_dt, follower_design(design, i), heard_x[i], heard_v[i], heard,
+        ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], ctrl.report.status[i] == RELAXED,
+        ctrl.active_sets[i], scratch, ctrl.u[i], ctrl.u_nominal[i],
+    )  # fmt: skip
+    record_outcome(ctrl.report, i, outcome, ctrl.u[i])
+    return outcome
+
+
+@nb.njit(cache=True, inline="always")
 def control_period(t, sample, clock, plant, world, team, state):
     """Control sample ``sample`` at time t: the leaders now, the broadcast (the measured
     state, :func:`safehull.sim.comms.measure`), the sensing lists, every follower's law on
@@ -74,26 +102,11 @@ def control_period(t, sample, clock, plant, world, team, state):
     ~15 s more compilation.
     """
     ps, ctrl, bus, rec = state
-    comms = world.comms
     broadcast(t, sample, world, team, state)
     design = team.design
     for i in range(bus.x.shape[0]):
-        if comms.active:
-            deliver(comms, sample, i, design, team.sensed_ptr, team.sensed_index, bus.x, bus.v,
-                    bus.vhat, rec.counters)  # fmt: skip
-            heard_x, heard_v, heard_vhat = comms.inbox_x, comms.inbox_v, comms.inbox_vhat
-            heard_age = comms.inbox_age
-        else:
-            heard_x, heard_v, heard_vhat, heard_age = bus.x, bus.v, bus.vhat, bus.age
-        # control.team.follower_tick's two steps, inlined: its messages, then the law.
-        hear(i, design, heard_x, heard_v, heard_vhat, heard_age, bus.leader_p, bus.leader_q,
-             team.sensed_ptr, team.sensed_index, team.heard)  # fmt: skip
-        outcome = follower_law(
-            t, clock.control_dt, follower_design(design, i), heard_x[i], heard_v[i], team.heard,
-            ctrl.eso[i], ctrl.vhat[i], ctrl.escape[i], ctrl.report.status[i] == RELAXED,
-            ctrl.active_sets[i], team.scratch, ctrl.u[i], ctrl.u_nominal[i],
-        )  # fmt: skip
-        record_outcome(ctrl.report, i, outcome, ctrl.u[i])
+        outcome = follower_period(i, t, sample, clock, team, state, world.comms, team.heard,
+                                  team.scratch, rec.counters)  # fmt: skip
         if design.safety_enabled:  # while follower i's rows are in the scratch
             note_outcome(t, i, outcome[0], outcome[2], outcome[3], team.scratch,
                          team.sensed_ptr, team.sensed_index, rec)  # fmt: skip
@@ -140,6 +153,54 @@ def advance_disturbance(t, dt, world, ps):
 RESYNC_STEPS = 1024
 
 
+#: finish_step's code for "the loop goes on".
+GO_ON = -1
+
+
+@nb.njit(cache=True, inline="always")
+def resume_disturbance(k_start, dt, plant, world, ps):
+    """The disturbance's phasors brought to step k_start (the loop's first step).
+
+    They are re-anchored to exact values every RESYNC_STEPS steps, wherever the chunks
+    start, so the run does not depend on how it was cut into chunks (a streamed log's
+    chunks equal one call's). A chunk that resumes where the last one stopped goes on from
+    the phasors as they are; any other start is brought there from the last anchor (2 half
+    steps a step: O(N RESYNC_STEPS), once). A peer applies its own disturbance."""
+    osc = world.oscillator
+    if plant.kind != PEER_VEHICLES and osc.at_step[0] != k_start:
+        anchor = k_start - k_start % RESYNC_STEPS
+        oscillator_reset(world.frequency, world.phase, osc, anchor * dt)
+        for _ in range(2 * (k_start - anchor)):
+            oscillator_advance(world.constant, world.amplitude, osc, ps.delta[1])
+        osc.at_step[0] = k_start
+
+
+@nb.njit(cache=True, inline="always")
+def finish_step(k, k_end, t, clock, plant, world, team, state, log):
+    """Plant step k after its control period: the metrics and the log, the disturbance,
+    the plant. Returns (GO_ON, k), or what the loop returns: (OK, k_end) past the run's
+    last step, (NONFINITE, k + 1) where the state stopped being finite."""
+    ps = state.plant
+    c = state.recorder.counters
+    dt = clock.dt
+    step_metrics(k, t, clock, team, state, log)
+    if plant.kind == PEER_VEHICLES:
+        advance_plant(plant, k, dt, ps, state.controller, c)
+        return GO_ON, k
+    if k >= clock.steps:
+        return OK, k_end
+    advance_disturbance(t, dt, world, ps)
+    world.oscillator.at_step[0] = k + 1
+    advance_plant(plant, k, dt, ps, state.controller, c)
+    for i in range(ps.x.shape[0]):
+        for d in range(3):
+            ps.delta[0, i, d] = ps.delta[2, i, d]
+            if not (np.isfinite(ps.x[i, d]) and np.isfinite(ps.v[i, d])):
+                c[C_NONFINITE_T] = t + dt
+                return NONFINITE, k + 1
+    return GO_ON, k
+
+
 @nb.njit(cache=True, _nrt=False, nogil=True)
 def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
@@ -160,44 +221,19 @@ def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     code : OK, or NONFINITE if a state or command stopped being finite
     k : the step reached
     """
-    ps = state.plant
-    c = state.recorder.counters
     dt = clock.dt
     peer = plant.kind == PEER_VEHICLES  # the peer applies its own disturbance
-    # The disturbance's phasors are re-anchored to exact values every RESYNC_STEPS steps,
-    # wherever the chunks start, so the run does not depend on how it was cut into chunks
-    # (a streamed log's chunks equal one call's). A chunk that resumes where the last one
-    # stopped goes on from the phasors as they are; any other start is brought there from
-    # the last anchor (2 half steps a step: O(N RESYNC_STEPS), once).
-    osc = world.oscillator
-    if not peer and osc.at_step[0] != k_start:
-        anchor = k_start - k_start % RESYNC_STEPS
-        oscillator_reset(world.frequency, world.phase, osc, anchor * dt)
-        for _ in range(2 * (k_start - anchor)):
-            oscillator_advance(world.constant, world.amplitude, osc, ps.delta[1])
-        osc.at_step[0] = k_start
+    resume_disturbance(k_start, dt, plant, world, state.plant)
     for k in range(k_start, k_end):
         t = k * dt
         if not peer and k % RESYNC_STEPS == 0:
-            oscillator_reset(world.frequency, world.phase, osc, t)
+            oscillator_reset(world.frequency, world.phase, world.oscillator, t)
         if k % clock.control_every == 0 and not clock.external_control:
             if not control_period(t, k // clock.control_every, clock, plant, world, team, state):
                 return NONFINITE, k
-        step_metrics(k, t, clock, team, state, log)
-        if peer:
-            advance_plant(plant, k, dt, ps, state.controller, c)
-            continue
-        if k >= clock.steps:
-            break
-        advance_disturbance(t, dt, world, ps)
-        osc.at_step[0] = k + 1
-        advance_plant(plant, k, dt, ps, state.controller, c)
-        for i in range(ps.x.shape[0]):
-            for d in range(3):
-                ps.delta[0, i, d] = ps.delta[2, i, d]
-                if not (np.isfinite(ps.x[i, d]) and np.isfinite(ps.v[i, d])):
-                    c[C_NONFINITE_T] = t + dt
-                    return NONFINITE, k + 1
+        code, reached = finish_step(k, k_end, t, clock, plant, world, team, state, log)
+        if code != GO_ON:
+            return code, reached
     return OK, k_end
 
 

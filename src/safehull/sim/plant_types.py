@@ -136,18 +136,26 @@ def _advance_rigid_body(plant, k, dt, ps, ctrl, counters):
 
 
 @nb.njit(cache=True, inline="always")
+def advance_point_masses(plant, dt, ps, ctrl, first, last):
+    """Advance point-mass vehicles first <= i < last by one plant step (a thread's block,
+    sim.crew; each vehicle on its own state alone)."""
+    if plant.kind == POINT_MASS_RK4:
+        for i in range(first, last):
+            step_rk4(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i], ps.delta[0, i],
+                     ps.delta[1, i], ps.delta[2, i], dt)  # fmt: skip
+    else:
+        for i in range(first, last):
+            step_euler(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
+                       ps.delta[0, i], dt)  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
 def advance_plant(plant, k, dt, ps, ctrl, counters):
     """Advance every vehicle by one plant step of dt with the held commands, in place
     (ps.delta holds Delta at t, t + dt/2, t + dt). A peer's vehicles are advanced by the
     peer: this computes their thrust commands."""
-    if plant.kind == POINT_MASS_RK4:
-        for i in range(ps.x.shape[0]):
-            step_rk4(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i], ps.delta[0, i],
-                     ps.delta[1, i], ps.delta[2, i], dt)  # fmt: skip
-    elif plant.kind == POINT_MASS_EULER:
-        for i in range(ps.x.shape[0]):
-            step_euler(ps.x[i], ps.v[i], ctrl.u[i], plant.gravity, plant.drag[i],
-                       ps.delta[0, i], dt)  # fmt: skip
+    if plant.kind == POINT_MASS_RK4 or plant.kind == POINT_MASS_EULER:
+        advance_point_masses(plant, dt, ps, ctrl, 0, ps.x.shape[0])
     elif plant.kind == RIGID_BODY:
         _advance_rigid_body(plant, k, dt, ps, ctrl, counters)
     else:

@@ -257,8 +257,14 @@ def pair_metrics(t, x, metric, safe_distance, rec, log, logged, row, ptr, index,
 def log_sample(s, t, plant, ctrl, log):
     """Sample s of the log: the true state, the commands, the observers' estimates."""
     log.t[s] = t
+    log_rows(s, plant, ctrl, log, 0, plant.x.shape[0])
+
+
+@nb.njit(cache=True, inline="always")
+def log_rows(s, plant, ctrl, log, first, last):
+    """Followers first <= i < last of log sample s (all of :func:`log_sample` but t)."""
     report = ctrl.report
-    for i in range(plant.x.shape[0]):
+    for i in range(first, last):
         log.modified[s, i] = report.modified[i]
         log.infeasible[s, i] = report.status[i] != 0
         for d in range(3):
@@ -271,3 +277,63 @@ def log_sample(s, t, plant, ctrl, log):
             for e in range(3):
                 log.R[s, i, d, e] = plant.R[i, d, e]
         log.thrust[s, i] = ctrl.thrust[i]
+
+
+@nb.njit(cache=True, inline="always")
+def pair_metrics_rows(first, last, x, metric, safe_distance, rec, log, logged, row, ptr, index,
+                      listed, part):  # fmt: skip
+    """:func:`pair_metrics` for followers first <= i < last (a thread's block, sim.crew).
+
+    Into ``part`` (3,): the block's smallest h over its pairs i < j, the first in pair
+    order (h, i * N + j), and 1.0 if one of them collided; with ``logged``, each of its
+    followers' nearest follower over all its pairs into log row ``row`` and rec.nearest,
+    visited in ascending j as :func:`pair_metrics` visits them (h is symmetric in i, j to
+    the bit). :func:`merge_pair_parts` then makes pair_metrics' record, bit for bit.
+    """
+    n = x.shape[0]
+    best_h, best_pair, collided = np.inf, -1, False
+    for i in range(first, last):
+        if listed:
+            begin, end = ptr[i], ptr[i + 1]
+        else:
+            begin, end = 0, n
+        near_h, near_j = np.inf, -1
+        for e in range(begin, end):
+            j = index[e] if listed else e
+            if j == i or (j < i and not logged):
+                continue
+            h = barrier(x[i], x[j], metric, safe_distance)
+            if j > i:
+                if h < best_h:
+                    best_h, best_pair = h, i * n + j
+                if h < 0.0:
+                    collided = True
+            if logged and h < near_h:
+                near_h, near_j = h, j
+        if logged:
+            rec.nearest[i] = near_h
+            if near_j >= 0:
+                log.nearest_follower[row, i] = near_j
+                log.pair_margin[row, i] = margin_of_barrier(near_h, safe_distance)
+    part[0], part[1], part[2] = best_h, best_pair, 1.0 if collided else 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def merge_pair_parts(t, parts, safe_distance, rec):
+    """The blocks' parts of :func:`pair_metrics_rows` (T, 3), in block order, into the
+    record: the smallest margin with when and who, the collisions."""
+    c = rec.counters
+    collided = False
+    for w in range(parts.shape[0]):
+        h = parts[w, 0]
+        if h < rec.min_h[0]:
+            rec.min_h[0] = h
+            c[C_MIN_MARGIN] = margin_of_barrier(h, safe_distance)
+            c[C_MIN_MARGIN_T] = t
+            c[C_MIN_MARGIN_PAIR] = parts[w, 1]
+        if parts[w, 2] > 0.0:
+            collided = True
+    if collided:
+        c[C_COLLISION_STEPS] += 1
+        if c[C_FIRST_COLLISION_T] < 0.0:
+            c[C_FIRST_COLLISION_T] = t
