@@ -131,11 +131,12 @@ def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int
                 run_engine(sc, threads=count)
                 times[count].append(time.perf_counter() - began)
         t1, tn = (float(np.median(times[c])) for c in (1, threads))
+        fastest = min(times[1]) / min(times[threads])
         steps = sc.steps
         print(f"N = {n:6d}: one thread {n * steps / t1:.3g} agent-steps/s "
               f"({t1 / steps * 1e6:.1f} us/step), {threads} threads {n * steps / tn:.3g} "
-              f"({tn / steps * 1e6:.1f} us/step): {t1 / tn:.2f}x, the same log",
-              flush=True)  # fmt: skip
+              f"({tn / steps * 1e6:.1f} us/step): {t1 / tn:.2f}x at the median, "
+              f"{fastest:.2f}x fastest against fastest, the same log", flush=True)  # fmt: skip
 
 
 def swarm_scenario(n: int, horizon: float, dt: float):

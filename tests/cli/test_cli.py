@@ -4,6 +4,7 @@ import json
 
 import h5py
 import numpy as np
+import pytest
 
 import safehull
 from safehull.cli.main import main
@@ -177,3 +178,31 @@ def test_an_unknown_option_gets_the_commands_usage_and_the_nearest_option(capsys
     assert main(["report", "a", "--zzzzzz"]) == 2
     err = capsys.readouterr().err
     assert "usage: safehull report " in err and "did you mean" not in err
+
+
+BAD_THREADS = [("0", "at least one thread"), ("two", "whole number"), ("1.5", "whole number"),
+               ("-3", "at least one")]  # fmt: skip
+
+
+@pytest.mark.parametrize("value, said", BAD_THREADS)
+def test_a_bad_thread_count_is_an_input_error_before_anything_runs(value, said, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "paper-ecbf", "--threads", value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--threads {value!r}" in err and said in err
+    assert not out.exists()
+
+
+def test_the_thread_count_comes_from_the_option_then_the_environment_then_one(monkeypatch):
+    from safehull.sim.crew import THREADS_VARIABLE, run_threads
+
+    monkeypatch.delenv(THREADS_VARIABLE, raising=False)
+    assert run_threads() == 1
+    monkeypatch.setenv(THREADS_VARIABLE, " 4 ")
+    assert run_threads() == 4 and run_threads(2) == 2 and run_threads(3.0) == 3
+    monkeypatch.setenv(THREADS_VARIABLE, "many")
+    with pytest.raises(ValueError, match=f"{THREADS_VARIABLE} = 'many'"):
+        run_threads()
+    for bad in (0, True, 2.5):
+        with pytest.raises(ValueError, match="threads = "):
+            run_threads(bad)
