@@ -12,7 +12,10 @@ run (these machines are noisy: read the ratios):
    remembered), against quadprog called on the same problems;
 3. compile time with an empty cache, and the load time from the cache afterwards;
 4. ``safehull run paper-ecbf`` end to end (new process, warm cache, figures included);
-5. peak memory of that run.
+5. peak memory of that run;
+6. paper-ecbf against an independent NumPy implementation of the paper
+   (tests/sim/paper_reference.py: the same equations, quadprog for the QP) in the same run:
+   the engine's speed-up, and how far the two trajectories are apart.
 """
 
 from __future__ import annotations
@@ -211,6 +214,27 @@ def bench_filter(repeats: int) -> dict:
     }
 
 
+def bench_reference(repeats: int, horizon: float) -> dict:
+    """paper-ecbf over ``horizon`` s: the engine (median of ``repeats``) and the NumPy
+    reference (once), their ratio, and the largest difference of their logs."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "sim"))
+    from paper_reference import run_reference
+
+    from safehull.sim.counters import C_MIN_MARGIN
+
+    scenario = safehull.load_scenario("paper-ecbf", {"time.horizon_s": horizon})
+    run = run_engine(scenario, chunks=1)
+    engine = median_of([run_engine(scenario, chunks=1).wall_time_s for _ in range(repeats)])
+    ref = run_reference(scenario)
+    return {
+        "engine_s": engine,
+        "reference_s": ref.wall_s,
+        "max_dx_m": float(np.abs(np.asarray(run.log.x) - ref.x).max()),
+        "max_du": float(np.abs(np.asarray(run.log.u) - ref.u).max()),
+        "margins_m": (float(run.state.recorder.counters[C_MIN_MARGIN]), ref.min_margin),
+    }
+
+
 def bench_log_memory() -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -264,6 +288,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--skip-cli", action="store_true", help="skip 3-5 (subprocesses)")
+    parser.add_argument("--reference-horizon", type=float, default=100.0, metavar="S",
+                        help="simulated seconds of 6. (0: skip it)")  # fmt: skip
     args = parser.parse_args()
     print(
         f"safehull {safehull.__version__}, numba {nb.__version__}, {os.cpu_count()} cores; "
@@ -315,6 +341,19 @@ def main() -> None:
         f"   in the paper-ecbf loop (2 rows): {in_loop * 1e9:.0f} ns per follower and period "
         "(engine difference to paper-nominal)"
     )
+
+    if args.reference_horizon > 0:
+        ref = bench_reference(args.repeats, args.reference_horizon)
+        ratio = ref["reference_s"] / ref["engine_s"]
+        print(f"\n6. paper-ecbf over {args.reference_horizon:g} s against the NumPy reference")
+        print(
+            f"   engine {ref['engine_s'] * 1e3:.1f} ms (median), reference "
+            f"{ref['reference_s']:.1f} s: {ratio:.0f} x (target >= 250 x)"
+        )
+        print(
+            f"   apart by at most {ref['max_dx_m']:.1e} m in x, {ref['max_du']:.1e} m/s^2 in u; "
+            "min margin {:.12f} / {:.12f} m".format(*ref["margins_m"])
+        )
 
     log = bench_log_memory()
     print("\n5a. logged data of a 100 s run (3 followers), in memory and in result.h5")
