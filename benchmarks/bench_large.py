@@ -117,7 +117,9 @@ def engine_time(scenario, repeats: int, threads: int = 1) -> float:
 
 def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int,
                    threads: int, disturbed: bool) -> None:  # fmt: skip
-    """Each size on one thread and on ``threads``, interleaved (medians of ``repeats``),
+    """Each size on one thread and on ``threads``, interleaved (medians of ``repeats``, and
+    the fastest of each: on a shared machine the median mixes in the minutes when the host
+    runs other work), the loop's own time (the setup, single-threaded Python, excluded),
     the results checked equal."""
     for n in sizes:
         sc = lattice_scenario(n, horizon, radius, disturbed=disturbed)
@@ -126,10 +128,11 @@ def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int
             raise SystemExit(f"N = {n}: the run on {threads} threads differs from one thread's")
         times = {1: [], threads: []}
         for _ in range(repeats):
+            # The loop's own time in one call (wall_time_s, chunks=1): neither the setup nor
+            # the calls from Python between run_engine's 50 progress chunks (each unboxes
+            # the loop's arrays), which in a run this short are a large share of its time.
             for count in times:
-                began = time.perf_counter()
-                run_engine(sc, threads=count)
-                times[count].append(time.perf_counter() - began)
+                times[count].append(run_engine(sc, threads=count, chunks=1).wall_time_s)
         t1, tn = (float(np.median(times[c])) for c in (1, threads))
         fastest = min(times[1]) / min(times[threads])
         steps = sc.steps

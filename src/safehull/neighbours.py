@@ -183,19 +183,31 @@ def refresh_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells
     anchor : (N, 3) positions at the last build; state : (3,) int64 [built, entries
     needed at the last build, builds]. Returns the entries needed (see grid_candidates).
     """
-    n = x.shape[0]
-    if state[0] == 1:
-        half2 = 0.25 * skin * skin
-        moved = False
-        for i in range(n):
-            if not barrier(x[i], anchor[i], metric, 0.0) <= half2:
-                moved = True
-                break
-        if not moved:
-            return state[1]
+    if state[0] == 1 and not moved_since_build(x, metric, skin, anchor, 0, x.shape[0]):
+        return state[1]
+    return rebuild_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells, keys,
+                              order, sorted_keys)  # fmt: skip
+
+
+@nb.njit(cache=True)
+def moved_since_build(x, metric, skin, anchor, first, last):
+    """Whether one of followers first <= i < last has moved more than skin / 2 (in the
+    metric) since the lists were built (a thread's block: sim.crew ORs the blocks')."""
+    half2 = 0.25 * skin * skin
+    for i in range(first, last):
+        if not barrier(x[i], anchor[i], metric, 0.0) <= half2:
+            return True
+    return False
+
+
+@nb.njit(cache=True)
+def rebuild_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells, keys, order,
+                       sorted_keys):  # fmt: skip
+    """The lists of :func:`refresh_candidates` built afresh from x; returns the entries
+    needed."""
     needed = grid_candidates(x, metric, radius + skin, ptr, index, cells, keys, order,
                              sorted_keys)  # fmt: skip
-    for i in range(n):
+    for i in range(x.shape[0]):
         for k in range(3):
             anchor[i, k] = x[i, k]
     state[0] = 1

@@ -81,6 +81,12 @@ CASES = {
     "corridor-walls": {},
     # the rigid-body plant with its attitude map, under the paper's disturbance
     "paper-ecbf-rigid": {"time.horizon_s": 3.0},
+    # noisy measurements: each block puts its own noisy rows on the bus
+    "paper-ecbf": {
+        "time.horizon_s": 3.0,
+        "comms.position_noise_m": 0.01,
+        "comms.velocity_noise_m_s": 0.02,
+    },  # fmt: skip
 }
 
 

@@ -109,8 +109,15 @@ def normal(seed, kind, sample, a, b):
 def measure(comms, k, x, v, vhat, bus_x, bus_v, bus_vhat):
     """Control sample k's broadcast: the measured x, v (true state plus noise) and the
     estimates, into the bus and the history."""
+    measure_rows(comms, k, x, v, vhat, bus_x, bus_v, bus_vhat, 0, x.shape[0])
+
+
+@nb.njit(cache=True, inline="always")
+def measure_rows(comms, k, x, v, vhat, bus_x, bus_v, bus_vhat, first, last):
+    """:func:`measure` for followers first <= i < last (a thread's block, sim.crew: each
+    follower's noise is drawn from its own counter, so the blocks are independent)."""
     noisy = comms.position_noise > 0.0 or comms.velocity_noise > 0.0
-    for i in range(x.shape[0]):
+    for i in range(first, last):
         for d in range(3):
             bus_x[i, d] = x[i, d]
             bus_v[i, d] = v[i, d]
@@ -120,7 +127,7 @@ def measure(comms, k, x, v, vhat, bus_x, bus_v, bus_vhat):
                 bus_v[i, d] += comms.velocity_noise * normal(comms.seed, _NOISE, k, i, 3 + d)
     if comms.active:
         slot = comms.history[k % comms.history.shape[0]]
-        for i in range(x.shape[0]):
+        for i in range(first, last):
             for d in range(3):
                 slot[i, d] = bus_x[i, d]
                 slot[i, 3 + d] = bus_v[i, d]

@@ -1,15 +1,19 @@
 """One run on several cores: each control period's laws and each plant step shared by threads.
 
 The run's threads (a *crew*) meet on a spin barrier (sim.barrier). Each control period:
-the calling thread broadcasts (the measurements, the sensing lists) and posts the period;
-every thread runs the laws of its own block of followers (contiguous, thread w the
-followers ``bounds[w]:bounds[w + 1]``) with its own inbox, messages and scratch; after the
-barrier the calling thread keeps, in follower order, what the one-thread loop keeps as it
-goes (the event table of infeasible periods, the link counters, the outcome counts). Each
-plant step, for point-mass vehicles without walls, obstacles or fan (else on the calling
-thread): every thread computes its block's pair metrics and log rows, and once every
-block has read the positions, moves its vehicles; the calling thread merges the blocks'
-closest pairs in block order and checks the state.
+the calling thread posts the period (the leaders now); every thread puts its own block of
+followers (contiguous, thread w the followers ``bounds[w]:bounds[w + 1]``) on the bus; the
+calling thread refreshes the sensing lists; every thread runs its block's laws with its
+own inbox, messages and scratch; after the barrier the calling thread keeps, in follower
+order, what the one-thread loop keeps as it goes (the event table of infeasible periods,
+the link counters, the outcome counts). Each plant step, for point-mass vehicles without
+walls, obstacles or fan (else on the calling thread): every thread computes its block's
+pair metrics and log rows, and once every block has read the positions, moves its
+vehicles and checks them; the calling thread merges the blocks' closest pairs in block
+order. A vehicle's rows are written by the thread that owns it: measured on this
+project's 2-core machine, a run whose calling thread only did the bookkeeping while the
+other did all the work took 1.4x as long as one thread doing both, from the rows that
+crossed between the cores every step.
 
 Every follower's law reads the same broadcast and writes only its own rows, whichever
 thread runs it, and what is kept in order is kept in the same order, so a run on any
@@ -24,11 +28,16 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from safehull.leaders import leaders_at
+from safehull.neighbours import SKIN, fastest_speed, moved_since_build, rebuild_candidates
 from safehull.plant.disturbance import oscillator_advance_rows, oscillator_reset
 from safehull.sim.barrier import barrier_wait, make_barrier_state
+from safehull.sim.comms import measure_rows
 from safehull.sim.counters import (
     C_MESSAGE_AGE_MAX,
     C_NONFINITE_T,
+    C_SENSING_OVERFLOW,
+    C_SENSING_SPEED,
     C_STALE_LINK_READS,
     EVENT_WIDTH,
     NONFINITE,
@@ -38,7 +47,6 @@ from safehull.sim.infeasibility import note_staged_outcome, stage_outcome
 from safehull.sim.loop import (
     GO_ON,
     RESYNC_STEPS,
-    broadcast,
     finish_step,
     follower_period,
     resume_disturbance,
@@ -58,6 +66,9 @@ LAWS, STEP, STOP = 1.0, 2.0, -1.0
 #: The slots of ``Crew.period``: t, the control sample, the phase; the step, whether it is
 #: logged and into which row of the log, whether the plant moves.
 AT_T, AT_SAMPLE, AT_PHASE, AT_K, AT_LOGGED, AT_ROW, AT_MOVES = range(7)
+#: The columns of ``Crew.flags``: whether a block moved since the sensing lists were built;
+#: the flat index (3 i + d) of its first non-finite state entry after the plant step, or -1.
+F_MOVED, F_BAD = 0, 1
 
 
 class Crew(NamedTuple):
@@ -71,6 +82,7 @@ class Crew(NamedTuple):
     counters: np.ndarray  # (T, counters): each thread's link counters of the period
     staged: np.ndarray  # (N, EVENT_WIDTH): conflicts of periods opened this period
     parts: np.ndarray  # (T, 3): each block's closest pair of the step (recorder)
+    flags: np.ndarray  # (T, 2) int64: each block's F_MOVED and F_BAD
     steps_plant: bool  # the metrics and the plant on the threads too (point masses, no
     #                    walls, obstacles or fan); else on the calling thread
 
@@ -95,7 +107,7 @@ def make_crew(plant, world, team, counters: int, threads: int) -> Crew:
         threads, make_barrier_state(), np.zeros(threads, dtype=np.int64), np.zeros(7),
         np.array([w * n // threads for w in range(threads + 1)], dtype=np.int64),
         np.zeros((threads, counters)), np.zeros((n, EVENT_WIDTH)), np.zeros((threads, 3)),
-        bool(steps_plant),
+        np.zeros((threads, 2), dtype=np.int64), bool(steps_plant),
     )  # fmt: skip
 
 
@@ -123,6 +135,53 @@ def laws_block(w, t, sample, clock, team, state, crew, comms, heard, scratch):
 
 
 @nb.njit(cache=True, _nrt=False, nogil=True)
+def laws_phase(w, t, sample, clock, world, team, state, crew, comms, heard, scratch):
+    """Thread w's part of control sample ``sample``: its block's broadcast (each thread
+    writes the bus rows of its own vehicles, so no row crosses between cores), then, once
+    every block is on the bus and the calling thread has refreshed the sensing lists, its
+    followers' laws (:func:`laws_block`)."""
+    ps, ctrl, bus, _ = state
+    first, last = crew.bounds[w], crew.bounds[w + 1]
+    measure_rows(world.comms, sample, ps.x, ps.v, ctrl.vhat, bus.x, bus.v, bus.vhat, first,
+                 last)  # fmt: skip
+    if team.grid and team.grid_state[0] == 1:
+        skin = SKIN * team.design.sensing_radius
+        moved = moved_since_build(bus.x, team.design.metric, skin, team.grid_anchor, first, last)
+        crew.flags[w, F_MOVED] = 1 if moved else 0
+    barrier_wait(crew.barrier, crew.threads, crew.senses, w)
+    if team.grid:
+        if w == 0:
+            refresh_lists(team, state, crew)
+        barrier_wait(crew.barrier, crew.threads, crew.senses, w)
+    laws_block(w, t, sample, clock, team, state, crew, comms, heard, scratch)
+
+
+@nb.njit(cache=True, inline="always")
+def refresh_lists(team, state, crew):
+    """sim.loop.broadcast's sensing lists from the blocks' moves (any block moved: rebuilt,
+    as neighbours.refresh_candidates does), and its two counters."""
+    bus, rec = state.bus, state.recorder
+    design = team.design
+    moved = False
+    for w in range(crew.threads):
+        if crew.flags[w, F_MOVED] != 0:
+            moved = True
+    if team.grid_state[0] == 1 and not moved:
+        needed = team.grid_state[1]
+    else:
+        radius = design.sensing_radius
+        needed = rebuild_candidates(
+            bus.x, design.metric, radius, SKIN * radius, team.grid_anchor, team.grid_state,
+            team.sensed_ptr, team.sensed_index, team.grid_cells, team.grid_keys,
+            team.grid_order, team.grid_sorted,
+        )  # fmt: skip
+    if needed > team.sensed_index.shape[0]:
+        rec.counters[C_SENSING_OVERFLOW] += 1
+    if team.max_speed < np.inf and fastest_speed(bus.v) > team.max_speed:
+        rec.counters[C_SENSING_SPEED] += 1
+
+
+@nb.njit(cache=True, _nrt=False, nogil=True)
 def step_block(w, dt, plant, world, team, state, log, crew):
     """Thread w's followers' part of the posted plant step: the pair metrics (its block's
     closest pair into ``crew.parts[w]``), its rows of the log, and once every block has
@@ -142,6 +201,22 @@ def step_block(w, dt, plant, world, team, state, log, crew):
         oscillator_advance_rows(world.constant, world.amplitude, osc, ps.delta[1], first, last)
         oscillator_advance_rows(world.constant, world.amplitude, osc, ps.delta[2], first, last)
         advance_point_masses(plant, dt, ps, ctrl, first, last)
+        bad = -1
+        for i in range(first, last):
+            for d in range(3):
+                if bad < 0 and not (np.isfinite(ps.x[i, d]) and np.isfinite(ps.v[i, d])):
+                    bad = 3 * i + d
+        crew.flags[w, F_BAD] = bad
+        barrier_wait(crew.barrier, crew.threads, crew.senses, w)
+        # As finish_step: Delta at t + dt becomes Delta at t of the next step, entry by
+        # entry in order up to the first non-finite one (the blocks before it in full).
+        stop = 3 * ps.x.shape[0]
+        for u in range(crew.threads):
+            if crew.flags[u, F_BAD] >= 0:
+                stop = crew.flags[u, F_BAD] + 1
+                break
+        for flat in range(3 * first, min(3 * last, stop)):
+            ps.delta[0, flat // 3, flat % 3] = ps.delta[2, flat // 3, flat % 3]
 
 
 @nb.njit(cache=True, _nrt=False, nogil=True)
@@ -155,8 +230,8 @@ def serve(w, clock, plant, world, team, state, log, crew, comms, heard, scratch)
             return
         if phase == LAWS:
             sample = np.int64(crew.period[AT_SAMPLE])
-            laws_block(w, crew.period[AT_T], sample, clock, team, state, crew, comms, heard,
-                       scratch)  # fmt: skip
+            laws_phase(w, crew.period[AT_T], sample, clock, world, team, state, crew, comms,
+                       heard, scratch)  # fmt: skip
         else:
             step_block(w, clock.dt, plant, world, team, state, log, crew)
         barrier_wait(crew.barrier, crew.threads, crew.senses, w)
@@ -174,13 +249,13 @@ def crewed_control_period(t, sample, clock, plant, world, team, state, crew):
     """sim.loop.control_period with the laws shared by the crew (the calling thread's
     part); the same result, kept in the same order."""
     ps, ctrl, bus, rec = state
-    broadcast(t, sample, world, team, state)
+    leaders_at(world.leaders, t, bus.leader_p, bus.leader_q, bus.leader_r)
     crew.period[AT_T], crew.period[AT_SAMPLE], crew.period[AT_PHASE] = t, sample, LAWS
     barrier_wait(crew.barrier, crew.threads, crew.senses, 0)
     # Thread 0 as an int64 computed at run time: a constant 0 would type as Literal[int]
-    # and compile the laws a second time for this call beside the other threads' one.
-    laws_block(np.int64(0), t, sample, clock, team, state, crew, world.comms, team.heard,
-               team.scratch)  # fmt: skip
+    # and compile the phase a second time for this call beside the other threads' one.
+    laws_phase(np.int64(0), t, sample, clock, world, team, state, crew, world.comms,
+               team.heard, team.scratch)  # fmt: skip
     barrier_wait(crew.barrier, crew.threads, crew.senses, 0)
     c = rec.counters
     for w in range(crew.threads):  # what deliver counts: reads of stale links, the oldest
@@ -203,7 +278,7 @@ def crewed_finish_step(k, k_end, t, clock, plant, world, team, state, log, crew)
     plant (``crew.steps_plant``): the same results, the same returns."""
     if not crew.steps_plant:
         return finish_step(k, k_end, t, clock, plant, world, team, state, log)
-    ps, rec = state.plant, state.recorder
+    rec = state.recorder
     period = crew.period
     logged = k % clock.log_every == 0
     row = k // clock.log_every - clock.log_base
@@ -220,13 +295,10 @@ def crewed_finish_step(k, k_end, t, clock, plant, world, team, state, log, crew)
     if not moves:
         return OK, k_end
     world.oscillator.at_step[0] = k + 1
-    c = rec.counters
-    for i in range(ps.x.shape[0]):  # in order, as finish_step: the same state where it stops
-        for d in range(3):
-            ps.delta[0, i, d] = ps.delta[2, i, d]
-            if not (np.isfinite(ps.x[i, d]) and np.isfinite(ps.v[i, d])):
-                c[C_NONFINITE_T] = t + clock.dt
-                return NONFINITE, k + 1
+    for w in range(crew.threads):  # the blocks checked their vehicles (step_block)
+        if crew.flags[w, F_BAD] >= 0:
+            rec.counters[C_NONFINITE_T] = t + clock.dt
+            return NONFINITE, k + 1
     return GO_ON, k
 
 

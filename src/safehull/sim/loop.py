@@ -56,7 +56,8 @@ def broadcast(t, sample, world, team, state):
         )  # fmt: skip
         if needed > team.sensed_index.shape[0]:
             rec.counters[C_SENSING_OVERFLOW] += 1
-        if fastest_speed(bus.v) > team.max_speed:
+        # (with no speed bound nothing can exceed it: the scan is skipped)
+        if team.max_speed < np.inf and fastest_speed(bus.v) > team.max_speed:
             rec.counters[C_SENSING_SPEED] += 1
 
 
