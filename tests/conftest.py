@@ -24,7 +24,7 @@ GROUPS = ("flights", "rotorpy", None, "timed")
 def _group(item) -> str | None:
     if item.originalname in TIMED_FLIGHTS:
         return "timed"
-    if item.get_closest_marker("flight") is not None:
+    if item.get_closest_marker("flight") is not None or item.path.name in AFTER_FLIGHTS:
         return "flights"
     if item.path.name == "test_rotorpy.py":
         return "rotorpy"
@@ -42,6 +42,10 @@ EARLY_FLIGHTS = (
 )
 #: Whole modules of such flights: one simulated vehicle driven by MAVSDK.
 EARLY_FLIGHT_MODULES = ("test_px4_conformance.py",)
+#: Modules run on the flights' worker after the flights: a run on several threads keeps
+#: every core busy (its threads spin at their barrier), which beside a flight would starve
+#: the flight's real-time station and vehicles.
+AFTER_FLIGHTS = ("test_crew.py",)
 
 
 def _early(item) -> bool:
@@ -53,7 +57,8 @@ def pytest_collection_modifyitems(config, items):
         group = _group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: (GROUPS.index(_group(item)), not _early(item)))
+    items.sort(key=lambda item: (GROUPS.index(_group(item)), not _early(item),
+                                 item.path.name in AFTER_FLIGHTS))  # fmt: skip
 
 
 #: Flights judged by their timing under load (p99 jitter with ten vehicle processes).

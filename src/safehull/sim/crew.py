@@ -10,10 +10,8 @@ the link counters, the outcome counts). Each plant step, for point-mass vehicles
 walls, obstacles or fan (else on the calling thread): every thread computes its block's
 pair metrics and log rows, and once every block has read the positions, moves its
 vehicles and checks them; the calling thread merges the blocks' closest pairs in block
-order. A vehicle's rows are written by the thread that owns it: measured on this
-project's 2-core machine, a run whose calling thread only did the bookkeeping while the
-other did all the work took 1.4x as long as one thread doing both, from the rows that
-crossed between the cores every step.
+order. A vehicle's rows are written and read by the thread that owns it (its bus rows,
+its Verlet check, its finiteness check), so few of them cross between the cores.
 
 Every follower's law reads the same broadcast and writes only its own rows, whichever
 thread runs it, and what is kept in order is kept in the same order, so a run on any
