@@ -33,60 +33,18 @@ import numba as nb
 import numpy as np
 from bench_large import engine_time, lattice_scenario
 from numba import types
-from numba.extending import intrinsic
+
+from safehull.sim.barrier import barrier_wait, make_barrier_state
 
 pthread_barrier_wait = types.ExternalFunction("pthread_barrier_wait", types.int32(types.voidptr))
-sched_yield = types.ExternalFunction("sched_yield", types.int32())
-
-#: Spins before a waiting thread yields its core (a few microseconds at this machine's rate).
-SPINS_BEFORE_YIELD = 2000
-#: int64 slots of the spin barrier: its arrival count and its sense on separate cache lines.
-COUNT, SENSE = 0, 8
-
-
-@intrinsic
-def _atomic_add(typingctx, array, index, value):
-    def codegen(context, builder, signature, args):
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
-        return builder.atomic_rmw("add", builder.gep(data, [args[1]]), args[2], "seq_cst")
-
-    return types.int64(array, index, value), codegen
-
-
-@intrinsic
-def _atomic_load(typingctx, array, index):
-    def codegen(context, builder, signature, args):
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
-        return builder.load_atomic(builder.gep(data, [args[1]]), "acquire", 8)
-
-    return types.int64(array, index), codegen
-
-
-@intrinsic
-def _atomic_store(typingctx, array, index, value):
-    def codegen(context, builder, signature, args):
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
-        builder.store_atomic(args[2], builder.gep(data, [args[1]]), "release", 8)
-        return context.get_dummy_value()
-
-    return types.void(array, index, value), codegen
 
 
 @nb.njit(cache=True, nogil=True, _nrt=False)
-def spin_barriers(state, threads, rounds, arrivals, worker):
-    """``rounds`` spin-barrier crossings; the last thread to arrive turns the sense."""
-    sense = 0
+def spin_barriers(state, threads, senses, rounds, arrivals, worker):
+    """``rounds`` crossings of the run's own spin barrier (sim.barrier; ``senses`` (T,)
+    int64, each thread its own slot)."""
     for _ in range(rounds):
-        sense = 1 - sense
-        if _atomic_add(state, COUNT, 1) == threads - 1:
-            _atomic_store(state, COUNT, 0)
-            _atomic_store(state, SENSE, sense)
-        else:
-            spins = 0
-            while _atomic_load(state, SENSE) != sense:
-                spins += 1
-                if spins > SPINS_BEFORE_YIELD:
-                    sched_yield()
+        barrier_wait(state, threads, senses, worker)
         arrivals[worker] += 1
 
 
@@ -102,8 +60,8 @@ def barrier_cost(kind: str, threads: int, rounds: int) -> float:
     """Seconds per crossing of ``rounds`` barriers by ``threads`` threads."""
     arrivals = np.zeros(threads, dtype=np.int64)
     if kind == "spin":
-        state = np.zeros(16, dtype=np.int64)
-        target, args = spin_barriers, (state, threads, rounds, arrivals)
+        state, senses = make_barrier_state(), np.zeros(threads, dtype=np.int64)
+        target, args = spin_barriers, (state, threads, senses, rounds, arrivals)
     else:
         state = np.zeros(32, dtype=np.int64)  # room for a pthread_barrier_t (32 bytes, glibc)
         libc = ctypes.CDLL(None)
