@@ -11,10 +11,18 @@ once written)."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
 import safehull
+from safehull.sim.threads import THREADS_VARIABLE
+
+# One thread a run unless a test asks for more (or the caller sets the variable): the
+# automatic choice would give a large team every core, and its spinning threads beside a
+# loopback flight on the other worker would starve the flight's real-time station.
+os.environ.setdefault(THREADS_VARIABLE, "1")
 
 #: xdist groups in the order they are handed out: the longest first, and last the flight
 #: judged by its timing under load, when the other worker is past the compilations.

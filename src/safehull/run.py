@@ -23,8 +23,8 @@ from safehull.results.hdf5 import (
     write_header,
 )
 from safehull.results.result import LazyArrays, Result
-from safehull.sim.crew import run_threads
 from safehull.sim.drive import run_engine
+from safehull.sim.threads import run_threads
 
 
 def scenario_params(scenario) -> dict:
@@ -152,7 +152,7 @@ def simulate(
     stream: bool | None = None,
     stream_dir: str | Path | None = None,
     stream_buffer_samples: int | None = None,
-    threads: int | None = None,
+    threads: int | str | None = None,
 ) -> Result:
     """Simulate a scenario.
 
@@ -171,9 +171,11 @@ def simulate(
     stream_dir : folder for the streamed file (a hidden name; default the system's
         temporary folder). On the run folder's file system, saving links it, no copy.
     stream_buffer_samples : samples per streamed chunk (default: ~64 MB of them)
-    threads : threads that share each control period's laws (default ``$SAFEHULL_THREADS``,
-        else 1; at most one per follower): the same result bit for bit, sooner for large
-        teams (sim.crew). The RotorPy and centralized runs use one.
+    threads : threads that share each control period's laws, or ``"auto"`` (default
+        ``$SAFEHULL_THREADS``, else auto: the usable cores for a team of
+        ``sim.threads.FOLLOWERS_PER_THREAD`` followers a thread, else fewer; at most one per
+        follower): the same result bit for bit, sooner for large teams (sim.crew). The
+        RotorPy and centralized runs use one.
 
     Returns
     -------
@@ -181,7 +183,7 @@ def simulate(
         Deterministic: the same scenario gives identical arrays on the same machine,
         streamed or not.
     """
-    threads = run_threads(threads)
+    threads = run_threads(threads, scenario.n_followers)
     if stream is None:
         stream = result_bytes(scenario) > STREAM_RESULT_BYTES
     if scenario.plant == "rotorpy":

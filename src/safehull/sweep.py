@@ -198,7 +198,8 @@ def run_one(scenario: str, overrides: dict, varied: dict, metrics, crash_marker=
     row |= {f"set:{k}": v for k, v in varied.items()}
     began = time.perf_counter()
     try:
-        result = simulate(load_scenario(scenario, overrides))
+        # One thread a run: the sweep already runs one worker process per core.
+        result = simulate(load_scenario(scenario, overrides), threads=1)
     except ScenarioError as exc:
         row["status"], row["error"] = "invalid", str(exc)[:500]
         return row

@@ -191,18 +191,3 @@ def test_a_bad_thread_count_is_an_input_error_before_anything_runs(value, said, 
     err = capsys.readouterr().err
     assert f"--threads {value!r}" in err and said in err
     assert not out.exists()
-
-
-def test_the_thread_count_comes_from_the_option_then_the_environment_then_one(monkeypatch):
-    from safehull.sim.crew import THREADS_VARIABLE, run_threads
-
-    monkeypatch.delenv(THREADS_VARIABLE, raising=False)
-    assert run_threads() == 1
-    monkeypatch.setenv(THREADS_VARIABLE, " 4 ")
-    assert run_threads() == 4 and run_threads(2) == 2 and run_threads(3.0) == 3
-    monkeypatch.setenv(THREADS_VARIABLE, "many")
-    with pytest.raises(ValueError, match=f"{THREADS_VARIABLE} = 'many'"):
-        run_threads()
-    for bad in (0, True, 2.5):
-        with pytest.raises(ValueError, match="threads = "):
-            run_threads(bad)

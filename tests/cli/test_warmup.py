@@ -52,9 +52,30 @@ def test_compiled_parts_start_no_process_and_missing_extras_are_said(monkeypatch
     ]
 
 
+def test_the_threaded_loop_is_compiled_when_named_and_looked_for_where_runs_find_it(monkeypatch):
+    looked = []
+
+    def cached(module, function):
+        looked.append((module, function))
+        return True
+
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", cached)
+    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
+    assert "threads" not in warmup.warm_up(say=lambda text: None)  # not in a bare warmup
+    assert ("crew", "run_steps_crewed") not in looked
+    said = []
+    assert warmup.warm_up(("threads",), say=said.append) == {"threads": "cached"}
+    # the function sim.drive.run_engine looks for before a run on several threads
+    assert looked[-1] == ("crew", "run_steps_crewed")
+    assert said == ["  the simulator on several threads: compiled already"]
+
+
 def test_a_wrong_part_or_worker_count_is_refused(capsys):
     assert main(["warmup", "simulater"]) == 2
-    assert "no part simulater: the parts are simulator, law, vehicle" in capsys.readouterr().err
+    assert (
+        "no part simulater: the parts are simulator, law, vehicle, threads"
+        in capsys.readouterr().err
+    )
     assert main(["warmup", "vehicle", "--workers", "0"]) == 2
     assert "--workers must be at least 1" in capsys.readouterr().err
     with pytest.raises(ValueError, match="no compiled part"):

@@ -148,6 +148,7 @@ COMPILED_CODE = {
     "law": ("follower", "compiled_follower_law", "the follower law"),
     "vehicle": ("vehicle_model", "fly_steps", "the simulated vehicle's model"),
     "simulator": ("loop", "run_steps", "the simulator"),
+    "threads": ("crew", "run_steps_crewed", "the simulator on several threads"),
 }
 
 

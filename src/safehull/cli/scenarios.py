@@ -121,12 +121,12 @@ def summary_rows(metrics: dict) -> list[tuple[str, str]]:
 
 def cmd_run(args) -> int:
     from safehull.scenario.build import load_scenario
-    from safehull.sim.crew import run_threads
+    from safehull.sim.threads import requested_threads
 
     if not args.foxglove_speed > 0:
         raise UsageError("--foxglove-speed must be > 0")
     try:
-        args.threads = run_threads(args.threads)
+        args.threads = requested_threads(args.threads)
     except ValueError as error:
         raise UsageError(str(error).replace("threads = ", "--threads ", 1)) from None
 
@@ -153,7 +153,8 @@ def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
     def on_compile():
         if chatty:
             sys.stderr.write("compiling (first run only; 'safehull warmup' compiles every part "
-                             "at once) ...\n")  # fmt: skip
+                             "at once, 'safehull warmup threads' the loop of a run on several "
+                             "threads) ...\n")  # fmt: skip
             sys.stderr.flush()
 
     from safehull.run import STREAM_RESULT_BYTES, result_bytes
@@ -323,7 +324,8 @@ def add_scenario_commands(sub) -> None:
         help="exit 0 although the run lost a safety margin (its status stays 'unsafe')",
     )
     run.add_argument("--threads", metavar="N", help="threads sharing each control period's "
-                     "laws (default: $SAFEHULL_THREADS, else 1); the same result, sooner for "
+                     "laws, or 'auto' (default: $SAFEHULL_THREADS, else auto: the cores for "
+                     "teams of 250 followers a thread, else 1); the same result, sooner for "
                      "large teams")  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")

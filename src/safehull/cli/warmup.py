@@ -18,8 +18,13 @@ import time
 
 from safehull.cli.common import COMPILED_CODE, EXIT_INTERNAL, EXIT_OK, UsageError
 
-#: Longest first: with fewer cores than parts, the short ones share the last core.
+#: What a bare ``safehull warmup`` compiles, longest first: with fewer cores than parts, the
+#: short ones share the last core.
 PARTS = ("simulator", "law", "vehicle")
+#: Compiled when named: the loop of a run on several threads (a large team's automatic
+#: choice, sim.threads), a second compilation as long as the simulator's that the paper's
+#: cases never need; on two cores it would lengthen a first install's warmup by half.
+ON_REQUEST = ("threads",)
 
 
 def compile_part(part: str) -> float:
@@ -27,10 +32,12 @@ def compile_part(part: str) -> float:
 
     The simulator: a 0.1 s run of paper-ecbf (the loop is one compilation for every plant
     and scenario). The law: the station's dry tick of the experiment, as before a flight.
-    The vehicle: ``safehull vehicle-sim``'s start, flying for no time. The simulator and the
-    law compile under the same cache-folder lock as the commands that would compile them, so
-    a command started meanwhile waits and loads them instead of compiling them a second time
-    (the vehicle's model has no lock: its few seconds are not worth one).
+    The vehicle: ``safehull vehicle-sim``'s start, flying for no time. The threads: the same
+    run of paper-ecbf on two threads (sim.crew; one compilation serves any number). The
+    simulator, the threads and the law compile under the same cache-folder lock as the
+    commands that would compile them, so a command started meanwhile waits and loads them
+    instead of compiling them a second time (the vehicle's model has no lock: its few
+    seconds are not worth one).
     """
     from safehull.scenario.build import load_scenario
 
@@ -39,6 +46,10 @@ def compile_part(part: str) -> float:
         from safehull.run import simulate
 
         simulate(load_scenario("paper-ecbf", {"time.horizon_s": 0.1}))
+    elif part == "threads":
+        from safehull.run import simulate
+
+        simulate(load_scenario("paper-ecbf", {"time.horizon_s": 0.1}), threads=2)
     elif part == "law":
         from safehull.station.launch import free_udp_ports
         from safehull.station.station import GroundStation
@@ -58,7 +69,9 @@ def compile_part(part: str) -> float:
         with contextlib.redirect_stdout(io.StringIO()):  # its "ready" line is for a station
             run_vehicle_sim(load_scenario("experiment"), 1, free_udp_ports(1)[0], duration_s=0.0)
     else:
-        raise ValueError(f"no compiled part {part!r}; the parts are {', '.join(PARTS)}")
+        raise ValueError(
+            f"no compiled part {part!r}; the parts are {', '.join(PARTS + ON_REQUEST)}"
+        )
     return time.perf_counter() - began
 
 
@@ -117,9 +130,10 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
 def cmd_warmup(args) -> int:
     from safehull._numba_cache import cache_dir
 
-    unknown = [part for part in args.parts if part not in PARTS]
+    unknown = [part for part in args.parts if part not in PARTS + ON_REQUEST]
     if unknown:
-        raise UsageError(f"no part {', '.join(unknown)}: the parts are {', '.join(PARTS)}")
+        raise UsageError(f"no part {', '.join(unknown)}: the parts are "
+                         f"{', '.join(PARTS + ON_REQUEST)}")  # fmt: skip
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers must be at least 1")
     began = time.perf_counter()
@@ -136,6 +150,7 @@ def cmd_warmup(args) -> int:
 def add_warmup_command(sub) -> None:
     wu = sub.add_parser("warmup", help="compile everything once now, one process per core")
     wu.add_argument("parts", nargs="*", metavar="PART",
-                    help=f"only these ({', '.join(PARTS)}; default: all)")  # fmt: skip
+                    help=f"only these ({', '.join(PARTS + ON_REQUEST)}; default: "
+                         f"{', '.join(PARTS)})")  # fmt: skip
     wu.add_argument("--workers", type=int, help="processes (default: the cores)")
     wu.set_defaults(func=cmd_warmup)

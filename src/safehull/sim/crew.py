@@ -27,15 +27,13 @@ import numba as nb
 import numpy as np
 
 from safehull.leaders import leaders_at
-from safehull.neighbours import SKIN, fastest_speed, moved_since_build, rebuild_candidates
+from safehull.neighbours import SKIN, moved_since_build, rebuild_candidates
 from safehull.plant.disturbance import oscillator_advance_rows, oscillator_reset
 from safehull.sim.barrier import barrier_wait, make_barrier_state
 from safehull.sim.comms import measure_rows
 from safehull.sim.counters import (
     C_MESSAGE_AGE_MAX,
     C_NONFINITE_T,
-    C_SENSING_OVERFLOW,
-    C_SENSING_SPEED,
     C_STALE_LINK_READS,
     EVENT_WIDTH,
     NONFINITE,
@@ -47,6 +45,7 @@ from safehull.sim.loop import (
     RESYNC_STEPS,
     finish_step,
     follower_period,
+    note_sensing,
     resume_disturbance,
 )
 from safehull.sim.plant_types import (
@@ -61,9 +60,9 @@ from safehull.sim.recorder import log_rows, merge_pair_parts, pair_metrics_rows,
 #: What the calling thread posts in ``Crew.period[AT_PHASE]``: the laws of a control period,
 #: the metrics and plant of a step, or leave.
 LAWS, STEP, STOP = 1.0, 2.0, -1.0
-#: The slots of ``Crew.period``: t, the control sample, the phase; the step, whether it is
-#: logged and into which row of the log, whether the plant moves.
-AT_T, AT_SAMPLE, AT_PHASE, AT_K, AT_LOGGED, AT_ROW, AT_MOVES = range(7)
+#: The slots of ``Crew.period``: t, the control sample, the phase; whether the step is logged
+#: and into which row of the log, whether the plant moves.
+AT_T, AT_SAMPLE, AT_PHASE, AT_LOGGED, AT_ROW, AT_MOVES = range(6)
 #: The columns of ``Crew.flags``: whether a block moved since the sensing lists were built;
 #: the flat index (3 i + d) of its first non-finite state entry after the plant step, or -1.
 F_MOVED, F_BAD = 0, 1
@@ -75,7 +74,7 @@ class Crew(NamedTuple):
     threads: int
     barrier: np.ndarray  # sim.barrier's shared state
     senses: np.ndarray  # (T,) int64: each thread's barrier sense
-    period: np.ndarray  # (7,): what the calling thread posts (slots AT_T ... AT_MOVES)
+    period: np.ndarray  # (6,): what the calling thread posts (slots AT_T ... AT_MOVES)
     bounds: np.ndarray  # (T + 1,) int64: thread w's followers bounds[w]:bounds[w + 1]
     counters: np.ndarray  # (T, counters): each thread's link counters of the period
     staged: np.ndarray  # (N, EVENT_WIDTH): conflicts of periods opened this period
@@ -102,7 +101,7 @@ def make_crew(plant, world, team, counters: int, threads: int) -> Crew:
     point_mass = plant.kind in (POINT_MASS_RK4, POINT_MASS_EULER)
     steps_plant = point_mass and not world.fan.enabled and team.design.barriers.shape[0] == 0
     return Crew(
-        threads, make_barrier_state(), np.zeros(threads, dtype=np.int64), np.zeros(7),
+        threads, make_barrier_state(), np.zeros(threads, dtype=np.int64), np.zeros(6),
         np.array([w * n // threads for w in range(threads + 1)], dtype=np.int64),
         np.zeros((threads, counters)), np.zeros((n, EVENT_WIDTH)), np.zeros((threads, 3)),
         np.zeros((threads, 2), dtype=np.int64), bool(steps_plant),
@@ -157,7 +156,7 @@ def laws_phase(w, t, sample, clock, world, team, state, crew, comms, heard, scra
 @nb.njit(cache=True, inline="always")
 def refresh_lists(team, state, crew):
     """sim.loop.broadcast's sensing lists from the blocks' moves (any block moved: rebuilt,
-    as neighbours.refresh_candidates does), and its two counters."""
+    as neighbours.refresh_candidates does), and what they could not hold (its counters)."""
     bus, rec = state.bus, state.recorder
     design = team.design
     moved = False
@@ -173,10 +172,7 @@ def refresh_lists(team, state, crew):
             team.sensed_ptr, team.sensed_index, team.grid_cells, team.grid_keys,
             team.grid_order, team.grid_sorted,
         )  # fmt: skip
-    if needed > team.sensed_index.shape[0]:
-        rec.counters[C_SENSING_OVERFLOW] += 1
-    if team.max_speed < np.inf and fastest_speed(bus.v) > team.max_speed:
-        rec.counters[C_SENSING_SPEED] += 1
+    note_sensing(needed, team, bus, rec.counters)
 
 
 @nb.njit(cache=True, _nrt=False, nogil=True)
@@ -281,7 +277,7 @@ def crewed_finish_step(k, k_end, t, clock, plant, world, team, state, log, crew)
     logged = k % clock.log_every == 0
     row = k // clock.log_every - clock.log_base
     moves = k < clock.steps
-    period[AT_T], period[AT_PHASE], period[AT_K] = t, STEP, k
+    period[AT_T], period[AT_PHASE] = t, STEP
     period[AT_LOGGED], period[AT_ROW] = 1.0 if logged else 0.0, row
     period[AT_MOVES] = 1.0 if moves else 0.0
     barrier_wait(crew.barrier, crew.threads, crew.senses, 0)
@@ -354,28 +350,3 @@ def compile_crew(clock, plant, world, team, state, log, crew: Crew) -> None:
     args = (1, clock, plant, world, team, state, log, crew, world.comms, team.heard, team.scratch)
     serve.compile(tuple(nb.typeof(a) for a in args))
     release.compile((nb.typeof(crew),))
-
-
-#: The environment variable that sets a run's threads where the caller does not.
-THREADS_VARIABLE = "SAFEHULL_THREADS"
-
-
-def run_threads(threads: int | None = None) -> int:
-    """The threads a run uses: ``threads`` if given, else ``$SAFEHULL_THREADS``, else 1.
-    A value that is not an integer >= 1 is a ValueError naming where it came from."""
-    import os
-
-    source, value = "threads", threads
-    if value is None:
-        source, value = THREADS_VARIABLE, os.environ.get(THREADS_VARIABLE, "1")
-    if isinstance(value, float) and value.is_integer():
-        value = int(value)
-    try:
-        if isinstance(value, bool) or isinstance(value, float):
-            raise ValueError
-        count = int(str(value).strip())
-    except ValueError:
-        raise ValueError(f"{source} = {value!r} is not a whole number of threads") from None
-    if count < 1:
-        raise ValueError(f"{source} = {value!r}: a run needs at least one thread")
-    return count

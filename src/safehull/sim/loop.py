@@ -54,11 +54,18 @@ def broadcast(t, sample, world, team, state):
             team.grid_state, team.sensed_ptr, team.sensed_index, team.grid_cells,
             team.grid_keys, team.grid_order, team.grid_sorted,
         )  # fmt: skip
-        if needed > team.sensed_index.shape[0]:
-            rec.counters[C_SENSING_OVERFLOW] += 1
-        # (with no speed bound nothing can exceed it: the scan is skipped)
-        if team.max_speed < np.inf and fastest_speed(bus.v) > team.max_speed:
-            rec.counters[C_SENSING_SPEED] += 1
+        note_sensing(needed, team, bus, rec.counters)
+
+
+@nb.njit(cache=True, inline="always")
+def note_sensing(needed, team, bus, counters):
+    """What the sensing lists could not hold this period: more candidate pairs (``needed``)
+    than their capacity, a follower faster than the speed bound the skin assumes."""
+    if needed > team.sensed_index.shape[0]:
+        counters[C_SENSING_OVERFLOW] += 1
+    # (with no speed bound nothing can exceed it: the scan is skipped)
+    if team.max_speed < np.inf and fastest_speed(bus.v) > team.max_speed:
+        counters[C_SENSING_SPEED] += 1
 
 
 @nb.njit(cache=True, inline="always")

@@ -120,7 +120,7 @@ def fly(
         from safehull.run import simulate
 
         try:
-            reference = simulate(scenario)
+            reference = simulate(scenario, threads=1)  # the loop `safehull warmup` compiled
         except Exception as exc:  # the flight's own record is written all the same
             reference_error = f"{type(exc).__name__}: {exc}"
     from safehull.station.record import flight_result
@@ -271,7 +271,7 @@ def mocap_demo(scenario, scenario_arg, overrides, message="vision", rate_hz=100.
     from safehull.run import simulate
     from safehull.station.mocap import ResultReplay, forward
 
-    run = simulate(scenario)
+    run = simulate(scenario, threads=1)
     source = ResultReplay.from_result(run, scenario.yaw)
     n = scenario.n_followers
     ports = free_udp_ports(n)
