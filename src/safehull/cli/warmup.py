@@ -45,7 +45,7 @@ def compile_part(part: str) -> float:
     if part == "simulator":
         from safehull.run import simulate
 
-        simulate(load_scenario("paper-ecbf", {"time.horizon_s": 0.1}))
+        simulate(load_scenario("paper-ecbf", {"time.horizon_s": 0.1}), threads=1)
     elif part == "threads":
         from safehull.run import simulate
 
