@@ -53,7 +53,7 @@ EARLY_FLIGHT_MODULES = ("test_px4_conformance.py",)
 #: Modules run on the flights' worker after the flights: a run on several threads keeps
 #: every core busy (its threads spin at their barrier), which beside a flight would starve
 #: the flight's real-time station and vehicles.
-AFTER_FLIGHTS = ("test_crew.py",)
+AFTER_FLIGHTS = ("test_crew.py", "test_barrier.py")
 
 
 def _early(item) -> bool:

@@ -1,7 +1,6 @@
 """One run on several threads (sim.crew): bit for bit the one-thread run.
 
-- The barrier (sim.barrier): after each crossing every thread sees what every other
-  wrote before it, over many crossings, with more threads than cores too.
+- (The barrier itself: tests/sim/test_barrier.py.)
 - Whole runs on 2 and 3 threads (3 > the cores of a 2-core machine: the barrier yields)
   against one thread, every log array and every piece of the final state equal: links
   that lose and delay messages (the link counters merged from each thread's), QPs that go
@@ -11,49 +10,12 @@
 
 from __future__ import annotations
 
-import threading
-
-import numba as nb
 import numpy as np
 import pytest
 
 import safehull
-from safehull.sim.barrier import barrier_wait, make_barrier_state
 from safehull.sim.crew import serve
 from safehull.sim.drive import run_engine
-
-
-@nb.njit(nogil=True)
-def _publish_and_check(state, threads, senses, me, slots, rounds, mismatches):
-    for r in range(1, rounds + 1):
-        slots[me] = r
-        barrier_wait(state, threads, senses, me)
-        for w in range(threads):
-            if slots[w] != r:
-                mismatches[me] += 1
-        barrier_wait(state, threads, senses, me)
-
-
-@pytest.mark.parametrize("threads", [2, 3, 5])
-def test_every_thread_sees_every_write_made_before_the_barrier(threads):
-    state, senses = make_barrier_state(), np.zeros(threads, dtype=np.int64)
-    slots = np.zeros(threads, dtype=np.int64)
-    mismatches = np.zeros(threads, dtype=np.int64)
-    rounds = 3000
-    args = (state, threads, senses)
-    workers = [
-        threading.Thread(
-            target=_publish_and_check, args=(*args, w, slots, rounds, mismatches)
-        )  # fmt: skip
-        for w in range(1, threads)
-    ]
-    for worker in workers:
-        worker.start()
-    _publish_and_check(*args, 0, slots, rounds, mismatches)
-    for worker in workers:
-        worker.join()
-    assert (slots == rounds).all()
-    assert mismatches.sum() == 0
 
 
 def _same_run(a, b):
