@@ -167,7 +167,7 @@ def memory_child(n: int, horizon: float, radius: float, folder: str, dt: float) 
     sc = swarm_scenario(n, horizon, dt) if radius <= 0 else lattice_scenario(n, horizon, radius, dt)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     began = time.perf_counter()
-    result = simulate(sc, stream=True, stream_dir=folder)
+    result = simulate(sc, stream=True, stream_dir=folder, threads=1)  # as the README row
     wall = time.perf_counter() - began
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     print(json.dumps({
