@@ -16,7 +16,9 @@ Target: N = 1000, dt = 1 ms, one core, >= 2e6 agent-steps/s.
 
 Threads: ``--threads T`` runs each size on one thread and on T (sim.crew), interleaved,
 and prints both rates and their ratio (target at N = 1000 and 10 000: >= 1.7x on 2 cores),
-after checking that the two runs' logs are equal.
+after checking that the two runs' logs are equal; beside it, measured in the same repeats,
+what the machine gave T threads of independent work (a shared or hyperthreaded host gives
+less than T: the crew's ratio is read against it).
 
 Peak memory: ``--memory N --horizons 10 100 [--dt 0.01]`` simulates the lattice
 of N followers with the result streamed to disk (``simulate(stream=True)``, log every 0.1 s;
@@ -30,8 +32,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import threading
 import time
 
+import numba as nb
 import numpy as np
 
 import safehull
@@ -115,6 +119,34 @@ def engine_time(scenario, repeats: int, threads: int = 1) -> float:
     return float(np.median(times))
 
 
+@nb.njit(nogil=True, cache=True)
+def _independent_work(values, iterations):
+    total = 0.0
+    for k in range(iterations):
+        total = total * 0.9999999 + values[k % values.shape[0]]
+    return total
+
+
+def host_speedup(threads: int, iterations: int = 5_000_000) -> float:
+    """What this machine gives ``threads`` threads of independent compiled work at once
+    (each the same work, nothing shared): threads x the time of one alone / the time of all
+    together; ``threads`` on an idle machine with as many free cores, less where the host
+    shares its cores with other work or its virtual cores are one core's hyperthreads."""
+    values = np.random.default_rng(0).random(1000)
+    _independent_work(values, 10)  # compiled
+    began = time.perf_counter()
+    _independent_work(values, iterations)
+    alone = time.perf_counter() - began
+    workers = [threading.Thread(target=_independent_work, args=(values, iterations))
+               for _ in range(threads)]  # fmt: skip
+    began = time.perf_counter()
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    return threads * alone / (time.perf_counter() - began)
+
+
 def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int,
                    threads: int, disturbed: bool) -> None:  # fmt: skip
     """Each size on one thread and on ``threads``, interleaved (medians of ``repeats``, and
@@ -126,8 +158,9 @@ def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int
         one, many = run_engine(sc), run_engine(sc, threads=threads)  # compile, and compare
         if not all(np.array_equal(a, b) for a, b in zip(one.log, many.log, strict=True)):
             raise SystemExit(f"N = {n}: the run on {threads} threads differs from one thread's")
-        times = {1: [], threads: []}
+        times, host = {1: [], threads: []}, []
         for _ in range(repeats):
+            host.append(host_speedup(threads))
             # The loop's own time in one call (wall_time_s, chunks=1): neither the setup nor
             # the calls from Python between run_engine's 50 progress chunks (each unboxes
             # the loop's arrays), which in a run this short are a large share of its time.
@@ -140,6 +173,10 @@ def threads_report(sizes: list[int], horizon: float, radius: float, repeats: int
               f"({t1 / steps * 1e6:.1f} us/step), {threads} threads {n * steps / tn:.3g} "
               f"({tn / steps * 1e6:.1f} us/step): {t1 / tn:.2f}x at the median, "
               f"{fastest:.2f}x fastest against fastest, the same log", flush=True)  # fmt: skip
+        print(f"           the host gave {threads} threads of independent work "
+              f"{np.median(host):.2f}x at the median ({min(host):.2f}-{max(host):.2f}x) in the "
+              f"same minutes: the crew had {t1 / tn / np.median(host):.0%} of it",
+              flush=True)  # fmt: skip
 
 
 def swarm_scenario(n: int, horizon: float, dt: float):

@@ -51,7 +51,7 @@ EARLY_FLIGHTS = (
 #: Whole modules of such flights: one simulated vehicle driven by MAVSDK.
 EARLY_FLIGHT_MODULES = ("test_px4_conformance.py",)
 #: Modules run on the flights' worker after the flights: a run on several threads keeps
-#: every core busy (its threads spin at their barrier), which beside a flight would starve
+#: every core busy (its threads work and spin at their barrier), which beside a flight would starve
 #: the flight's real-time station and vehicles.
 AFTER_FLIGHTS = ("test_crew.py", "test_barrier.py")
 
