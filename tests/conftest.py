@@ -85,3 +85,17 @@ def paper_runs():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def cache_lookups(monkeypatch):
+    """Every compiled part counts as on disk; the (module, function) pairs looked for, in
+    order (what a caller checks before it would compile)."""
+    looked = []
+
+    def cached(module, function):
+        looked.append((module, function))
+        return True
+
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", cached)
+    return looked

@@ -173,9 +173,9 @@ def simulate(
     stream_buffer_samples : samples per streamed chunk (default: ~64 MB of them)
     threads : threads that share each control period's laws, or ``"auto"`` (default
         ``$SAFEHULL_THREADS``, else auto: the usable cores for a team of
-        ``sim.threads.FOLLOWERS_PER_THREAD`` followers a thread, else fewer; at most one per
-        follower): the same result bit for bit, sooner for large teams (sim.crew). The
-        RotorPy and centralized runs use one.
+        ``sim.threads.FOLLOWERS_PER_THREAD`` followers a thread, else fewer, where their loop
+        is compiled, else one; at most one per follower): the same result bit for bit,
+        sooner for large teams (sim.crew). The RotorPy and centralized runs use one.
 
     Returns
     -------

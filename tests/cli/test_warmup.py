@@ -52,14 +52,10 @@ def test_compiled_parts_start_no_process_and_missing_extras_are_said(monkeypatch
     ]
 
 
-def test_the_threaded_loop_is_compiled_when_named_and_looked_for_where_runs_find_it(monkeypatch):
-    looked = []
-
-    def cached(module, function):
-        looked.append((module, function))
-        return True
-
-    monkeypatch.setattr("safehull._numba_cache.has_cached_function", cached)
+def test_the_threaded_loop_is_compiled_when_named_and_looked_for_where_runs_find_it(
+    monkeypatch, cache_lookups
+):
+    looked = cache_lookups
     monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
     assert "threads" not in warmup.warm_up(say=lambda text: None)  # not in a bare warmup
     assert ("crew", "run_steps_crewed") not in looked

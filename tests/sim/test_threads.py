@@ -54,6 +54,7 @@ def test_a_run_resolves_auto_with_its_team_and_never_has_more_threads_than_follo
     monkeypatch,
 ):
     monkeypatch.setattr(thread_choice, "usable_cores", lambda: 8)
+    monkeypatch.setattr(thread_choice, "threaded_loop_compiled", lambda: True)
     monkeypatch.delenv(THREADS_VARIABLE, raising=False)
     assert run_threads(None, 3) == 1
     assert run_threads(None, 2 * FOLLOWERS_PER_THREAD) == 2
@@ -61,6 +62,23 @@ def test_a_run_resolves_auto_with_its_team_and_never_has_more_threads_than_follo
     assert run_threads(64, 3) == 3 and run_threads(2, 3) == 2
     monkeypatch.setenv(THREADS_VARIABLE, "5")
     assert run_threads(None, 3) == 3 and run_threads(None, 1000) == 5
+
+
+def test_the_automatic_choice_starts_no_compilation_a_count_asked_for_does(monkeypatch):
+    """Where the threaded loop is not compiled, auto gives one thread (the same result, no
+    minutes of compiling); a count asked for is taken as it is."""
+    monkeypatch.setattr(thread_choice, "usable_cores", lambda: 8)
+    monkeypatch.setattr(thread_choice, "threaded_loop_compiled", lambda: False)
+    monkeypatch.delenv(THREADS_VARIABLE, raising=False)
+    assert run_threads(None, 100 * FOLLOWERS_PER_THREAD) == 1
+    assert run_threads(AUTO, 100 * FOLLOWERS_PER_THREAD) == 1
+    assert run_threads(4, 100 * FOLLOWERS_PER_THREAD) == 4
+
+
+def test_the_threaded_loop_is_looked_for_where_a_run_on_threads_compiles_it(cache_lookups):
+    assert thread_choice.threaded_loop_compiled()
+    # what sim.drive.run_engine checks before it compiles the crew (its on_compile notice)
+    assert cache_lookups == [("crew", "run_steps_crewed")]
 
 
 class _AskedError(Exception):
@@ -77,6 +95,7 @@ def test_simulate_hands_the_engine_the_count_resolved_for_its_team(monkeypatch):
 
     monkeypatch.setattr(safehull.run, "run_engine", engine)
     monkeypatch.setattr(thread_choice, "usable_cores", lambda: 2)
+    monkeypatch.setattr(thread_choice, "threaded_loop_compiled", lambda: True)
     monkeypatch.delenv(THREADS_VARIABLE, raising=False)
     for name in ("paper-ecbf", "swarm-1000"):
         with pytest.raises(_AskedError):
@@ -84,8 +103,12 @@ def test_simulate_hands_the_engine_the_count_resolved_for_its_team(monkeypatch):
     assert asked == [(3, 1), (1000, 2)]
 
 
-def test_the_command_line_takes_auto_and_a_sweep_runs_each_run_on_one_thread(monkeypatch, tmp_path):
+def test_the_command_line_takes_auto_and_a_sweep_runs_each_run_on_one_thread(
+    monkeypatch, tmp_path, capsys
+):
     asked = []
+    monkeypatch.setattr(thread_choice, "usable_cores", lambda: 2)
+    monkeypatch.setattr(thread_choice, "threaded_loop_compiled", lambda: False)
 
     def simulate(scenario, **kwargs):
         asked.append(kwargs.get("threads"))
@@ -95,8 +118,13 @@ def test_the_command_line_takes_auto_and_a_sweep_runs_each_run_on_one_thread(mon
     monkeypatch.setenv(THREADS_VARIABLE, "7")
     # (the stand-in's exception is the command's internal error: exit 1)
     assert main(["run", "paper-ecbf", "--threads", "auto", "--out", str(tmp_path / "r")]) == 1
+    assert "on one thread" not in capsys.readouterr().err  # three followers: one thread anyway
+    monkeypatch.delenv(THREADS_VARIABLE)
+    assert main(["run", "swarm-1000", "--out", str(tmp_path / "s")]) == 1
+    # a team the automatic choice would share, its loop not compiled: said, one thread
+    assert "on one thread: 2 would share this run" in capsys.readouterr().err
     from safehull.sweep import run_one
 
     row = run_one("paper-ecbf", {}, {}, None)
     # the sweep's workers are one process per core already: each run on one thread
-    assert asked == [AUTO, 1] and row["status"] == "error" and "_AskedError" in row["error"]
+    assert asked == [AUTO, AUTO, 1] and row["status"] == "error" and "_AskedError" in row["error"]

@@ -149,6 +149,12 @@ def cmd_run(args) -> int:
 
 def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
     from safehull.run import simulate
+    from safehull.sim.threads import AUTO, auto_threads, threaded_loop_compiled
+
+    wanted = auto_threads(scenario.n_followers) if args.threads == AUTO else 1
+    if chatty and wanted > 1 and not threaded_loop_compiled():
+        sys.stderr.write(f"on one thread: {wanted} would share this run once their loop is "
+                         "compiled ('safehull warmup threads', once per install)\n")  # fmt: skip
 
     def on_compile():
         if chatty:
@@ -325,8 +331,8 @@ def add_scenario_commands(sub) -> None:
     )
     run.add_argument("--threads", metavar="N", help="threads sharing each control period's "
                      "laws, or 'auto' (default: $SAFEHULL_THREADS, else auto: the cores for "
-                     "teams of 250 followers a thread, else 1); the same result, sooner for "
-                     "large teams")  # fmt: skip
+                     "teams of 250 followers a thread once 'safehull warmup threads' compiled "
+                     "their loop, else 1); the same result, sooner for large teams")  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
     add_live_option(run, "when written, play the run back live")

@@ -1,6 +1,7 @@
 """One run on several cores: each control period's laws and each plant step shared by threads.
 
-The run's threads (a *crew*) meet on a spin barrier (sim.barrier). Each control period:
+The run's threads (a *crew*) meet on a barrier (sim.barrier: spinning, sleeping only through
+long waits). Each control period:
 the calling thread posts the period (the leaders now); every thread puts its own block of
 followers (contiguous, thread w the followers ``bounds[w]:bounds[w + 1]``) on the bus; the
 calling thread refreshes the sensing lists; every thread runs its block's laws with its

@@ -1,5 +1,6 @@
 """How many threads a run uses (sim.crew): the caller's count, else ``$SAFEHULL_THREADS``, else
-the automatic choice: the usable cores for a team large enough to share them, one below.
+the automatic choice: the usable cores for a team large enough to share them (where their
+loop is compiled), one below.
 
 Every count gives the same result bit for bit; the choice is only about time. A thread pays
 for itself where its block's laws outweigh the crew's meetings (two barriers a control
@@ -34,6 +35,13 @@ def auto_threads(followers: int, cores: int | None = None) -> int:
     return max(1, min(int(cores), int(followers) // FOLLOWERS_PER_THREAD))
 
 
+def threaded_loop_compiled() -> bool:
+    """Whether the loop of a run on several threads (sim.crew) is compiled on disk."""
+    from safehull._numba_cache import has_cached_function
+
+    return has_cached_function("crew", "run_steps_crewed")
+
+
 def requested_threads(threads: int | str | None = None) -> int | str:
     """What was asked for: ``threads`` if given, else ``$SAFEHULL_THREADS``, else
     :data:`AUTO`; a whole number >= 1 or :data:`AUTO`. Anything else is a ValueError naming
@@ -60,8 +68,15 @@ def requested_threads(threads: int | str | None = None) -> int | str:
 
 def run_threads(threads: int | str | None = None, followers: int = 1) -> int:
     """The threads a run of ``followers`` uses (:func:`requested_threads`, the automatic
-    choice resolved by :func:`auto_threads`); at most one per follower."""
+    choice resolved by :func:`auto_threads`); at most one per follower.
+
+    The automatic choice takes several threads only where their loop is compiled already
+    (``safehull warmup threads``, or any run asked for several): it never starts a
+    compilation of minutes for a run that one thread gives, bit for bit, the same. A count
+    asked for is taken as it is."""
     count = requested_threads(threads)
     if count == AUTO:
         count = auto_threads(followers)
+        if count > 1 and not threaded_loop_compiled():
+            count = 1
     return max(1, min(int(count), int(followers)))
