@@ -121,6 +121,17 @@ def test_extreme_eigenvalues_of_a_large_team_by_lanczos_equal_lapack():
     lmin, lmax = extreme_eigenvalues(graph.t1)
     assert lmin == pytest.approx(eig[0], rel=1e-9) and lmax == pytest.approx(eig[-1], rel=1e-9)
     assert graph.lambda_min == pytest.approx(eig[0], rel=1e-9)
+    # the same values bit for bit on every call (ARPACK's own start vector is random)
+    assert all(extreme_eigenvalues(graph.t1) == (lmin, lmax) for _ in range(5))
+
+
+def test_a_large_scenario_builds_to_the_same_bound_every_time():
+    """swarm-1000's fixed-time bound (Lanczos) and the metrics' transient it sets are the
+    same float on every build: metrics.json of one scenario does not change between runs."""
+    import safehull
+
+    bounds = {safehull.load_scenario("swarm-1000").fto_bound for _ in range(4)}
+    assert len(bounds) == 1
 
 
 def test_large_team_graph_is_sparse_and_its_weights_equal_the_dense_solve():

@@ -205,13 +205,18 @@ def containment_weights(t1, t2) -> np.ndarray:
 #: Above this many followers T1 is handled sparse: extreme eigenvalues from Lanczos and
 #: the containment weights from a sparse LU.
 DENSE_EIGEN_LIMIT = 300
+#: The seed of Lanczos' start vector (the same eigenvalues, bit for bit, every run).
+LANCZOS_SEED = 20240601
 
 
 def extreme_eigenvalues(t1) -> tuple[float, float]:
     """(lambda_min, lambda_max) of the symmetric T1 (dense or sparse): all eigenvalues
     (LAPACK) for small teams; for large ones Lanczos on the sparse matrix (ARPACK;
     lambda_min by shift-invert about 0, T1 being positive definite when the graph is
-    valid), to ~1e-10 relative."""
+    valid), to ~1e-10 relative, from a fixed start vector: ARPACK's own is random, which
+    moved the bound (and every metric it sets) in its last digits from one run of the same
+    scenario to the next. The start is pseudo-random, not ones: a lattice's top eigenvector
+    alternates in sign and can be orthogonal to ones."""
     n = t1.shape[0]
     if n <= DENSE_EIGEN_LIMIT:
         eig = np.linalg.eigvalsh(t1.toarray() if sparse.issparse(t1) else t1)
@@ -219,10 +224,12 @@ def extreme_eigenvalues(t1) -> tuple[float, float]:
     from scipy.sparse.linalg import eigsh
 
     matrix = sparse.csc_matrix(t1)
-    lmax = float(eigsh(matrix, k=1, which="LA", return_eigenvectors=False, tol=1e-12)[0])
+    start = np.random.default_rng(LANCZOS_SEED).standard_normal(n)
+    lmax = float(eigsh(matrix, k=1, which="LA", v0=start, return_eigenvectors=False,
+                       tol=1e-12)[0])  # fmt: skip
     try:
-        lmin = float(eigsh(matrix, k=1, sigma=0.0, which="LM", return_eigenvectors=False,
-                           tol=1e-12)[0])  # fmt: skip
+        lmin = float(eigsh(matrix, k=1, sigma=0.0, which="LM", v0=start,
+                           return_eigenvectors=False, tol=1e-12)[0])  # fmt: skip
     except RuntimeError:  # singular: T1 not positive definite
         lmin = 0.0
     return lmin, lmax
