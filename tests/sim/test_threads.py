@@ -29,6 +29,8 @@ def test_the_count_comes_from_the_option_then_the_environment_then_the_automatic
     assert requested_threads("Auto") == AUTO  # the option wins over the variable
     monkeypatch.setenv(THREADS_VARIABLE, " AUTO ")
     assert requested_threads() == AUTO and requested_threads(1) == 1
+    monkeypatch.setenv(THREADS_VARIABLE, "  ")  # set but empty: as unset
+    assert requested_threads() == AUTO
     monkeypatch.setenv(THREADS_VARIABLE, "many")
     with pytest.raises(ValueError, match=f"{THREADS_VARIABLE} = 'many'"):
         requested_threads()
@@ -123,8 +125,14 @@ def test_the_command_line_takes_auto_and_a_sweep_runs_each_run_on_one_thread(
     assert main(["run", "swarm-1000", "--out", str(tmp_path / "s")]) == 1
     # a team the automatic choice would share, its loop not compiled: said, one thread
     assert "on one thread: 2 would share this run" in capsys.readouterr().err
+    # more threads asked for than the cores: said (they take turns), and taken
+    assert main(["run", "swarm-1000", "--threads", "3", "--out", str(tmp_path / "t")]) == 1
+    assert "3 threads on 2 usable core(s): they take turns" in capsys.readouterr().err
+    assert main(["run", "paper-ecbf", "--threads", "64", "--out", str(tmp_path / "u")]) == 1
+    assert "3 threads on 2 usable core(s)" in capsys.readouterr().err  # one per follower
     from safehull.sweep import run_one
 
     row = run_one("paper-ecbf", {}, {}, None)
     # the sweep's workers are one process per core already: each run on one thread
-    assert asked == [AUTO, AUTO, 1] and row["status"] == "error" and "_AskedError" in row["error"]
+    assert asked == [AUTO, AUTO, 3, 64, 1]
+    assert row["status"] == "error" and "_AskedError" in row["error"]

@@ -43,12 +43,13 @@ def threaded_loop_compiled() -> bool:
 
 
 def requested_threads(threads: int | str | None = None) -> int | str:
-    """What was asked for: ``threads`` if given, else ``$SAFEHULL_THREADS``, else
-    :data:`AUTO`; a whole number >= 1 or :data:`AUTO`. Anything else is a ValueError naming
+    """What was asked for: ``threads`` if given, else ``$SAFEHULL_THREADS`` (unless empty),
+    else :data:`AUTO`; a whole number >= 1 or :data:`AUTO`. Anything else is a ValueError naming
     where it came from."""
     source, value = "threads", threads
     if value is None:
-        source, value = THREADS_VARIABLE, os.environ.get(THREADS_VARIABLE, AUTO)
+        # (set but empty, as ``SAFEHULL_THREADS= safehull run ...``, reads as unset)
+        source, value = THREADS_VARIABLE, os.environ.get(THREADS_VARIABLE, "").strip() or AUTO
     if isinstance(value, str) and value.strip().lower() == AUTO:
         return AUTO
     if isinstance(value, float) and value.is_integer():
