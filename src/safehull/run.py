@@ -145,6 +145,13 @@ def _remove(path: Path) -> None:
         os.unlink(path)
 
 
+def shares_periods(scenario) -> bool:
+    """Whether threads can share this scenario's control periods (sim.crew): not in
+    lock-step with RotorPy, not with the team's centralized QP."""
+    centralized = scenario.safety_enabled and scenario.safety_method == "centralized"
+    return scenario.plant != "rotorpy" and not centralized
+
+
 def simulate(
     scenario,
     progress: Callable[[float], None] | None = None,
@@ -183,7 +190,7 @@ def simulate(
         Deterministic: the same scenario gives identical arrays on the same machine,
         streamed or not.
     """
-    threads = run_threads(threads, scenario.n_followers)
+    threads = run_threads(threads, scenario.n_followers) if shares_periods(scenario) else 1
     if stream is None:
         stream = result_bytes(scenario) > STREAM_RESULT_BYTES
     if scenario.plant == "rotorpy":

@@ -105,6 +105,17 @@ def test_simulate_hands_the_engine_the_count_resolved_for_its_team(monkeypatch):
     assert asked == [(3, 1), (1000, 2)]
 
 
+def test_only_runs_whose_periods_threads_can_share_take_threads():
+    """The RotorPy lock-step and the team's centralized QP run on one thread whatever is
+    asked (their drivers take no count); the CLI then says nothing about threads."""
+    from safehull.run import shares_periods
+
+    assert shares_periods(safehull.load_scenario("swarm-1000"))
+    assert not shares_periods(safehull.load_scenario("paper-ecbf-rotorpy"))
+    central = safehull.load_scenario("swarm-100", {"safety.method": "centralized"})
+    assert not shares_periods(central)
+
+
 def test_the_command_line_takes_auto_and_a_sweep_runs_each_run_on_one_thread(
     monkeypatch, tmp_path, capsys
 ):

@@ -148,15 +148,16 @@ def cmd_run(args) -> int:
 
 
 def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
-    from safehull.run import simulate
+    from safehull.run import shares_periods, simulate
     from safehull.sim.threads import AUTO, auto_threads, threaded_loop_compiled, usable_cores
 
-    wanted = auto_threads(scenario.n_followers) if args.threads == AUTO else 1
+    shared = shares_periods(scenario)
+    wanted = auto_threads(scenario.n_followers) if args.threads == AUTO and shared else 1
     if chatty and wanted > 1 and not threaded_loop_compiled():
         sys.stderr.write(f"on one thread: {wanted} would share this run once their loop is "
                          "compiled ('safehull warmup threads', once per install)\n")  # fmt: skip
     asked, cores = args.threads, usable_cores()
-    if chatty and asked != AUTO and min(asked, scenario.n_followers) > cores:
+    if chatty and shared and asked != AUTO and min(asked, scenario.n_followers) > cores:
         sys.stderr.write(f"{min(asked, scenario.n_followers)} threads on {cores} usable "
                          "core(s): they take turns (the same result, later)\n")  # fmt: skip
 

@@ -22,8 +22,9 @@ from safehull.cli.common import COMPILED_CODE, EXIT_INTERNAL, EXIT_OK, UsageErro
 #: short ones share the last core.
 PARTS = ("simulator", "law", "vehicle")
 #: Compiled when named: the loop of a run on several threads (a large team's automatic
-#: choice, sim.threads), a second compilation as long as the simulator's that the paper's
-#: cases never need; on two cores it would lengthen a first install's warmup by half.
+#: choice, sim.threads), a second compilation longer than the simulator's that the
+#: paper's cases never need; on two cores it would lengthen a first install's warmup by
+#: half or more.
 ON_REQUEST = ("threads",)
 
 

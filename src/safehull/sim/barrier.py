@@ -46,8 +46,9 @@ SPINS_BEFORE_YIELD = 2000
 YIELDING_NS_BEFORE_SLEEP = 200_000
 #: clock_gettime(2)'s monotonic clock on Linux.
 CLOCK_MONOTONIC = 1
-#: Slots of the shared state, 64 bytes apart: the arrival count, the sense, the threads
-#: asleep on the sense now (its waker's cue) and the sleeps so far (what bench and tests read).
+#: Slots of the shared state: the arrival count, the sense, and on a third cache line the
+#: threads asleep on the sense now (its waker's cue) beside the sleeps so far (what the
+#: tests read); each line 64 bytes from the next.
 COUNT, SENSE, SLEEPERS, SLEEPS, STATE_SIZE = 0, 8, 16, 17, 24
 #: futex(2) on this machine: its system call number (0: none; the waiter only yields), and
 #: the private wait and wake operations (the barrier's threads share one process).
