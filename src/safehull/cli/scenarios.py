@@ -149,11 +149,11 @@ def cmd_run(args) -> int:
 
 def run_and_write(scenario, out: Path, args, chatty: bool) -> int:
     from safehull.run import shares_periods, simulate
-    from safehull.sim.threads import AUTO, auto_threads, threaded_loop_compiled, usable_cores
+    from safehull.sim.threads import AUTO, held_back, usable_cores
 
     shared = shares_periods(scenario)
-    wanted = auto_threads(scenario.n_followers) if args.threads == AUTO and shared else 1
-    if chatty and wanted > 1 and not threaded_loop_compiled():
+    wanted = held_back(scenario.n_followers) if args.threads == AUTO and shared else 0
+    if chatty and wanted:
         sys.stderr.write(f"on one thread: {wanted} would share this run once their loop is "
                          "compiled ('safehull warmup threads', once per install)\n")  # fmt: skip
     asked, cores = args.threads, usable_cores()

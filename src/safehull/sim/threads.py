@@ -77,7 +77,12 @@ def run_threads(threads: int | str | None = None, followers: int = 1) -> int:
     asked for is taken as it is."""
     count = requested_threads(threads)
     if count == AUTO:
-        count = auto_threads(followers)
-        if count > 1 and not threaded_loop_compiled():
-            count = 1
+        count = 1 if held_back(followers) else auto_threads(followers)
     return max(1, min(int(count), int(followers)))
+
+
+def held_back(followers: int) -> int:
+    """The threads the automatic choice would give a run of ``followers`` but holds back
+    because their loop is not compiled yet (0 where it holds nothing back)."""
+    count = auto_threads(followers)
+    return count if count > 1 and not threaded_loop_compiled() else 0
