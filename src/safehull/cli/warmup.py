@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import sys
 import time
 
@@ -94,6 +93,7 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
     from multiprocessing import get_context
 
     from safehull._numba_cache import has_cached_function
+    from safehull.sim.threads import usable_cores
 
     outcome: dict[str, float | str] = {}
     todo = []
@@ -110,8 +110,7 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
             todo.append(part)
     if not todo:
         return outcome
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    workers = max(1, min(len(todo), workers or cores or 1))
+    workers = max(1, min(len(todo), workers or usable_cores()))
     names = ", ".join(COMPILED_CODE[p][2] for p in todo)
     say(f"compiling {names} in {workers} process{'es' if workers > 1 else ''} "
         "(once per install; minutes on a small machine) ...")  # fmt: skip
