@@ -73,6 +73,26 @@ def pytest_collection_modifyitems(config, items):
 TIMED_FLIGHTS = ("test_ten_vehicles_on_loopback",)
 
 
+#: The niceness the rest of the suite runs at (and every process it starts): a loopback
+#: flight on one worker needs more than a core of the two a small machine has (its vehicles
+#: are simulated in real time), and beside a compilation of equal priority on the other
+#: worker its simulated vehicles went 0.2 s without a state message (lost) on a loaded
+#: machine. Niced, the other work waits while a flight's processes have work; a flight
+#: niced after its worker ran other tests competes with equally niced work.
+YIELD_TO_FLIGHTS = 10
+
+
+@pytest.fixture(autouse=True)
+def _yield_to_flights(request):
+    """Lower this worker to YIELD_TO_FLIGHTS once it runs a test that is not a flight (an
+    unprivileged process cannot raise its priority again: the flights come first)."""
+    if request.node.get_closest_marker("flight") is None:
+        below = YIELD_TO_FLIGHTS - os.getpriority(os.PRIO_PROCESS, 0)
+        if below > 0:
+            os.nice(below)
+    yield
+
+
 @pytest.fixture(scope="session")
 def paper_runs():
     """Results of the three shipped paper scenarios, by name."""
