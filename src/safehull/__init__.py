@@ -13,6 +13,10 @@ from safehull._numba_cache import configure as _configure_numba_cache
 
 _configure_numba_cache()
 
+from safehull._numba_inlining import install as _install_inliner  # noqa: E402
+
+_install_inliner()
+
 from safehull._version import __version__  # noqa: E402
 from safehull.config.errors import ScenarioError  # noqa: E402
 from safehull.output import save_run  # noqa: E402
