@@ -26,12 +26,10 @@ os.environ.setdefault(THREADS_VARIABLE, "1")
 
 #: xdist groups in the order they are handed out: the longest first, and last the flight
 #: judged by its timing under load, when the other worker is past the compilations.
-GROUPS = ("flights", "rotorpy", None, "timed")
+GROUPS = ("flights", "rotorpy", None)
 
 
 def _group(item) -> str | None:
-    if item.originalname in TIMED_FLIGHTS:
-        return "timed"
     if item.get_closest_marker("flight") is not None or item.path.name in AFTER_FLIGHTS:
         return "flights"
     if item.path.name == "test_rotorpy.py":
@@ -65,11 +63,19 @@ def pytest_collection_modifyitems(config, items):
         group = _group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: (GROUPS.index(_group(item)), not _early(item),
-                                 item.path.name in AFTER_FLIGHTS))  # fmt: skip
+    items.sort(key=lambda item: (GROUPS.index(_group(item)), _rank(item)))
 
 
-#: Flights judged by their timing under load (p99 jitter with ten vehicle processes).
+def _rank(item) -> int:
+    """Order within the flights' worker: the early flights, the others, the timed one, then
+    the modules that come after the flights (the worker is niced from the first of them)."""
+    if item.path.name in AFTER_FLIGHTS:
+        return 3
+    return 2 if item.originalname in TIMED_FLIGHTS else (0 if _early(item) else 1)
+
+
+#: Flights judged by their timing under load (p99 jitter with ten vehicle processes): last of
+#: the flights, on their worker before it is niced, beside the other worker's niced work.
 TIMED_FLIGHTS = ("test_ten_vehicles_on_loopback",)
 
 
