@@ -24,8 +24,7 @@ from safehull.sim.threads import THREADS_VARIABLE
 # loopback flight on the other worker would starve the flight's real-time station.
 os.environ.setdefault(THREADS_VARIABLE, "1")
 
-#: xdist groups in the order they are handed out: the longest first, and last the flight
-#: judged by its timing under load, when the other worker is past the compilations.
+#: xdist groups in the order they are handed out: the longest first.
 GROUPS = ("flights", "rotorpy", None)
 
 
@@ -83,8 +82,8 @@ TIMED_FLIGHTS = ("test_ten_vehicles_on_loopback",)
 #: flight on one worker needs more than a core of the two a small machine has (its vehicles
 #: are simulated in real time), and beside a compilation of equal priority on the other
 #: worker its simulated vehicles went 0.2 s without a state message (lost) on a loaded
-#: machine. Niced, the other work waits while a flight's processes have work; a flight
-#: niced after its worker ran other tests competes with equally niced work.
+#: machine. Niced, the other work waits while a flight's processes have work; every flight
+#: runs before its worker's first other test (``_rank``), so no flight runs niced.
 YIELD_TO_FLIGHTS = 10
 
 
