@@ -227,3 +227,36 @@ def test_only_the_scenario_reads_the_configuration_tree():
             continue
         assert not _config_reads(path), f"{path.relative_to(PACKAGE)}: {_config_reads(path)}"
     assert _config_reads(PACKAGE / "scenario" / "model.py")  # the check sees such reads
+
+
+def _compiled_functions(path: Path):
+    """(name, keywords) of every function a file compiles with ``nb.njit(...)``."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if not isinstance(node, ast.FunctionDef):
+            continue
+        for deco in node.decorator_list:
+            if isinstance(deco, ast.Call) and ast.unparse(deco.func) in ("nb.njit", "numba.njit"):
+                yield node.name, {k.arg: ast.literal_eval(k.value) for k in deco.keywords}
+
+
+def test_every_compiled_function_says_how_it_is_inlined():
+    """docs/design.md, decision 38: numba hands a caller's flags to the callees it compiles
+    on the way, so a called function that does not say ``forceinline`` would be compiled
+    for LLVM inlining or not depending on which caller reached it first; the blocks that
+    LLVM inlines say ``_nrt=False`` for the same reason (the loop's code, whoever compiles
+    them)."""
+    unsaid, counted, forced = [], [], []
+    for path in SOURCES:
+        for name, keywords in _compiled_functions(path):
+            where = f"{_module(path)}.{name}"
+            if keywords.get("inline") == "always":
+                continue
+            if "forceinline" not in keywords:
+                unsaid.append(where)
+            elif keywords["forceinline"]:
+                forced.append(where)
+                if keywords.get("_nrt", True):
+                    counted.append(where)
+    assert unsaid == [] and counted == []
+    assert sorted(forced) == ["safehull.control.follower.follower_law",
+                              "safehull.sim.loop.finish_step"]  # fmt: skip

@@ -105,7 +105,7 @@ def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     return matrix_from_quat_xyzw(np.array([x, y, z, w]))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def quat_wxyz_into(R, out):
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix into ``out`` (4,), in
     compiled code (Shepperd's method, as :func:`quat_xyzw_from_matrix`)."""

@@ -333,7 +333,7 @@ def leaders_at(table, t, p, q, r):
         r[j, 2] += ca2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _leader_series(table, t, p, q, r):
     for s in range(t.shape[0]):
         leaders_at(table, t[s], p[s], q[s], r[s])

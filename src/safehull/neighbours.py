@@ -33,7 +33,7 @@ import numpy as np
 from safehull.control.ecbf import barrier
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _heap_sort_by_key(order, keys):
     """Sort ``order`` (indices into keys) by keys[order], ascending, in place, allocating
     nothing (the compiled loop runs without reference counting)."""
@@ -71,7 +71,7 @@ def _first_at_least(sorted_keys, key):
     return lo
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def grid_candidates(x, metric, radius, ptr, index, cells, keys, order, sorted_keys):
     """Each follower's sensing candidates within ``radius``, as CSR, in O(N log N) (one sort
     of the cell keys; each follower then looks in its 27 cells). Allocates nothing.
@@ -172,7 +172,7 @@ def grid_candidates(x, metric, radius, ptr, index, cells, keys, order, sorted_ke
 SKIN = 0.15
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def refresh_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells, keys, order,
                        sorted_keys):  # fmt: skip
     """Verlet lists: each follower's candidates within ``radius + skin``, rebuilt (with
@@ -189,7 +189,7 @@ def refresh_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells
                               order, sorted_keys)  # fmt: skip
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def moved_since_build(x, metric, skin, anchor, first, last):
     """Whether one of followers first <= i < last has moved more than skin / 2 (in the
     metric) since the lists were built (a thread's block: sim.crew ORs the blocks')."""
@@ -200,7 +200,7 @@ def moved_since_build(x, metric, skin, anchor, first, last):
     return False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def rebuild_candidates(x, metric, radius, skin, anchor, state, ptr, index, cells, keys, order,
                        sorted_keys):  # fmt: skip
     """The lists of :func:`refresh_candidates` built afresh from x; returns the entries
@@ -232,7 +232,7 @@ def radius_needed(max_speed, max_accel, metric, safe_distance, pole, period) -> 
     return float(entry + w * period + lam * max_accel * period**2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def fastest_speed(v):
     """max_i ||v_i|| of (N, 3) velocities, m/s."""
     best = 0.0

@@ -55,7 +55,7 @@ def _push_from_point(x, point, metric, d2, keep_out, gain, range_gap, out):
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def apf_push(design, x, v, heard, point, point_velocity, out):
     """The sum of (APF2) over the sensed followers within the sensing radius, the walls and
     the obstacles into ``out`` (3,), m/s^2; returns how many pushed."""

@@ -227,7 +227,7 @@ def braking_static_row(b, x, v, d, term, delta_hat, zeros, point, pv, row):
                 d.braking_gain, term, delta_hat, row)  # fmt: skip
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def static_braking_barrier(b, x, v, alpha, gravity, literal, fraction, disturbance_bound,
                            point, pv):  # fmt: skip
     """h_B (B1) of follower (x, v) against static barrier b, m/s (-inf inside): the
@@ -244,7 +244,7 @@ def static_braking_barrier(b, x, v, alpha, gravity, literal, fraction, disturban
     return braking_barrier(x, v, point, pv, metric, b[7], beta)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def pair_braking_barriers(x, v, pair_i, pair_j, alpha, gravity, literal, metric,
                           safe_distance, fraction, disturbance_bound, out):  # fmt: skip
     """h_B (B1) of the listed follower pairs into ``out`` (the safe-start test)."""

@@ -83,7 +83,7 @@ def barrier_rate(x_i, x_j, v_i, v_j, metric):
     return 2.0 * s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def pair_barriers(x, v, pair_i, pair_j, metric, safe_distance, h_out, hdot_out):
     """h (48) and h_dot (53) of the listed follower pairs, into ``h_out``, ``hdot_out``.
 
@@ -96,7 +96,7 @@ def pair_barriers(x, v, pair_i, pair_j, metric, safe_distance, h_out, hdot_out):
         hdot_out[p] = barrier_rate(x[i], x[j], v[i], v[j], metric)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def ellipsoidal_distances(x, pair_i, pair_j, metric, out):
     """||Lambda^-1 x_ij|| of the listed pairs at every sample: sqrt of the barrier (48)
     with D_s = 0, the same function the filter and the recorder use.

@@ -69,7 +69,7 @@ def _zoh(w: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return phi, gamma
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _lower_gamma_ratio(order, x):
     """P(order, x) = (1 / (order-1)!) int_0^x s^(order-1) e^-s ds, the regularized lower
     incomplete gamma function for a small integer order, without cancellation."""
@@ -94,7 +94,7 @@ def _lower_gamma_ratio(order, x):
     return 1.0 - np.exp(-x) * partial
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def eso_discretize(omega, dt, phi, gamma):
     """The zero-order-hold discretization of (17) for one follower and any period, in
     compiled code (a real tick's dt varies; :func:`eso_discretization` is its cached

@@ -165,7 +165,7 @@ def make_scratch(max_rows: int) -> FollowerScratch:
     )
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, forceinline=True, _nrt=False)
 def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_set, scratch,
                  u_out, u_nominal_out):  # fmt: skip
     """Follower i's command for this tick; advances its own observers over the tick.
@@ -200,6 +200,13 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_s
         Number of safety rows.
     fallback : bool
         The QP's fast path failed its certificate and the exact path gave the command.
+
+    Compiled once (numba types and lowers it on its own, cached on disk) and inlined by
+    LLVM into each caller (``forceinline``): the simulator's loop, the threads' blocks
+    and :func:`compiled_follower_law` share its machine code instead of compiling it once
+    each, without a call per follower (docs/design.md, decision 38). Without numba's
+    reference counting (``_nrt=False``, as the loop): whichever caller compiles it first,
+    it is the same code.
     """
     d = design
     h = heard
@@ -299,16 +306,16 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_s
     return status, modified, slack, m, fallback
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def compiled_follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_set,
                           scratch, u_out, u_nominal_out):  # fmt: skip
     """:func:`follower_law` as one compiled function of its own: what every caller outside
     the simulator's loop runs (a station's tick, a follower on its own computer, a test).
 
-    Inlined, the law is compiled once more into every caller (about 45 s each, measured);
-    called, its machine code is made once and shared by them all. The simulator's loop
-    inlines :func:`follower_law` itself: there a call would pass ~50 arrays per follower
-    per period (measured 1.6x slower for the loop's own period function).
+    Python and the station's compiled team tick call it; it inlines the law's one compiled
+    copy (:func:`follower_law` is compiled on its own and inlined by LLVM), as the
+    simulator's loop does, where a call would pass ~50 arrays per follower per period
+    (measured 1.6x slower for the loop's own period function).
     """
     return follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_set,
                         scratch, u_out, u_nominal_out)  # fmt: skip

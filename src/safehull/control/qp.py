@@ -91,7 +91,7 @@ _ENUM_TOL = 1e-14
 _LP_TOL = 1e-12
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def shifted_projection(ws, m, shift, lo, hi, max_iter, scale, out):
     """The certified projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by
     the fast path, into ``out``; the rows' right-hand sides are restored after (to one

@@ -48,7 +48,7 @@ def _load_constraint(G, h, m, lo, hi, c, ws, slot):
     ws.rhs[slot] = hi[axis] if upper else -lo[axis]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _infeasible(G, h, m, lo, hi, keep, ws, tol):
     """Whether the constraints marked in ``keep`` (m rows, then the box faces) admit no
     common point, by the fast path's verdict (undecided counts as feasible). Not inlined,
@@ -73,7 +73,7 @@ def _tolerance(lo, hi, ws):
     return FEAS_TOL * scale
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def conflicting_rows(G, h, m, lo, hi, keep, ws):
     """An irreducible infeasible subset of the rows of (62) and the box faces.
 
@@ -111,7 +111,7 @@ def conflicting_rows(G, h, m, lo, hi, keep, ws):
     return size
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def static_rows_feasible(G, h, m, first_static, lo, hi, keep, ws):
     """Whether the static rows (first_static .. m - 1) and the box have a common point:
     the condition under which an infeasible QP keeps every wall and obstacle row

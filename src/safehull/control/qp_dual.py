@@ -203,7 +203,7 @@ def solve_projection(ws, m, n, max_iter, tol):
     return FAILED
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def projection_once(ws, m, n, max_iter, tol):
     """:func:`solve_projection` compiled once, for the rare paths (the relaxed QP's
     projection at s*, the pair-slack LP's projection and bisection, the conflict finder).

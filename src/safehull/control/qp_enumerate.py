@@ -109,7 +109,7 @@ def _tight_constraints(ws, m, shift, tol, y, out):
     return count
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _in_normal_cone(ws, m, shift, tol, y):
     """Whether y0 - y is a non-negative combination of the normals tight at y (KKT).
 
@@ -156,7 +156,7 @@ def _in_normal_cone(ws, m, shift, tol, y):
     return False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def enumerate_projection(ws, m, shift, tol, best_d2, lo, hi):
     """Projection of ``ws.y0`` onto ``{g_c . y <= h_c + shift} x box`` by enumeration.
 
@@ -198,7 +198,7 @@ def enumerate_projection(ws, m, shift, tol, best_d2, lo, hi):
     return best_d2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _projection_onto_tight_set(ws, m, shift, tol):
     """Whether a projection of y0 onto constraints tight at the LP's minimizer
     (``ws.points[1]``) is the answer; if so ``ws.points[1]`` receives it.
@@ -246,7 +246,7 @@ def _distance2(a, b):
     return (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def robust_solve(ws, m, lo, hi, tol, s_star):
     """The exact path's projection, at max(s*, 0) (s* known: the LP's or the cutting-plane
     enumeration's): onto the constraints tight at the LP's minimizer (``ws.points[1]``),

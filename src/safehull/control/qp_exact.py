@@ -149,7 +149,7 @@ def _violation_at(ws, m, y):
     return worst, top
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _enumerate_picked(ws, p, lo, hi, s_best):
     """min over the box of max over the p rows ``ws.index[14:14 + p]``, by their LP's
     candidate vertices: every pattern of free axes and axes at a bound, with one more
@@ -218,7 +218,7 @@ def _enumerate_picked(ws, p, lo, hi, s_best):
     return s_best
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def minimal_violation(ws, m, lo, hi):
     """s* = min over the box of max_c (g_c . y - h_c), exactly, for the m unit rows in ws.
 
@@ -262,7 +262,7 @@ _FIRST_CUT_ROWS = 3
 _MAX_CUT_ROWS = 6
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def minimal_violation_by_cuts(ws, m, lo, hi, seed, tol):
     """s* as :func:`minimal_violation`, enumerating only the rows that matter: a
     cutting-plane method over the exact enumeration.

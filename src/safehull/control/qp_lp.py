@@ -106,7 +106,7 @@ def _violation_bounds(ws, m, relaxed, lo, hi, y, mult, q, tol):
     return upper, lower / total, kept_ok
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
     """min s over (y, s) as in the module docstring, from ``start`` (a point of the box
     meeting the kept rows; clipped to the box).
@@ -218,7 +218,7 @@ def lp_minimal_violation(ws, m, relaxed, lo, hi, start, tol):
 MAX_VERTEX_MULTIPLIER = 1e6
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def vertex_is_projection(ws, m, relaxed, shift, tol):
     """Whether the LP's minimizer ``ws.points[1, :3]`` is itself the projection of
     ``ws.y0`` onto ``{g_c . y <= h_c + shift (c < relaxed), g_c . y <= h_c (kept)} x box``.

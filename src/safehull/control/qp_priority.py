@@ -47,7 +47,7 @@ def _load_rows(G, h, m, first_static, pair_shift, ws):
         ws.rhs[c] = h[c] * inv + (pair_shift if c < first_static else 0.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _feasible(G, h, m, first_static, shift, lo, hi, point, ws, max_iter, tol, cert):
     """Whether the pair rows + shift, the static rows and the box have a certified
     projection of ws.y0; it is left in ``point``. Not inlined, and the projection
@@ -60,7 +60,7 @@ def _feasible(G, h, m, first_static, shift, lo, hi, point, ws, max_iter, tol, ce
     return certified(ws, m, point, cert)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def relax_pairs_first(G, h, m, first_static, lo, hi, y0, out, ws):
     """An infeasible QP (62) answered in the order of what may be given up.
 

@@ -76,7 +76,7 @@ def _message_errors(design, heard, j, literal):
                                 h.sensed_age[j], d.disturbance_bound, g)  # fmt: skip
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def bvc_pair_rows(design, x, v, heard, term, own_hat, shift, scratch, m):
     """The buffered Voronoi cell rows (BVC1)-(BVC2) for the sensed followers within the
     sensing radius, from row m on; returns the new row count."""
@@ -95,7 +95,7 @@ def bvc_pair_rows(design, x, v, heard, term, own_hat, shift, scratch, m):
     return m
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def static_rows(design, x, v, term, own_hat, shift, scratch, m):
     """The ECBF rows for the walls and obstacles, appended after row m; returns the new
     row count. Not inlined: a run without barriers would pay for its code (~20 %)."""
@@ -110,7 +110,7 @@ def static_rows(design, x, v, term, own_hat, shift, scratch, m):
     return m
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
     """The braking rows (B5)-(B6) for the walls and obstacles, as :func:`static_rows`."""
     d = design
@@ -122,7 +122,7 @@ def braking_static_rows(design, x, v, term, own_hat, shift, scratch, m):
     return m
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def stale_ecbf_row(design, x, v, heard, j, share, term, own_hat, literal, scratch, m):
     """Row m: the ECBF row (56)-(60) for sensed follower j whose message is
     heard.sensed_age[j] > 0 old, on the message advanced by its age and (stale_rows ROBUST)
@@ -146,7 +146,7 @@ def stale_ecbf_row(design, x, v, heard, j, share, term, own_hat, literal, scratc
     return append_pair_row(scratch, m, j, norm, margin)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def braking_pair_rows(design, x, v, heard, term, own_hat, literal, scratch, m):
     """The braking rows (B4) for the sensed followers within the sensing radius, from row
     m on; returns the new row count. Not inlined: the ECBF's loop stays as it was."""

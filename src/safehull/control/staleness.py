@@ -65,7 +65,7 @@ def message_error_bounds(alpha_j, drag_j, v_j, age, disturbance_bound, gravity_n
     return 0.5 * accel * age * age, accel * age
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def stale_pair_margin(x_i, v_i, x_j, v_j, drag_i, drag_j, metric, gain_h, gain_hdot, share,
                       disturbance_term, own_hat, alpha_i, e_x, e_v):  # fmt: skip
     """How much follower i lowers its ECBF row's right-hand side (the unnormalized one of
@@ -101,7 +101,7 @@ def stale_pair_margin(x_i, v_i, x_j, v_j, drag_i, drag_j, metric, gain_h, gain_h
     return share * (b_err + 2.0 * normal_err * disturbance_term) + normal_err * own
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def stale_braking_margin(x_i, v_i, x_j, v_j, drag_i, drag_j, metric, safe_distance, beta_i,
                          beta_j, gain, disturbance_term, own_hat, alpha_i, e_x, e_v):  # fmt: skip
     """How much follower i lowers its braking row's right-hand side (the unnormalized one

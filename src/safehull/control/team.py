@@ -178,7 +178,7 @@ def hear(i, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_pt
     h.counts[SENSED] = c
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def follower_tick(
     i, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
     sensed_index, eso_i, vhat_i, escape_i, jammed_i, active_set_i, heard, scratch, u_i,
@@ -286,7 +286,7 @@ def make_team_rows(n: int, pair_capacity: int, n_barriers: int) -> TeamRows:
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def team_rows(t, team, x, v, eso, sensed_ptr, sensed_index, scratch, rows):
     """The safety rows (C2) of the team QP for the sample at t, from the broadcast x, v
     (N, 3) and the followers' ESO states (N, 3, 3) before this tick's update: each pair of

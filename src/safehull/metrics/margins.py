@@ -18,7 +18,7 @@ from safehull.control.ecbf import (
 from safehull.results.result import Result
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def _nearest_margin_kernel(x, metric, safe_distance, margin, nearest):
     for s in range(x.shape[0]):
         for i in range(x.shape[1]):

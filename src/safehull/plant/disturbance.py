@@ -257,7 +257,7 @@ def fan_gust(fan, t):
     return g
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def add_fan_series(fan, t, x, out):
     """out[s, i] += Delta_fan(x[s, i], t[s]) for samples (T,) and positions (T, N, 3)."""
     if not fan.enabled:

@@ -152,7 +152,7 @@ def attitude_error(R, R_d, out):
     out[2] = 0.5 * (s10 - s01)
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, forceinline=False, _nrt=False)
 def attitude_control(R, omega, R_d, thrust, vp, e_R, rotor_cmd):
     """Geometric attitude law and allocation: rotor speed commands for (thrust, R_d).
 
@@ -278,7 +278,7 @@ def make_rigid_scratch() -> RigidScratch:
     )
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, forceinline=False, _nrt=False)
 def step_rigid_rk4(
     x, v, R, omega, rotors, rotor_cmd, vp, gravity, drag, delta0, delta_mid, delta1, dt, ws
 ):

@@ -34,7 +34,7 @@ from safehull.sim.state import EngineRun, kept_samples
 MODIFIED_TOL = 1e-7
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def central_period(t, sample, clock, team, world, state, rows):
     """The first half of control sample ``sample`` at t: the broadcast, the team's rows
     (before the observers move), then each follower's law (control.team.follower_tick:
@@ -58,7 +58,7 @@ def central_period(t, sample, clock, team, world, state, rows):
             rows.nominal[i, k] = team.scratch.vec[3][k]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def central_commit(t, dt, plant, team, state, rows, y, status, slack, count):
     """The second half: the team's commands y (N, 3) applied; each follower's ESO moved
     by what the new command changes in its update (linear in the command: Gamma_w (u - u

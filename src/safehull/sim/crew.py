@@ -117,7 +117,7 @@ def own_buffers(team, world) -> tuple:
     return comms, _copied(team.heard), _copied(team.scratch)
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def laws_block(w, t, sample, clock, team, state, crew, comms, heard, scratch):
     """Thread w's followers' laws for control sample ``sample`` at t with its own inbox
     (``comms``), messages, scratch and counters, each opening conflict staged for the
@@ -132,7 +132,7 @@ def laws_block(w, t, sample, clock, team, state, crew, comms, heard, scratch):
                           team.sensed_index, rec, crew.staged)  # fmt: skip
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def laws_phase(w, t, sample, clock, world, team, state, crew, comms, heard, scratch):
     """Thread w's part of control sample ``sample``: its block's broadcast (each thread
     writes the bus rows of its own vehicles, so no row crosses between cores), then, once
@@ -176,7 +176,7 @@ def refresh_lists(team, state, crew):
     note_sensing(needed, team, bus, rec.counters)
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def step_block(w, dt, plant, world, team, state, log, crew):
     """Thread w's followers' part of the posted plant step: the pair metrics (its block's
     closest pair into ``crew.parts[w]``), its rows of the log, and once every block has
@@ -214,7 +214,7 @@ def step_block(w, dt, plant, world, team, state, log, crew):
             ps.delta[0, flat // 3, flat % 3] = ps.delta[2, flat // 3, flat % 3]
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def serve(w, clock, plant, world, team, state, log, crew, comms, heard, scratch):
     """Thread w (w >= 1) of the crew, with its own buffers (:func:`own_buffers`): its
     block's part of each posted phase, until the calling thread posts STOP."""
@@ -232,7 +232,7 @@ def serve(w, clock, plant, world, team, state, log, crew, comms, heard, scratch)
         barrier_wait(crew.barrier, crew.threads, crew.senses, w)
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def release(crew):
     """The calling thread lets the crew's other threads go (they leave :func:`serve`)."""
     crew.period[AT_PHASE] = STOP
@@ -297,7 +297,7 @@ def crewed_finish_step(k, k_end, t, clock, plant, world, team, state, log, crew)
     return GO_ON, k
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def run_steps_crewed(k_start, k_end, clock, plant, world, team, state, log, crew):
     """sim.loop.run_steps on the calling thread of a crew whose other threads are in
     :func:`serve`: the same steps, the same result."""

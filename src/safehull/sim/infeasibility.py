@@ -59,7 +59,7 @@ def make_event_table(n_followers: int, capacity: int = EVENT_CAPACITY) -> dict:
     }
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def describe_conflict(i, rows, scratch, sensed_ptr, sensed_index, ev):
     """Follower i's conflict, while its rows are in the scratch, into an event row's
     conflict columns (EV_STATIC_KEPT, EV_SIZE, EV_ROWS..., EV_BOX; the others untouched)."""
@@ -111,7 +111,7 @@ def begin_event(t, i, slack, rec):
     return e
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def open_period(t, i, slack, rows, scratch, sensed_ptr, sensed_index, rec):
     """Follower i's infeasible period begins at t: its conflict into a new event."""
     e = begin_event(t, i, slack, rec)

@@ -183,11 +183,14 @@ def resume_disturbance(k_start, dt, plant, world, ps):
         osc.at_step[0] = k_start
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, forceinline=True, _nrt=False)
 def finish_step(k, k_end, t, clock, plant, world, team, state, log):
     """Plant step k after its control period: the metrics and the log, the disturbance,
     the plant. Returns (GO_ON, k), or what the loop returns: (OK, k_end) past the run's
-    last step, (NONFINITE, k + 1) where the state stopped being finite."""
+    last step, (NONFINITE, k + 1) where the state stopped being finite.
+
+    Compiled once and inlined by LLVM (``forceinline``) into this loop and the threads'
+    (sim.crew): one compilation of the metrics and plants for both (decision 38)."""
     ps = state.plant
     c = state.recorder.counters
     dt = clock.dt
@@ -209,7 +212,7 @@ def finish_step(k, k_end, t, clock, plant, world, team, state, log):
     return GO_ON, k
 
 
-@nb.njit(cache=True, _nrt=False, nogil=True)
+@nb.njit(cache=True, forceinline=False, _nrt=False, nogil=True)
 def run_steps(k_start, k_end, clock, plant, world, team, state, log):
     """Run plant steps k_start <= k < k_end (k = steps logs the final state only).
 

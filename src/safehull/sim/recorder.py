@@ -164,7 +164,7 @@ def record_tick(t, team, report, u, rec):
     return finite
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def barrier_metrics(t, barriers, x, rec, log, logged, row, point, point_velocity):
     """Clearances at time t to walls and obstacles (control.barriers): the smallest
     of each kind with when and who in the counters, each follower's nearest in log row ``row``.

@@ -50,7 +50,7 @@ class InfeasibleTable(NamedTuple):
     in_period: np.ndarray
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def explained_tick(
     followers, t, dt, team, bus_x, bus_v, bus_vhat, bus_age, leader_p, leader_q, sensed_ptr,
     sensed_index, eso, vhat, escape, active_sets, heard, scratch, u, u_nominal, report, lost,

@@ -226,7 +226,7 @@ def yaw_ned(yaw_enu: float) -> float:
     return yaw_enu_to_ned(yaw_enu)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def attitude_setpoints(
     u,
     R_measured,

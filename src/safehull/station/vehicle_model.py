@@ -40,7 +40,7 @@ def make_body_work() -> BodyWork:
     return BodyWork(np.zeros(3), make_rigid_scratch(), np.zeros(3))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, forceinline=False)
 def fly_steps(n, dt, attitude_every, body, R_d, thrust, vp, gravity, drag, work):
     """n plant steps of dt of the rigid body (1) with a held (R_d, thrust), its attitude
     loop every ``attitude_every`` steps, on the floor z = 0; returns whether it rests on
