@@ -120,3 +120,68 @@ def test_a_failed_compilation_names_its_part_and_exits_1(monkeypatch, capsys):
     assert ("safehull warmup: compiling the follower law failed: MemoryError: out of memory "
             "in LLVM") in captured.err  # fmt: skip
     assert "Traceback" not in captured.err
+
+
+class _RecordingPool(_InlinePool):
+    """A pool that runs every part but the simulator at once; the simulator's future stays
+    pending (its process compiling) until the test completes it."""
+
+    submitted: list[str] = []
+    simulator = None
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        type(self).submitted.append(args[0])
+        if args[0] == "simulator":
+            type(self).simulator = Future()
+            return type(self).simulator
+        if args[0] == "law":  # the simulator's process goes on and ends
+            type(self).simulator.set_result(5.0)
+        return super().submit(fn, *args)
+
+
+def test_the_law_starts_once_the_simulator_has_written_the_shared_law(monkeypatch, capsys):
+    """Beside the simulator, the law's part is started only after the simulator's process
+    has put the shared law on disk (decision 38): the vehicle's part first, the law's not
+    while the law is missing; once it is there, the law is started and loads it."""
+    import concurrent.futures
+
+    looks = []
+
+    def has_cached(module, function):
+        if (module, function) != ("follower", "follower_law"):
+            return False
+        looks.append(list(_RecordingPool.submitted))
+        if len(looks) == 3:  # the simulator's process writes the law while compiling on
+            return True
+        return False
+
+    _RecordingPool.submitted = []
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _RecordingPool)
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", has_cached)
+    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
+    monkeypatch.setattr(warmup, "SHARED_POLL_S", 0.001)
+    monkeypatch.setattr(warmup, "compile_part", lambda part: 2.0)
+    outcome = warmup.warm_up(workers=2, say=lambda text: None)
+    assert looks[:3] == [["simulator", "vehicle"]] * 3  # waited: the law not yet started
+    assert _RecordingPool.submitted == ["simulator", "vehicle", "law"]
+    assert outcome == {"simulator": 5.0, "law": 2.0, "vehicle": 2.0}
+
+
+def test_a_simulator_that_fails_lets_the_law_compile_its_own(monkeypatch):
+    """If the simulator's process ends without the shared law (it failed), the law's part
+    starts at once and compiles the law itself; the failure is still reported."""
+    import concurrent.futures
+
+    def compile_part(part):
+        if part == "simulator":
+            raise MemoryError("out of memory in LLVM")
+        return 1.0
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _InlinePool)
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", lambda m, f: False)
+    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
+    monkeypatch.setattr(warmup, "compile_part", compile_part)
+    with pytest.raises(RuntimeError, match="compiling the simulator failed"):
+        warmup.warm_up(workers=2, say=lambda text: None)

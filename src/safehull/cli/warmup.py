@@ -2,9 +2,10 @@
 
 A first ``run``, ``fly`` or ``sweep`` spends minutes compiling before it shows anything (numba
 caches the machine code on disk, per safehull version: once per install). This pays for all of
-it at once, the parts side by side: on two cores the simulator's loop on one, the follower law
-and the simulated vehicle's model on the other, so the whole takes about as long as the
-simulator alone. A part already compiled is not compiled again; a part whose optional
+it at once, the parts side by side: on two cores the simulator's loop on one, the simulated
+vehicle's model and then the follower law on the other (the law once the simulator has
+compiled the law's shared block, :data:`SHARED_WITH_SIMULATOR`), so the whole takes about as
+long as the simulator alone. A part already compiled is not compiled again; a part whose optional
 extra is missing (the law and the vehicle need ``pymavlink``) is skipped with a word.
 """
 
@@ -25,6 +26,16 @@ PARTS = ("simulator", "law", "vehicle")
 #: paper's cases never need; on two cores it would lengthen a first install's warmup by
 #: half or more.
 ON_REQUEST = ("threads",)
+#: The blocks a part shares with the simulator's loop (each compiled once and inlined by
+#: LLVM into every compiled caller: docs/design.md, decision 38), as the (module, function)
+#: of their cache entries. Beside the simulator such a part starts once the simulator's
+#: process has written them (the law: about half-way through its compilation) and loads
+#: them, instead of compiling the same law a second time on the other core. Not the
+#: threads' loop: it is longer than what is left of the simulator's once the shared blocks
+#: are written, so waiting would lengthen the whole.
+SHARED_WITH_SIMULATOR = {"law": (("follower", "follower_law"),)}
+#: How often a waiting part looks for the shared blocks on disk, s.
+SHARED_POLL_S = 0.25
 
 
 def compile_part(part: str) -> float:
@@ -116,8 +127,15 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
         "(once per install; minutes on a small machine) ...")  # fmt: skip
     # spawn: a fresh interpreter per part (a forked one would inherit this one's numba state)
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        futures = {part: pool.submit(compile_part, part) for part in todo}
-        for part, future in futures.items():
+        futures = {}
+        waiting = [p for p in todo if p in SHARED_WITH_SIMULATOR and "simulator" in todo]
+        for part in [p for p in todo if p not in waiting] + waiting:
+            if part in waiting:
+                _await_shared(SHARED_WITH_SIMULATOR[part], futures["simulator"],
+                              has_cached_function)  # fmt: skip
+            futures[part] = pool.submit(compile_part, part)
+        for part in todo:
+            future = futures[part]
             what = COMPILED_CODE[part][2]
             try:
                 outcome[part] = seconds = future.result()
@@ -125,6 +143,15 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
                 raise RuntimeError(f"compiling {what} failed: {type(exc).__name__}: {exc}") from exc
             say(f"  {what}: {seconds:.0f} s")
     return outcome
+
+
+def _await_shared(blocks, simulator, has_cached_function) -> None:
+    """Until every (module, function) of ``blocks`` is on disk or the simulator's future
+    is done (compiled, or failed: the part then compiles them itself)."""
+    from concurrent.futures import wait
+
+    while not simulator.done() and not all(has_cached_function(*b) for b in blocks):
+        wait([simulator], timeout=SHARED_POLL_S)
 
 
 def cmd_warmup(args) -> int:
