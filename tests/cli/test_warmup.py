@@ -102,18 +102,24 @@ class _InlinePool:
         return future
 
 
-def test_a_failed_compilation_names_its_part_and_exits_1(monkeypatch, capsys):
+def _compile_inline(monkeypatch, compile_part, pool=_InlinePool, cached=lambda m, f: False):
+    """warm_up with ``compile_part`` run by ``pool``, nothing on disk (or ``cached``), every
+    extra installed."""
     import concurrent.futures
 
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", pool)
+    monkeypatch.setattr("safehull._numba_cache.has_cached_function", cached)
+    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
+    monkeypatch.setattr(warmup, "compile_part", compile_part)
+
+
+def test_a_failed_compilation_names_its_part_and_exits_1(monkeypatch, capsys):
     def fails(part):
         if part == "law":
             raise MemoryError("out of memory in LLVM")
         return 1.0
 
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _InlinePool)
-    monkeypatch.setattr("safehull._numba_cache.has_cached_function", lambda m, f: False)
-    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
-    monkeypatch.setattr(warmup, "compile_part", fails)
+    _compile_inline(monkeypatch, fails)
     assert main(["warmup"]) == 1
     captured = capsys.readouterr()
     assert "the simulator: 1 s" in captured.out
@@ -145,7 +151,6 @@ def test_the_law_starts_once_the_simulator_has_written_the_shared_law(monkeypatc
     """Beside the simulator, the law's part is started only after the simulator's process
     has put the shared law on disk (decision 38): the vehicle's part first, the law's not
     while the law is missing; once it is there, the law is started and loads it."""
-    import concurrent.futures
 
     looks = []
 
@@ -158,11 +163,8 @@ def test_the_law_starts_once_the_simulator_has_written_the_shared_law(monkeypatc
         return False
 
     _RecordingPool.submitted = []
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _RecordingPool)
-    monkeypatch.setattr("safehull._numba_cache.has_cached_function", has_cached)
-    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
+    _compile_inline(monkeypatch, lambda part: 2.0, _RecordingPool, has_cached)
     monkeypatch.setattr(warmup, "SHARED_POLL_S", 0.001)
-    monkeypatch.setattr(warmup, "compile_part", lambda part: 2.0)
     outcome = warmup.warm_up(workers=2, say=lambda text: None)
     assert looks[:3] == [["simulator", "vehicle"]] * 3  # waited: the law not yet started
     assert _RecordingPool.submitted == ["simulator", "vehicle", "law"]
@@ -172,16 +174,15 @@ def test_the_law_starts_once_the_simulator_has_written_the_shared_law(monkeypatc
 def test_a_simulator_that_fails_lets_the_law_compile_its_own(monkeypatch):
     """If the simulator's process ends without the shared law (it failed), the law's part
     starts at once and compiles the law itself; the failure is still reported."""
-    import concurrent.futures
+    compiled = []
 
     def compile_part(part):
+        compiled.append(part)
         if part == "simulator":
             raise MemoryError("out of memory in LLVM")
         return 1.0
 
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _InlinePool)
-    monkeypatch.setattr("safehull._numba_cache.has_cached_function", lambda m, f: False)
-    monkeypatch.setattr(warmup, "_missing_extra", lambda part: None)
-    monkeypatch.setattr(warmup, "compile_part", compile_part)
+    _compile_inline(monkeypatch, compile_part)
     with pytest.raises(RuntimeError, match="compiling the simulator failed"):
         warmup.warm_up(workers=2, say=lambda text: None)
+    assert compiled == ["simulator", "vehicle", "law"]
