@@ -129,7 +129,7 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
         futures = {}
         waiting = [p for p in todo if p in SHARED_WITH_SIMULATOR and "simulator" in todo]
-        for part in [p for p in todo if p not in waiting] + waiting:
+        for part in sorted(todo, key=lambda p: p in waiting):  # the waiting ones last
             if part in waiting:
                 _await_shared(SHARED_WITH_SIMULATOR[part], futures["simulator"],
                               has_cached_function)  # fmt: skip
