@@ -140,7 +140,7 @@ def test_ctrl_c_keeps_the_samples_so_far(tmp_path, capsys, monkeypatch):
 
 
 def test_the_second_and_third_ctrl_c_are_acknowledged_and_the_fourth_gives_up(capsys):
-    from safehull.cli.common import InterruptOnce
+    from safehull.cli.signals import InterruptOnce
 
     handler = InterruptOnce()
     with pytest.raises(KeyboardInterrupt):

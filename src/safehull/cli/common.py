@@ -3,7 +3,6 @@ numbers and tables for a terminal, the event line of a flight."""
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import time
 import tomllib
@@ -16,47 +15,8 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DIVERGED, EXIT_UNSAFE = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled like Ctrl-C (partial run kept, nothing half-written left)."""
-
-
 class UsageError(Exception):
     """Bad command-line input: reported as one line, exit status 2."""
-
-
-class InterruptOnce:
-    """A SIGINT handler for a run: the first Ctrl-C interrupts it (KeyboardInterrupt, as by
-    default: the samples so far are kept); the next two, while those samples are being
-    written, are only acknowledged (an impatient second Ctrl-C used to land in a weakref
-    callback or the write: "Exception ignored ... KeyboardInterrupt"); a fourth gives up."""
-
-    def __init__(self):
-        self.count = 0
-
-    def __call__(self, signum, frame) -> None:
-        self.count += 1
-        if self.count == 1 or self.count > 3:
-            raise KeyboardInterrupt
-        sys.stderr.write("interrupted: writing the samples so far, a moment (Ctrl-C "
-                         f"{4 - self.count} more time(s) to drop them)\n")  # fmt: skip
-        sys.stderr.flush()
-
-
-@contextlib.contextmanager
-def interrupt_once():
-    """Hold :class:`InterruptOnce` as the SIGINT handler (main thread only; elsewhere, or
-    where SIGINT is ignored, as a launcher without job control leaves it, nothing)."""
-    import signal
-
-    previous = None
-    with contextlib.suppress(ValueError, TypeError):
-        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
-            previous = signal.signal(signal.SIGINT, InterruptOnce())
-    try:
-        yield
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
 
 
 def parse_overrides(items: list[str]) -> dict:

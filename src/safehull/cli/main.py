@@ -24,13 +24,13 @@ from safehull.cli.common import (
     EXIT_INTERNAL,
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
-    Terminated,
     UsageError,
 )
 from safehull.cli.flights import add_flight_commands
 from safehull.cli.foxglove import add_foxglove_commands
 from safehull.cli.results import add_result_commands
 from safehull.cli.scenarios import add_scenario_commands
+from safehull.cli.signals import Terminated, TerminateHandler, catch_swallowed_interrupts
 from safehull.cli.sweep import add_sweep_command
 from safehull.cli.vehicles import add_vehicle_commands
 from safehull.cli.warmup import add_warmup_command
@@ -79,18 +79,14 @@ def main(argv: list[str] | None = None) -> int:
     from safehull.config.errors import ScenarioError
 
     received: list[int] = []
-
-    def terminate(signum, frame):
-        received.append(signum)
-        raise Terminated()
-
     previous = signal.getsignal(signal.SIGTERM)
     with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
-        signal.signal(signal.SIGTERM, terminate)
+        signal.signal(signal.SIGTERM, TerminateHandler(received))
     try:
         args = parse_arguments(build_parser(), argv)
         args.received_signals = received
-        return args.func(args)
+        with catch_swallowed_interrupts():
+            return args.func(args)
     except SystemExit as exc:  # argparse: --help, --version, bad options (code 2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_INPUT
     except ScenarioError as exc:

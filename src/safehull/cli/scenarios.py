@@ -20,12 +20,12 @@ from safehull.cli.common import (
     UsageError,
     fmt,
     infeasible_rows,
-    interrupt_once,
     numbered,
     parse_overrides,
     print_table,
 )
 from safehull.cli.foxglove import add_live_option
+from safehull.cli.signals import interrupt_once
 from safehull.metrics.safety import describe_loss
 from safehull.output import (
     prepare_output,

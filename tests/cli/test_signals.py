@@ -1,0 +1,111 @@
+"""Interrupts swallowed by a finalizer are raised again (cli.signals).
+
+A handler's exception raised inside a ``__del__`` is only printed by Python and the code
+goes on; a SIGTERM sent during numba's first compilation was lost that way and the run
+exited 0 at its end. Here the finalizer swallows the interrupt exactly as there (the
+handler runs inside ``signal.raise_signal``, within the ``__del__``)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import pytest
+
+from safehull.cli.signals import (
+    InterruptOnce,
+    Terminated,
+    TerminateHandler,
+    catch_swallowed_interrupts,
+)
+
+#: How long the main thread waits for the interrupt raised again: far beyond the
+#: redelivery's few milliseconds on a loaded machine.
+PATIENCE_S = 30.0
+
+
+class _RaisesInItsFinalizer:
+    def __init__(self, signum):
+        self.signum = signum
+        self.swallowed = threading.Event()
+
+    def __del__(self):
+        try:
+            signal.raise_signal(self.signum)  # the handler runs here and raises
+        finally:
+            self.swallowed.set()
+
+
+def _swallow(signum) -> None:
+    obj = _RaisesInItsFinalizer(signum)
+    swallowed = obj.swallowed
+    del obj  # the exception stays inside __del__: this statement completes
+    assert swallowed.is_set()
+
+
+def _idle_until_interrupted() -> None:
+    """Run Python code in the main thread (where the interrupt is raised) for a while."""
+    tick = threading.Event()
+    deadline = time.monotonic() + PATIENCE_S
+    while time.monotonic() < deadline:
+        tick.wait(0.001)
+
+
+@pytest.fixture
+def handler_for():
+    previous = {}
+
+    def install(signum, handler):
+        previous.setdefault(signum, signal.signal(signum, handler))
+        return handler
+
+    yield install
+    for signum, handler in previous.items():
+        signal.signal(signum, handler)
+
+
+def test_a_sigterm_swallowed_by_a_finalizer_is_raised_again(handler_for, capsys):
+    received: list[int] = []
+    handler_for(signal.SIGTERM, TerminateHandler(received))
+    with catch_swallowed_interrupts(), pytest.raises(Terminated) as caught:
+        _swallow(signal.SIGTERM)
+        _idle_until_interrupted()
+    assert caught.value.signum == signal.SIGTERM
+    assert received == [signal.SIGTERM]  # one signal taken, raised twice
+    assert "Exception ignored" not in capsys.readouterr().err
+
+
+def test_a_first_ctrl_c_swallowed_is_still_the_first(handler_for, capsys):
+    handler = handler_for(signal.SIGINT, InterruptOnce())
+    with catch_swallowed_interrupts(), pytest.raises(KeyboardInterrupt) as caught:
+        _swallow(signal.SIGINT)
+        _idle_until_interrupted()
+    assert caught.value.raised_by is handler
+    assert handler.count == 1 and not handler.again
+    # the next Ctrl-C is the second one: acknowledged while the samples are written
+    handler(signal.SIGINT, None)
+    assert "2 more time(s)" in capsys.readouterr().err
+
+
+def test_pythons_own_ctrl_c_swallowed_is_raised_again(handler_for):
+    handler_for(signal.SIGINT, signal.default_int_handler)
+    with catch_swallowed_interrupts(), pytest.raises(KeyboardInterrupt):
+        _swallow(signal.SIGINT)
+        _idle_until_interrupted()
+
+
+def test_other_unraisable_exceptions_go_to_the_previous_hook(monkeypatch):
+    import sys
+
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(type(u.exc_value)))
+
+    class _Fails:
+        def __del__(self):
+            raise ValueError("not an interrupt")
+
+    with catch_swallowed_interrupts():
+        _Fails()
+    assert seen == [ValueError]
+    assert sys.unraisablehook is not None and sys.unraisablehook.__name__ == "<lambda>"
