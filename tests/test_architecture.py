@@ -260,3 +260,40 @@ def test_every_compiled_function_says_how_it_is_inlined():
     assert unsaid == [] and counted == []
     assert sorted(forced) == ["safehull.control.follower.follower_law",
                               "safehull.sim.loop.finish_step"]  # fmt: skip
+
+
+def _modules_after(statement: str) -> set[str]:
+    import subprocess
+    import sys
+
+    code = f"import sys; {statement}; print(' '.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout  # fmt: skip
+    return set(out.split())
+
+
+def test_a_room_imports_only_what_it_needs_not_the_whole_face():
+    """The package face imports its public names on first use: a simulated vehicle (one
+    process per vehicle in every flight) and the command line start without the scenario
+    model, the simulator's run or scipy.optimize (the vehicle without the metrics either)."""
+    # (scipy's own package numba imports; its optimize, which the metrics use, is heavy)
+    heavy = {"scipy.optimize", "pydantic", "matplotlib", "plotly", "safehull.run",
+             "safehull.scenario"}  # fmt: skip
+    assert not heavy & _modules_after("import safehull.cli.main")
+    vehicle = _modules_after("import safehull.station.vehicle_sim")
+    assert not (heavy | {"h5py", "safehull.metrics", "safehull.sim"}) & vehicle
+
+
+def test_the_public_names_are_the_rooms_objects():
+    import importlib
+
+    import safehull
+
+    assert set(safehull.__all__) - {"__version__"} == set(safehull._PUBLIC)
+    for name in safehull.__all__:
+        value = getattr(safehull, name)
+        if name != "__version__":
+            assert value is getattr(importlib.import_module(safehull._PUBLIC[name]), name)
+    assert safehull.views.__name__ == "safehull.views"  # a room, as before
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        safehull.nope  # noqa: B018
