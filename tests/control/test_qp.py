@@ -67,15 +67,16 @@ def test_line_of_three_middle_follower_offsets(offset):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_hostile_instances_judged_independently(kind):
-    """1500 instances of each kind (21 000 in all) at scales 1e-8..1e8: zero wrong, every
-    other one solved as for a follower whose last QP was infeasible (the LP first)."""
+    """500 instances of each kind (7 000 in all; benchmarks/qp_property.py judges 10^6 the
+    same way) at scales 1e-8..1e8: zero wrong, every other one solved as for a follower
+    whose last QP was infeasible (the LP first)."""
     rng = np.random.default_rng(zlib.crc32(kind.encode()))
     ws = make_workspace(12)
     out = np.zeros(3)
     memory = make_active_sets(1)[0]
     wrong = []
     statuses = set()
-    for trial in range(1500):
+    for trial in range(500):
         G, h, lo, hi, y0 = random_instance(rng, kind)
         # The memory carried from instance to instance: the warm path tries an unrelated
         # set, which its certificate must refuse unless it is this instance's active set.
