@@ -14,6 +14,7 @@ import contextlib
 import hashlib
 import os
 import sys
+import time
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
@@ -79,3 +80,50 @@ def first_compilation(name: str, cached: bool):
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def compiling_elsewhere(name: str) -> bool:
+    """Whether a process holds the lock of :func:`first_compilation` ``name`` now (False
+    where the platform has no ``fcntl``)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        return False
+    path = cache_dir() / f"{name}.lock"
+    if not path.exists():
+        return False
+    with open(path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        return False
+
+
+#: How often a process waiting for another's compilation looks at the cache (s).
+SHARED_POLL_S = 0.25
+#: The follower's law, compiled and cached once as its own block and inlined by LLVM into
+#: every compiled caller (docs/design.md, decision 38): the simulator's loops, the
+#: station's tick, ``compiled_follower_law``.
+FOLLOWER_LAW = ("follower", "follower_law")
+#: The first compilations (:func:`first_compilation` names) that compile the law on the way.
+LOOP_COMPILATIONS = ("run_steps", "run_steps_crewed")
+
+
+def await_shared(blocks, compilations, poll_s: float = SHARED_POLL_S, sleep=time.sleep) -> int:
+    """Wait while one of the first compilations named ``compilations`` runs in another
+    process and some (module, function) of ``blocks`` is not on disk yet.
+
+    That compilation writes each block to the cache as soon as the block is compiled
+    (numba caches every function it compiles on the way, about half-way through the loop's
+    compilation for the follower's law); this process then loads it instead of compiling
+    the same block beside it, minutes of CPU on a small machine. Returns the looks it took
+    (0: nothing to wait for)."""
+    looks = 0
+    while not all(has_cached_function(*block) for block in blocks) and any(
+        compiling_elsewhere(name) for name in compilations
+    ):
+        looks += 1
+        sleep(poll_s)
+    return looks

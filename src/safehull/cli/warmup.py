@@ -16,6 +16,7 @@ import io
 import sys
 import time
 
+from safehull._numba_cache import FOLLOWER_LAW, SHARED_POLL_S
 from safehull.cli.common import COMPILED_CODE, EXIT_INTERNAL, EXIT_OK, UsageError
 
 #: What a bare ``safehull warmup`` compiles, longest first: with fewer cores than parts, the
@@ -33,9 +34,7 @@ ON_REQUEST = ("threads",)
 #: them, instead of compiling the same law a second time on the other core. Not the
 #: threads' loop: it is longer than what is left of the simulator's once the shared blocks
 #: are written, so waiting would lengthen the whole.
-SHARED_WITH_SIMULATOR = {"law": (("follower", "follower_law"),)}
-#: How often a waiting part looks for the shared blocks on disk, s.
-SHARED_POLL_S = 0.25
+SHARED_WITH_SIMULATOR = {"law": (FOLLOWER_LAW,)}
 
 
 def compile_part(part: str) -> float:

@@ -31,7 +31,13 @@ import time
 
 import numpy as np
 
-from safehull._numba_cache import first_compilation, has_cached_function
+from safehull._numba_cache import (
+    FOLLOWER_LAW,
+    LOOP_COMPILATIONS,
+    await_shared,
+    first_compilation,
+    has_cached_function,
+)
 from safehull.station import mavlink as ml
 from safehull.station import peers as pr
 from safehull.station import protocol
@@ -99,6 +105,8 @@ class GroundStation:
         x = np.asarray(self.scenario.initial_position, float)
         # The law's one compiled copy, shared with every other station or follower process.
         cached = has_cached_function("follower", "compiled_follower_law")
+        if not cached:  # a simulator compiling now writes the law it shares with this tick
+            await_shared((FOLLOWER_LAW,), LOOP_COMPILATIONS)
         with first_compilation("follower_law", cached):
             self.controller.tick(0.0, 1.0 / self.cfg.rate_hz, x.copy(), np.zeros_like(x),
                                  dry=True)  # fmt: skip
