@@ -88,11 +88,13 @@ def test_a_first_ctrl_c_swallowed_is_still_the_first(handler_for, capsys):
     assert "2 more time(s)" in capsys.readouterr().err
 
 
-def test_pythons_own_ctrl_c_swallowed_is_raised_again(handler_for):
+def test_a_plain_ctrl_c_swallowed_is_raised_again(handler_for):
+    """Where Python's own handler held SIGINT, a RaisingHandler holds it meanwhile."""
     handler_for(signal.SIGINT, signal.default_int_handler)
     with catch_swallowed_interrupts(), pytest.raises(KeyboardInterrupt):
         _swallow(signal.SIGINT)
         _idle_until_interrupted()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
 
 
 def test_other_unraisable_exceptions_go_to_the_previous_hook(monkeypatch):
@@ -109,3 +111,29 @@ def test_other_unraisable_exceptions_go_to_the_previous_hook(monkeypatch):
         _Fails()
     assert seen == [ValueError]
     assert sys.unraisablehook is not None and sys.unraisablehook.__name__ == "<lambda>"
+
+
+def test_a_delivery_that_falls_inside_the_hook_is_made_again(handler_for, monkeypatch):
+    """On a loaded machine the redelivery can come before the hook has returned (it did, on
+    a clean-clone run: the timer fired while the hook started it); raised there, it would be
+    lost too. The handler puts it off and the hook delivers once more."""
+    from safehull.cli import signals
+
+    received: list[int] = []
+    handler_for(signal.SIGTERM, TerminateHandler(received))
+    made = signals._redeliver
+    calls = []
+
+    def redeliver(timers, signum):
+        calls.append(signum)
+        if len(calls) == 1:  # as a timer firing at once, inside the hook
+            signal.raise_signal(signum)
+        else:
+            made(timers, signum)
+
+    monkeypatch.setattr(signals, "_redeliver", redeliver)
+    with catch_swallowed_interrupts(), pytest.raises(Terminated):
+        _swallow(signal.SIGTERM)
+        _idle_until_interrupted()
+    # once more at least (a loaded machine can put a later delivery off as well)
+    assert len(calls) >= 2 and set(calls) == {signal.SIGTERM} and received == [signal.SIGTERM]

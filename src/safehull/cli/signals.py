@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import _thread
 import contextlib
+import functools
 import signal
 import sys
 import threading
@@ -34,12 +35,15 @@ class RaisingHandler:
 
     def __init__(self):
         self.again = False  # the last exception was swallowed: the next call is its redelivery
+        self.deferred = False  # a call fell inside the hook: it must deliver once more
 
     def __call__(self, signum, frame) -> None:
-        if self.again:
-            self.again = False
-        elif not self.received(signum):
+        if not self.again and not self.received(signum):
             return
+        if _within(frame, _on_unraisable):  # raised here, it would be lost as well
+            self.again = self.deferred = True
+            return
+        self.again = False
         exc = self.exception()
         exc.raised_by, exc.signum = self, signum
         raise exc
@@ -50,6 +54,16 @@ class RaisingHandler:
 
     def exception(self) -> KeyboardInterrupt:
         return KeyboardInterrupt()
+
+
+def _within(frame, function) -> bool:
+    """Whether ``frame`` or one that called it runs ``function``."""
+    code = function.__code__
+    while frame is not None:
+        if frame.f_code is code:
+            return True
+        frame = frame.f_back
+    return False
 
 
 class TerminateHandler(RaisingHandler):
@@ -102,35 +116,47 @@ def interrupt_once():
             signal.signal(signal.SIGINT, previous)
 
 
+def _on_unraisable(previous, timers: list, unraisable) -> None:
+    """``sys.unraisablehook`` while :func:`catch_swallowed_interrupts` is held."""
+    exc = unraisable.exc_value
+    try:
+        handler, signum = exc.raised_by, exc.signum
+    except AttributeError:  # not raised by a RaisingHandler
+        previous(unraisable)
+        return
+    handler.again = True
+    _redeliver(timers, signum)
+    # A delivery that came while this hook ran was put off (RaisingHandler): once more.
+    # The test is the hook's last step: no call follows it, so no handler runs after it.
+    while handler.deferred:
+        handler.deferred = False
+        _redeliver(timers, signum)
+
+
+def _redeliver(timers: list, signum: int) -> None:
+    timer = threading.Timer(REDELIVER_AFTER_S, _thread.interrupt_main, (signum,))
+    timer.daemon = True
+    timers.append(timer)
+    timer.start()
+
+
 @contextlib.contextmanager
 def catch_swallowed_interrupts():
-    """While held, an interrupt raised by a :class:`RaisingHandler` (or by Python's own
-    Ctrl-C handler) and swallowed by a finalizer is raised again in the main thread."""
+    """While held, an interrupt raised by a :class:`RaisingHandler` and swallowed by a
+    finalizer is raised again in the main thread. Python's own Ctrl-C handler (which
+    cannot tell that it runs inside this hook) is replaced by a RaisingHandler meanwhile."""
     previous = sys.unraisablehook
-    pending: list[threading.Timer] = []
-
-    def hook(unraisable) -> None:
-        exc = unraisable.exc_value
-        handler = getattr(exc, "raised_by", None)
-        if handler is not None:
-            handler.again = True
-            signum = exc.signum
-        elif type(exc) is KeyboardInterrupt and (
-            signal.getsignal(signal.SIGINT) is signal.default_int_handler
-        ):
-            signum = signal.SIGINT
-        else:
-            previous(unraisable)
-            return
-        timer = threading.Timer(REDELIVER_AFTER_S, _thread.interrupt_main, (signum,))
-        timer.daemon = True
-        pending.append(timer)
-        timer.start()
-
-    sys.unraisablehook = hook
+    timers: list[threading.Timer] = []
+    plain = None
+    with contextlib.suppress(ValueError, TypeError):  # the main thread only
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            plain = signal.signal(signal.SIGINT, RaisingHandler())
+    sys.unraisablehook = functools.partial(_on_unraisable, previous, timers)
     try:
         yield
     finally:
         sys.unraisablehook = previous
-        for timer in pending:
+        for timer in timers:
             timer.cancel()
+        if plain is not None:
+            signal.signal(signal.SIGINT, plain)
