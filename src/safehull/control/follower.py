@@ -232,7 +232,7 @@ def follower_law(t, dt, design, x, v, heard, eso, vhat, escape, jammed, active_s
     modified = False
     fallback = False
     slack = 0.0
-    m = 0
+    m = np.int64(0)  # not a literal 0: see docs/design.md, decision 39
     if d.safety_enabled:
         shift = d.input_form == ACCELERATION
         use_estimate = d.margin_mode == ESTIMATE and t >= d.eso_settle_time

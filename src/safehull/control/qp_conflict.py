@@ -54,7 +54,7 @@ def _infeasible(G, h, m, lo, hi, keep, ws, tol):
     common point, by the fast path's verdict (undecided counts as feasible). Not inlined,
     and the projection called (:func:`~safehull.control.qp.projection_once`): compiled
     once, not once per caller (~10 s each)."""
-    count = 0
+    count = np.int64(0)  # not a literal 0: see docs/design.md, decision 39
     for c in range(m + BOX_FACES):
         if keep[c]:
             _load_constraint(G, h, m, lo, hi, c, ws, count)

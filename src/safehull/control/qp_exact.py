@@ -236,7 +236,7 @@ def minimal_violation(ws, m, lo, hi):
     for c in range(m):
         low, _ = box_range(ws, c, lo, hi)
         lower = max(lower, low)
-    p = 0
+    p = np.int64(0)  # not a literal 0: see docs/design.md, decision 39
     for c in range(m):
         _, high = box_range(ws, c, lo, hi)
         if high >= lower - 1e-12 * (abs(lower) + abs(high)):
@@ -286,7 +286,7 @@ def minimal_violation_by_cuts(ws, m, lo, hi, seed, tol):
     best, pick = ws.points[1], ws.index[14:]
     clip_to_box(seed, lo, hi, best)
     # The most violated rows at the seed (a partial selection sort; m is small).
-    p = 0
+    p = np.int64(0)  # not a literal 0: see docs/design.md, decision 39
     for _ in range(_FIRST_CUT_ROWS):
         top, worst = -1, -np.inf
         for c in range(m):
