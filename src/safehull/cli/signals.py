@@ -8,7 +8,9 @@ in ...", and the code that was running goes on: a SIGTERM sent during a first co
 was lost, the run went on to its end and exited 0. Here such a swallowed interrupt is
 seen by ``sys.unraisablehook`` and raised again, as the same signal, a moment later from
 another thread (``_thread.interrupt_main``), when the main thread is back out of the
-finalizer; a handler told so raises it without counting it as a second Ctrl-C.
+finalizer; a handler told so raises it without counting it as a second Ctrl-C. A
+delivery that comes while the hook itself runs (a loaded machine) is put off by the
+handler and made once more by the hook.
 """
 
 from __future__ import annotations
