@@ -146,7 +146,9 @@ def warm_up(parts=PARTS, workers: int | None = None, say=print) -> dict[str, flo
 
 def _await_shared(blocks, simulator, has_cached_function) -> None:
     """Until every (module, function) of ``blocks`` is on disk or the simulator's future
-    is done (compiled, or failed: the part then compiles them itself)."""
+    is done (compiled, or failed: the part then compiles them itself). On the future, not
+    on the compile lock (``_numba_cache.await_shared``): the simulator's process, just
+    submitted, may not hold its lock yet."""
     from concurrent.futures import wait
 
     while not simulator.done() and not all(has_cached_function(*b) for b in blocks):
